@@ -1,0 +1,228 @@
+"""The offboard control cascade: position PID -> tilt, altitude law -> thrust, yaw law -> yaw command.
+
+One object, one ``step(state, reference, dt) -> Setpoint`` per control period, in either setpoint mode
+of DESIGN.md:
+
+* ``attitude``: roll/pitch references from the position loop, the yaw law's angular acceleration
+  integrated into a body yaw-rate command, collective thrust normalised by the nominal maximum;
+* ``torque``: the paper-exact alternative, where the roll/pitch PID of eq. 6 (corrected, E6) also
+  runs here and the yaw law's output is a torque.
+
+Altitude and yaw laws share one interface (``update(e, e_dot, ref_acc, dt, v_min, v_max, f1)``),
+so the fixed-time law and its PID baselines swap without touching this file.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass, field
+
+from controllers.attitude import AttitudeController, AttitudeGains
+from controllers.fixed_time import FixedTimeGains, FixedTimeSMC, SwitchingFunction
+from controllers.model import NominalModel
+from controllers.outer_loop import tilt_from_acceleration
+from controllers.pid import PidAxis, PidGains
+from controllers.types import Reference, Setpoint, SetpointMode, StateEstimate
+
+
+class ControllerKind(str, enum.Enum):
+    """The altitude/yaw law flown. The x/y position loop is the same PID for all."""
+
+    FXT = "fxt"  # fixed-time SMC, sat boundary layer (default)
+    FXT_SGN = "fxt-sgn"  # fixed-time SMC with the literal sgn of the paper
+    FXT_SIGMOID = "fxt-sigmoid"  # fixed-time SMC with s/(|s|+eps)
+    PID = "pid"  # PID tuned on the same cost (control-spec §4)
+    PID_MATCHED = "pid-matched"  # the FxT law linearised inside its boundary layer
+
+    @property
+    def is_fixed_time(self) -> bool:
+        return self in (ControllerKind.FXT, ControllerKind.FXT_SGN, ControllerKind.FXT_SIGMOID)
+
+
+SWITCHING = {
+    ControllerKind.FXT: SwitchingFunction.SAT,
+    ControllerKind.FXT_SGN: SwitchingFunction.SGN,
+    ControllerKind.FXT_SIGMOID: SwitchingFunction.SIGMOID,
+}
+
+
+@dataclass(frozen=True, slots=True)
+class CascadeGains:
+    """All gains of the cascade. Altitude/yaw gains in acceleration units (control-spec §4)."""
+
+    altitude_fxt: FixedTimeGains = field(default_factory=FixedTimeGains.altitude_default)
+    yaw_fxt: FixedTimeGains = field(default_factory=FixedTimeGains.yaw_default)
+    altitude_pid: PidGains = field(default_factory=PidGains.altitude_tuned)
+    yaw_pid: PidGains = field(default_factory=PidGains.yaw_tuned)
+    position: PidGains = field(default_factory=PidGains.position_default)
+    attitude: AttitudeGains = field(default_factory=AttitudeGains.default)
+    max_tilt_rad: float = math.radians(25.0)
+    max_yaw_rate_rad_s: float = math.radians(200.0)
+    # Proportional gain (1/s) of the vehicle's yaw-rate loop that the attitude mode assumes for its
+    # lead term: sending r_int + v/k_r makes the rate-loop error decay on its own, so the yaw law
+    # sees psi'' = v instead of v filtered by the rate loop (which limit-cycles). 0 disables it.
+    yaw_rate_loop_kp: float = 15.0
+
+    def __post_init__(self) -> None:
+        if not (0.0 < self.max_tilt_rad < math.radians(60.0)):
+            raise ValueError(f"max_tilt_rad must be in (0, 60 deg), got {self.max_tilt_rad!r}")
+        if not (math.isfinite(self.max_yaw_rate_rad_s) and self.max_yaw_rate_rad_s > 0.0):
+            raise ValueError(f"max_yaw_rate_rad_s must be > 0, got {self.max_yaw_rate_rad_s!r}")
+        if not (math.isfinite(self.yaw_rate_loop_kp) and self.yaw_rate_loop_kp >= 0.0):
+            raise ValueError(f"yaw_rate_loop_kp must be >= 0, got {self.yaw_rate_loop_kp!r}")
+
+
+def make_laws(kind: ControllerKind, gains: CascadeGains) -> tuple[FixedTimeSMC | PidAxis, FixedTimeSMC | PidAxis]:
+    """Build the (altitude, yaw) laws of one controller kind."""
+    kind = ControllerKind(kind)
+    if kind.is_fixed_time:
+        sw = SWITCHING[kind]
+        return (FixedTimeSMC(gains.altitude_fxt.with_switching(sw)),
+                FixedTimeSMC(gains.yaw_fxt.with_switching(sw)))
+    if kind is ControllerKind.PID_MATCHED:
+        return (FixedTimeSMC(FixedTimeGains.pid_matched(gains.altitude_fxt)),
+                FixedTimeSMC(FixedTimeGains.pid_matched(gains.yaw_fxt)))
+    return PidAxis(gains.altitude_pid), PidAxis(gains.yaw_pid)
+
+
+class Cascade:
+    """Position PID -> tilt, altitude law -> thrust, yaw law -> yaw command (DESIGN.md data flow).
+
+    ``model`` is the controller's nominal copy of the vehicle: it never sees the payload.
+    """
+
+    __slots__ = (
+        "model", "gains", "kind", "mode", "altitude", "yaw", "pos_x", "pos_y", "attitude",
+        "yaw_rate_cmd", "_cos_floor", "_last",
+    )
+
+    def __init__(
+        self,
+        model: NominalModel | None = None,
+        kind: ControllerKind | str = ControllerKind.FXT,
+        mode: SetpointMode | str = SetpointMode.ATTITUDE,
+        gains: CascadeGains | None = None,
+    ) -> None:
+        self.model = model or NominalModel()
+        self.gains = gains or CascadeGains()
+        self.kind = ControllerKind(kind)
+        self.mode = SetpointMode(mode)
+        self.altitude, self.yaw = make_laws(self.kind, self.gains)
+        self.pos_x = PidAxis(self.gains.position)
+        self.pos_y = PidAxis(self.gains.position)
+        self.attitude = AttitudeController(
+            self.gains.attitude, self.model.jxx_kg_m2, self.model.jyy_kg_m2, self.model.jzz_kg_m2
+        )
+        self._cos_floor = math.cos(self.model.tilt_floor_rad)
+        self.yaw_rate_cmd = 0.0
+        self._last: Setpoint | None = None
+
+    def reset(self, yaw_rate_rad_s: float = 0.0) -> None:
+        """Forget integrators and the integrated yaw-rate command."""
+        for law in (self.altitude, self.yaw, self.pos_x, self.pos_y):
+            law.reset()
+        self.attitude.reset()
+        self.yaw_rate_cmd = yaw_rate_rad_s
+        self._last = None
+
+    @property
+    def last_setpoint(self) -> Setpoint | None:
+        return self._last
+
+    def switch_controller(self, kind: ControllerKind | str, state: StateEstimate, ref: Reference) -> None:
+        """Swap the altitude/yaw laws live without a jump in thrust or yaw command (bumpless).
+
+        The new laws' integrals are chosen so that, for the current errors, they command the same
+        accelerations as the old ones did in the last period.
+        """
+        kind = ControllerKind(kind)
+        altitude, yaw = make_laws(kind, self.gains)
+        last = self._last
+        if last is not None:
+            altitude.bumpless_init(last.v_h_m_s2, state.h_m - ref.h.pos, state.vh_m_s - ref.h.vel, ref.h.acc)
+            e_yaw, e_yaw_dot, f1 = self._yaw_errors(state, ref)
+            yaw.bumpless_init(last.v_yaw_rad_s2, e_yaw, e_yaw_dot, ref.yaw.acc, f1)
+        self.kind, self.altitude, self.yaw = kind, altitude, yaw
+
+    def _yaw_errors(self, st: StateEstimate, ref: Reference) -> tuple[float, float, float]:
+        cr, sr = math.cos(st.roll_rad), math.sin(st.roll_rad)
+        cp = max(math.cos(st.pitch_rad), 1e-3)
+        yaw_rate = (st.q_rad_s * sr + st.r_rad_s * cr) / cp  # psi' from body rates (E2, W matrix row 3)
+        e = math.atan2(math.sin(st.yaw_rad - ref.yaw.pos), math.cos(st.yaw_rad - ref.yaw.pos))
+        m = self.model
+        f1 = (m.jxx_kg_m2 - m.jyy_kg_m2) * st.p_rad_s * st.q_rad_s / m.jzz_kg_m2  # phi_psi1 (§2.2)
+        return e, yaw_rate - ref.yaw.vel, f1
+
+    def step(self, st: StateEstimate, ref: Reference, dt: float) -> Setpoint:
+        m = self.model
+        g = m.gravity_m_s2
+        mass = m.mass_kg
+
+        # Altitude (control-spec §2.1): v is the commanded vertical acceleration (up); the thrust
+        # that produces it is m0 (g + v) / max(cos phi cos theta, cos floor), saturated to [0, Tmax].
+        tilt_cos = max(math.cos(st.roll_rad) * math.cos(st.pitch_rad), self._cos_floor)
+        e_h = st.h_m - ref.h.pos
+        v_h = self.altitude.update(
+            e_h, st.vh_m_s - ref.h.vel, ref.h.acc, dt,
+            -g, m.max_thrust_n * tilt_cos / mass - g,
+        )
+        thrust_n = mass * (g + v_h) / tilt_cos
+        thrust_n = min(max(thrust_n, 0.0), m.max_thrust_n)
+
+        # Position (eq. 3 corrected, E3) -> desired horizontal acceleration -> tilt (eqs. 4-5, E4/E5),
+        # limited so altitude keeps priority.
+        e_x = st.x_m - ref.x.pos
+        e_y = st.y_m - ref.y.pos
+        ax = self.pos_x.update(e_x, st.vx_m_s - ref.x.vel, ref.x.acc, dt)
+        ay = self.pos_y.update(e_y, st.vy_m_s - ref.y.vel, ref.y.acc, dt)
+        roll_r, pitch_r, _tilt_limited = tilt_from_acceleration(ax, ay, v_h, st.yaw_rad, g, self.gains.max_tilt_rad)
+
+        # Yaw (§2.2): the law computes a yaw angular acceleration command.
+        e_yaw, e_yaw_dot, f1 = self._yaw_errors(st, ref)
+        sp = Setpoint(mode=self.mode)
+        if self.mode is SetpointMode.ATTITUDE:
+            # Integrate the acceleration into the body yaw-rate command that the vehicle's fast
+            # yaw-rate loop tracks (DESIGN.md): the fixed-time law, not an onboard yaw-angle loop,
+            # closes the yaw loop. Clamp the rate and stop pushing the law further into the clamp.
+            r_max = self.gains.max_yaw_rate_rad_s
+            v_lo = 0.0 if self.yaw_rate_cmd <= -r_max else -math.inf
+            v_hi = 0.0 if self.yaw_rate_cmd >= r_max else math.inf
+            a_lim = m.yaw_torque_limit_nm / m.jzz_kg_m2
+            v_yaw = self.yaw.update(e_yaw, e_yaw_dot, ref.yaw.acc, dt, max(v_lo, -a_lim), min(v_hi, a_lim), f1)
+            self.yaw_rate_cmd = min(max(self.yaw_rate_cmd + v_yaw * dt, -r_max), r_max)
+            lead = v_yaw / self.gains.yaw_rate_loop_kp if self.gains.yaw_rate_loop_kp > 0.0 else 0.0
+            sp.yaw_rate_rad_s = min(max(self.yaw_rate_cmd + lead, -r_max), r_max)
+            sp.torque_yaw_nm = m.jzz_kg_m2 * v_yaw
+        else:
+            # tau_psi = Jzz0 cos(theta)/cos(phi) v (§2.2, E9 without the stray k_psi1 bias).
+            gain = m.jzz_kg_m2 * max(math.cos(st.pitch_rad), 1e-3) / max(math.cos(st.roll_rad), 1e-3)
+            a_lim = m.yaw_torque_limit_nm / gain
+            v_yaw = self.yaw.update(e_yaw, e_yaw_dot, ref.yaw.acc, dt, -a_lim, a_lim, f1)
+            tau_x, tau_y, _ = self.attitude.update(
+                roll_r, pitch_r, 0.0, st, dt,
+                (m.max_torque_roll_nm, m.max_torque_pitch_nm, m.max_torque_yaw_nm),
+            )
+            tau_z = gain * v_yaw
+            sp.torque_roll_nm, sp.torque_pitch_nm, sp.torque_yaw_nm = tau_x, tau_y, tau_z
+            sp.torque_roll_norm = tau_x / m.max_torque_roll_nm
+            sp.torque_pitch_norm = tau_y / m.max_torque_pitch_nm
+            sp.torque_yaw_norm = tau_z / m.max_torque_yaw_nm
+
+        sp.thrust_n = thrust_n
+        sp.thrust_norm = thrust_n / m.max_thrust_n
+        sp.roll_rad = roll_r
+        sp.pitch_rad = pitch_r
+        sp.yaw_rad = st.yaw_rad
+        sp.e_h_m = e_h
+        sp.e_yaw_rad = e_yaw
+        sp.e_x_m = e_x
+        sp.e_y_m = e_y
+        sp.s_h = self.altitude.s
+        sp.s_yaw = self.yaw.s
+        sp.v_h_m_s2 = v_h
+        sp.v_yaw_rad_s2 = v_yaw
+        sp.thrust_saturated = self.altitude.saturated
+        sp.yaw_saturated = self.yaw.saturated
+        self._last = sp
+        return sp

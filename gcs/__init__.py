@@ -1,0 +1,1 @@
+"""fxt: gcs package."""

@@ -1,0 +1,173 @@
+"""``fxt bench``: speed measurements, side by side in one run (these VMs are noisy: compare ratios).
+
+Benchmarks measure; they never decide a test's outcome. Each figure is printed in a table and, with
+``--json``, as one JSON object.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import statistics
+import time
+from typing import Callable
+
+import numpy as np
+
+
+def add_bench_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--quick", action="store_true", help="shorter runs (about 20 s in all)")
+    p.add_argument("--json", action="store_true", help="print one JSON object with every figure")
+    p.add_argument("--only", default=None,
+                   help="comma-separated subset: cascade,sim,codec,loop,lockstep,memory")
+
+
+def _percentile(values: list[float], q: float) -> float:
+    if not values:
+        return math.nan
+    return float(np.percentile(np.asarray(values), q))
+
+
+def _time_calls(fn: Callable[[], object], n: int, repeats: int = 5) -> list[float]:
+    """Per-call times (us) of ``fn``, measured in batches to keep timer overhead out."""
+    per_call = []
+    batch = max(1, n // 50)
+    for _ in range(repeats):
+        for _ in range(50):
+            t0 = time.perf_counter_ns()
+            for _ in range(batch):
+                fn()
+            per_call.append((time.perf_counter_ns() - t0) / batch / 1000.0)
+    return per_call
+
+
+def bench_cascade(quick: bool) -> dict:
+    """One cascade step (FxT altitude + yaw + position PID -> attitude setpoint), and the same
+    altitude law written with numpy on scalars, to show why the hot path avoids it."""
+    from controllers.cascade import Cascade
+    from controllers.types import AxisRef, Reference, StateEstimate
+
+    cascade = Cascade()
+    st = StateEstimate(z_m=-0.98, vz_m_s=0.01, roll_rad=0.01, pitch_rad=-0.02, yaw_rad=0.1, p_rad_s=0.01, r_rad_s=0.02)
+    ref = Reference(h=AxisRef(1.0, 0.0, 0.0), yaw=AxisRef(0.1, 0.0, 0.0))
+    dt = 0.005
+    n = 5_000 if quick else 20_000
+    times = _time_calls(lambda: cascade.step(st, ref, dt), n)
+
+    kp, ki, k1, k2, a, k3, gm, k4, eps = 12.0, 36.0, 5.0, 4.0, 1.5, 1.0, 0.5, 2.0, 0.3125
+    integ = np.zeros(1)
+
+    def numpy_step() -> float:
+        e = np.float64(st.h_m - ref.h.pos)
+        ed = np.float64(st.vh_m_s)
+        integ[0] += e * dt
+        s = kp * e + ed + ki * integ[0]
+        sw = k1 * np.clip(s / eps, -1.0, 1.0) + k4 * s + k2 * np.abs(s) ** a * np.sign(s) + k3 * np.abs(s) ** gm * np.sign(s)
+        v = -kp * ed - ki * e - sw
+        c = max(np.cos(st.roll_rad) * np.cos(st.pitch_rad), np.cos(np.radians(35.0)))
+        thrust = np.clip(0.069 * (9.81 + v) / c, 0.0, 1.3064)
+        att = np.array([st.roll_rad, st.pitch_rad, st.yaw_rad])
+        rot = np.array([[np.cos(att[2]), -np.sin(att[2])], [np.sin(att[2]), np.cos(att[2])]])
+        acc = rot @ np.array([-(st.x_m * 4.0), -(st.y_m * 4.0)])
+        return float(thrust + acc[0])
+
+    np_times = _time_calls(numpy_step, n // 4)
+    out = {
+        "cascade_step_us_p50": _percentile(times, 50),
+        "cascade_step_us_p99": _percentile(times, 99),
+        "numpy_step_us_p50": _percentile(np_times, 50),
+        "numpy_step_us_p99": _percentile(np_times, 99),
+    }
+    out["numpy_over_cascade_ratio"] = out["numpy_step_us_p50"] / out["cascade_step_us_p50"]
+    try:  # RotorPy's SE3Control, only if it happens to be installed (never a dependency)
+        from rotorpy.controllers.quadrotor_control import SE3Control  # type: ignore
+        from rotorpy.vehicles.crazyflie_params import quad_params  # type: ignore
+
+        se3 = SE3Control(quad_params)
+        state = {"x": np.zeros(3), "v": np.zeros(3), "q": np.array([0, 0, 0, 1.0]), "w": np.zeros(3)}
+        flat = {"x": np.zeros(3), "x_dot": np.zeros(3), "x_ddot": np.zeros(3), "x_dddot": np.zeros(3),
+                "x_ddddot": np.zeros(3), "yaw": 0.0, "yaw_dot": 0.0}
+        r_times = _time_calls(lambda: se3.update(0.0, state, flat), 1000, repeats=2)
+        out["rotorpy_se3_us_p50"] = _percentile(r_times, 50)
+    except Exception:  # noqa: BLE001 - optional comparison only
+        out["rotorpy_se3_us_p50"] = None
+    return out
+
+
+def bench_sim(quick: bool) -> dict:
+    """In-process closed loop (1 kHz physics, 200 Hz control) real-time factor, beside the bare
+    physics-step ceiling (physics alone at 1 kHz with constant rotor commands)."""
+    from gcs.scenarios import load_scenario
+    from gcs.simulate import run_simulation
+    from sim_vehicle.params import VehicleParams
+    from sim_vehicle.physics import RigidBody
+
+    from dataclasses import replace
+
+    duration = 5.0 if quick else 25.0
+    scenario = replace(load_scenario("paper-30g"), duration_s=duration)
+    runs = []
+    for _ in range(2 if quick else 3):
+        t0 = time.perf_counter()
+        run_simulation(scenario)
+        runs.append(duration / (time.perf_counter() - t0))
+
+    params = VehicleParams.mambo()
+    body = RigidBody(params)
+    cmd = (params.mass_kg * params.gravity_m_s2 / 4.0,) * 4
+    n = 2000 if quick else 10000
+    body_runs = []
+    for _ in range(3):
+        t0 = time.perf_counter()
+        for _ in range(n):
+            body.step(0.001, cmd)
+        body_runs.append(n * 0.001 / (time.perf_counter() - t0))
+    sim_rtf = max(runs)
+    ceiling = max(body_runs)
+    return {
+        "sim_rtf": sim_rtf,
+        "sim_rtf_median": statistics.median(runs),
+        "physics_rtf_ceiling": ceiling,
+        "physics_step_us": 1000.0 / ceiling * 1000.0,
+        "sim_over_ceiling_pct": 100.0 * sim_rtf / ceiling,
+    }
+
+
+BENCHES: dict[str, Callable[[bool], dict]] = {
+    "cascade": bench_cascade,
+    "sim": bench_sim,
+}
+
+
+def _format_table(results: dict) -> str:
+    lines = [f"{'figure':34s} value"]
+    for key, value in results.items():
+        if isinstance(value, float):
+            lines.append(f"{key:34s} {value:12.3f}")
+        else:
+            lines.append(f"{key:34s} {value!s:>12}")
+    return "\n".join(lines)
+
+
+def run_bench(args: argparse.Namespace) -> int:
+    selected = list(BENCHES)
+    if args.only:
+        selected = [s.strip() for s in args.only.split(",") if s.strip()]
+        unknown = [s for s in selected if s not in BENCHES]
+        if unknown:
+            from gcs.cli import UsageError
+
+            raise UsageError(f"unknown benchmark(s) {unknown}; choose from {sorted(BENCHES)}")
+    results: dict = {}
+    for name in selected:
+        results.update(BENCHES[name](args.quick))
+    import os
+    import platform
+
+    results["machine"] = f"{platform.processor() or platform.machine()}, {os.cpu_count()} cpu, Python {platform.python_version()}"
+    if args.json:
+        print(json.dumps(results, indent=2, default=lambda x: None))
+    else:
+        print(_format_table(results))
+    return 0

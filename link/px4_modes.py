@@ -1,0 +1,157 @@
+"""Flight-mode names <-> HEARTBEAT.custom_mode, as data (one table per autopilot profile).
+
+PX4 packs its mode into ``custom_mode`` as ``union {uint16 reserved; uint8 main_mode; uint8 sub_mode}``,
+i.e. ``custom_mode = main << 16 | sub << 24`` (PX4 ``px4_custom_mode.h``, MAVSDK ``px4_custom_mode.hpp``).
+The mode is meaningful only when ``HEARTBEAT.base_mode & MAV_MODE_FLAG_CUSTOM_MODE_ENABLED (1)``.
+``MAV_CMD_DO_SET_MODE`` carries it as param1 = 1 (| 128 when armed), param2 = main, param3 = sub.
+
+The profile is plain data so that another autopilot (ArduPilot: ``custom_mode`` is the mode number,
+DO_SET_MODE param2 = that number) can be added beside it as a second :class:`ModeProfile` instance.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from types import MappingProxyType
+from typing import Callable, Mapping
+
+MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
+MAV_MODE_FLAG_SAFETY_ARMED = 128
+MAV_AUTOPILOT_PX4 = 12
+
+# PX4 main modes (px4_custom_mode.h).
+PX4_MAIN_MANUAL = 1
+PX4_MAIN_ALTCTL = 2
+PX4_MAIN_POSCTL = 3
+PX4_MAIN_AUTO = 4
+PX4_MAIN_ACRO = 5
+PX4_MAIN_OFFBOARD = 6
+PX4_MAIN_STABILIZED = 7
+PX4_MAIN_RATTITUDE = 8
+
+# PX4 AUTO sub-modes.
+PX4_AUTO_READY = 1
+PX4_AUTO_TAKEOFF = 2
+PX4_AUTO_LOITER = 3  # shown as "HOLD" (PX4 / QGC / MAVSDK name)
+PX4_AUTO_MISSION = 4
+PX4_AUTO_RTL = 5
+PX4_AUTO_LAND = 6
+PX4_AUTO_RTGS = 7
+PX4_AUTO_FOLLOW_TARGET = 8
+PX4_AUTO_PRECLAND = 9
+
+# Name -> (main, sub). Names follow PX4's user-facing ones (QGC / MAVSDK FlightMode), upper case.
+PX4_MODES: Mapping[str, tuple[int, int]] = MappingProxyType({
+    "MANUAL": (PX4_MAIN_MANUAL, 0),
+    "ALTCTL": (PX4_MAIN_ALTCTL, 0),
+    "POSCTL": (PX4_MAIN_POSCTL, 0),
+    "ORBIT": (PX4_MAIN_POSCTL, 1),
+    "READY": (PX4_MAIN_AUTO, PX4_AUTO_READY),
+    "TAKEOFF": (PX4_MAIN_AUTO, PX4_AUTO_TAKEOFF),
+    "HOLD": (PX4_MAIN_AUTO, PX4_AUTO_LOITER),
+    "MISSION": (PX4_MAIN_AUTO, PX4_AUTO_MISSION),
+    "RTL": (PX4_MAIN_AUTO, PX4_AUTO_RTL),
+    "LAND": (PX4_MAIN_AUTO, PX4_AUTO_LAND),
+    "RTGS": (PX4_MAIN_AUTO, PX4_AUTO_RTGS),
+    "FOLLOW": (PX4_MAIN_AUTO, PX4_AUTO_FOLLOW_TARGET),
+    "PRECLAND": (PX4_MAIN_AUTO, PX4_AUTO_PRECLAND),
+    "ACRO": (PX4_MAIN_ACRO, 0),
+    "OFFBOARD": (PX4_MAIN_OFFBOARD, 0),
+    "STABILIZED": (PX4_MAIN_STABILIZED, 0),
+    "RATTITUDE": (PX4_MAIN_RATTITUDE, 0),
+})
+
+
+def px4_custom_mode(main: int, sub: int = 0) -> int:
+    """Pack a PX4 (main, sub) mode into HEARTBEAT.custom_mode (uint32)."""
+    if not (0 <= main <= 255 and 0 <= sub <= 255):
+        raise ValueError(f"PX4 main/sub mode must be 0..255, got main={main!r} sub={sub!r}")
+    return (main << 16) | (sub << 24)
+
+
+def px4_split(custom_mode: int) -> tuple[int, int]:
+    """Unpack HEARTBEAT.custom_mode into PX4 (main, sub)."""
+    return (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
+
+
+@dataclass(frozen=True)
+class ModeProfile:
+    """One autopilot's mode table: name <-> (DO_SET_MODE param2, param3), and the custom_mode packing.
+
+    ``modes`` maps the display name to the DO_SET_MODE (param2, param3) pair; ``pack`` turns that pair
+    into HEARTBEAT.custom_mode. ``main_only`` lists param2 values whose param3 is not part of the mode
+    (PX4 leaves the sub-mode byte 0 there, but a stray value must still decode to the main mode).
+    """
+
+    name: str
+    autopilots: frozenset[int]
+    modes: Mapping[str, tuple[int, int]]
+    pack: Callable[[int, int], int]
+    unpack: Callable[[int], tuple[int, int]]
+    main_only: frozenset[int] = frozenset()
+    _by_pair: Mapping[tuple[int, int], str] = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        by_pair: dict[tuple[int, int], str] = {}
+        for mode_name, pair in self.modes.items():
+            if pair in by_pair:
+                raise ValueError(f"{self.name}: modes {by_pair[pair]!r} and {mode_name!r} share {pair}")
+            by_pair[pair] = mode_name
+        object.__setattr__(self, "_by_pair", MappingProxyType(by_pair))
+
+    def decode(self, base_mode: int, custom_mode: int) -> str:
+        """Display name of a HEARTBEAT's mode; "UNKNOWN" if custom mode is not enabled, else a hex tag."""
+        if not base_mode & MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            return "UNKNOWN"
+        main, sub = self.unpack(custom_mode)
+        name = self._by_pair.get((main, sub))
+        if name is None and main in self.main_only:
+            name = self._by_pair.get((main, 0))
+        return name if name is not None else f"CUSTOM(0x{custom_mode:08x})"
+
+    def pair(self, mode_name: str) -> tuple[int, int]:
+        """DO_SET_MODE (param2, param3) for a mode name (case-insensitive); ValueError if unknown."""
+        try:
+            return self.modes[mode_name.upper()]
+        except KeyError:
+            raise ValueError(
+                f"unknown {self.name} mode {mode_name!r}; known: {', '.join(sorted(self.modes))}"
+            ) from None
+
+    def encode(self, mode_name: str) -> int:
+        """HEARTBEAT.custom_mode for a mode name."""
+        return self.pack(*self.pair(mode_name))
+
+    def set_mode_params(self, mode_name: str, armed: bool) -> tuple[float, float, float]:
+        """MAV_CMD_DO_SET_MODE (param1, param2, param3) as MAVSDK sends them."""
+        main, sub = self.pair(mode_name)
+        base = MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (MAV_MODE_FLAG_SAFETY_ARMED if armed else 0)
+        return float(base), float(main), float(sub)
+
+
+PX4 = ModeProfile(
+    name="px4",
+    autopilots=frozenset({MAV_AUTOPILOT_PX4}),
+    modes=PX4_MODES,
+    pack=px4_custom_mode,
+    unpack=px4_split,
+    main_only=frozenset(m for m in range(256) if m != PX4_MAIN_AUTO),
+)
+
+# Autopilot id -> profile. Unknown autopilots (incl. GENERIC) decode with the PX4 layout, as MAVSDK does.
+PROFILES: Mapping[int, ModeProfile] = MappingProxyType({MAV_AUTOPILOT_PX4: PX4})
+
+
+def profile_for(autopilot: int) -> ModeProfile:
+    """The mode profile of a HEARTBEAT.autopilot value (PX4 layout by default)."""
+    return PROFILES.get(autopilot, PX4)
+
+
+def decode_mode(autopilot: int, base_mode: int, custom_mode: int) -> str:
+    """Display name of a HEARTBEAT's mode for that autopilot."""
+    return profile_for(autopilot).decode(base_mode, custom_mode)
+
+
+def encode_px4_mode(mode_name: str) -> int:
+    """HEARTBEAT.custom_mode of a PX4 mode name (e.g. "OFFBOARD" -> 393216)."""
+    return PX4.encode(mode_name)

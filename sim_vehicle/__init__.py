@@ -1,0 +1,1 @@
+"""fxt: sim_vehicle package."""

@@ -1,0 +1,231 @@
+"""The emulator's own simple position controller for the non-offboard modes (TAKEOFF, HOLD, LAND).
+
+Not the controller under study: a PX4-like stand-in so the vehicle can take off, hold and land by
+itself (MAVSDK ``action.takeoff()/hold()/land()``, and the offboard-loss failsafe). Built from the
+project's PID channel (``controllers.pid.PidAxis``, e = measured - reference, output a commanded
+acceleration) and the outer loop's tilt mapping (``controllers.outer_loop.tilt_from_acceleration``,
+corrected eqs. 4-5, E4/E5); the result drives ``SimVehicle.set_attitude_target`` with a yaw angle
+(the onboard yaw loop holds it).
+
+- x, y (NED) and altitude h = -z (up) each get a PID: x/y -> north/east acceleration, h -> vertical
+  acceleration v_up. Thrust = m_hat (g + v_up) / (cos(phi) cos(theta)) with the tilt floored, where
+  m_hat is the mass the caller passes (the emulator passes its true mass: PX4's hover-thrust
+  estimator, MPC_USE_HTE, once converged).
+- TAKEOFF: the altitude reference climbs at ``climb_speed_m_s`` from where the vehicle is to
+  ``takeoff_alt_m`` above home (h = 0), x/y/yaw held where the climb started; the commander switches
+  to HOLD near the top.
+- HOLD: hold the position and yaw captured on entry (after TAKEOFF: the take-off altitude).
+- LAND: the altitude reference descends at ``land_speed_m_s`` (kept within ``land_lead_m`` below the
+  vehicle so the error stays bounded at touchdown); once the land detector reports ground contact,
+  the thrust ramps to zero over ``land_ramp_s`` so maybe-landed / landed can follow.
+- Idle (rotors at the armed idle) when disarmed, or landed in HOLD/LAND.
+
+Capture happens whenever the controller becomes active or the mode changes, so every mode starts
+from the vehicle's current state (no jump from a stale reference).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from controllers.model import require_positive
+from controllers.outer_loop import tilt_from_acceleration
+from controllers.pid import PidAxis, PidGains
+from controllers.types import StateEstimate
+from sim_vehicle.commander import FlightMode
+
+__all__ = ["AutopilotConfig", "AutopilotOutput", "Autopilot"]
+
+
+def _altitude_gains() -> PidGains:
+    # Triple pole at -2.5 rad/s: kd 7.5, kp 18.75, ki 15.6; the integral trims a residual
+    # hover-thrust error of up to ki * 0.2 = 3 m/s^2.
+    return PidGains.from_poles(2.5, 2.5, 2.5, integral_limit=0.2, output_min=-6.0, output_max=5.0)
+
+
+@dataclass(frozen=True, slots=True)
+class AutopilotConfig:
+    """Gains and speeds (SI units).
+
+    takeoff_alt_m [MIS_TAKEOFF_ALT]: take-off altitude above home (m).
+    climb_speed_m_s: take-off climb rate (m/s). land_speed_m_s [MPC_LAND_SPEED] (m/s).
+    land_lead_m: how far the descending reference may run below the vehicle (m).
+    land_ramp_s: thrust ramp-down after ground contact (s).
+    vertical_accel_m_s2: the climb/descent speed reference ramps at this rate (m/s^2), so a mode
+        start is not a velocity step.
+    max_tilt_rad: tilt limit of the position loop (rad). tilt_floor_rad: thrust tilt compensation
+        divides by max(cos(phi) cos(theta), cos(tilt_floor_rad)).
+    xy_gains, z_gains: PID gains of the horizontal and vertical channels.
+    """
+
+    takeoff_alt_m: float = 1.0
+    climb_speed_m_s: float = 0.5
+    land_speed_m_s: float = 0.5
+    land_lead_m: float = 0.3
+    land_ramp_s: float = 0.5
+    vertical_accel_m_s2: float = 1.0
+    max_tilt_rad: float = math.radians(20.0)
+    tilt_floor_rad: float = math.radians(35.0)
+    xy_gains: PidGains = field(default_factory=PidGains.position_default)
+    z_gains: PidGains = field(default_factory=_altitude_gains)
+
+    def __post_init__(self) -> None:
+        for name in ("takeoff_alt_m", "climb_speed_m_s", "land_speed_m_s", "land_lead_m", "land_ramp_s",
+                     "vertical_accel_m_s2"):
+            require_positive(name, getattr(self, name))
+        for name in ("max_tilt_rad", "tilt_floor_rad"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and 0.0 < v < math.pi / 2):
+                raise ValueError(f"{name} must be in (0, pi/2) rad, got {v!r}")
+        for name in ("xy_gains", "z_gains"):
+            if not isinstance(getattr(self, name), PidGains):
+                raise ValueError(f"{name} must be PidGains, got {type(getattr(self, name)).__name__}")
+
+
+class AutopilotOutput:
+    """One period's command: ``idle`` (rotors at idle) or an attitude target (rad) + thrust (0..1)."""
+
+    __slots__ = ("idle", "roll_rad", "pitch_rad", "yaw_rad", "thrust_norm")
+
+    def __init__(self) -> None:
+        self.idle = True
+        self.roll_rad = 0.0
+        self.pitch_rad = 0.0
+        self.yaw_rad = 0.0
+        self.thrust_norm = 0.0
+
+    def apply(self, vehicle) -> None:
+        """Send this command to a SimVehicle."""
+        if self.idle:
+            vehicle.set_motors_idle()
+        else:
+            vehicle.set_attitude_target(self.roll_rad, self.pitch_rad, self.yaw_rad, self.thrust_norm, None)
+
+
+class Autopilot:
+    """TAKEOFF / HOLD / LAND position controller. ``update`` once per control period."""
+
+    __slots__ = (
+        "config", "gravity", "max_thrust_n", "out", "_px", "_py", "_pz", "_mode", "_active",
+        "_x_ref", "_y_ref", "_h_ref", "_yaw_ref", "_vh_ref", "_ramp", "_from_takeoff",
+        "_cos_floor",
+    )
+
+    def __init__(self, max_thrust_n: float, gravity_m_s2: float = 9.81,
+                 config: AutopilotConfig | None = None) -> None:
+        require_positive("max_thrust_n", max_thrust_n)
+        require_positive("gravity_m_s2", gravity_m_s2)
+        self.config = config if config is not None else AutopilotConfig()
+        if not isinstance(self.config, AutopilotConfig):
+            raise ValueError(f"config must be an AutopilotConfig, got {type(self.config).__name__}")
+        self.gravity = float(gravity_m_s2)
+        self.max_thrust_n = float(max_thrust_n)
+        self.out = AutopilotOutput()
+        self._px = PidAxis(self.config.xy_gains)
+        self._py = PidAxis(self.config.xy_gains)
+        self._pz = PidAxis(self.config.z_gains)
+        self._cos_floor = math.cos(self.config.tilt_floor_rad)
+        self.reset()
+
+    def reset(self) -> None:
+        self._px.reset()
+        self._py.reset()
+        self._pz.reset()
+        self._mode: FlightMode | None = None
+        self._active = False
+        self._x_ref = self._y_ref = self._h_ref = self._yaw_ref = self._vh_ref = 0.0
+        self._ramp = 1.0
+        self._from_takeoff = False
+        self.out.idle = True
+        self.out.thrust_norm = 0.0
+
+    def set_config(self, config: AutopilotConfig) -> None:
+        """New speeds/altitudes at once (a parameter change); gains changes reset the PIDs."""
+        if not isinstance(config, AutopilotConfig):
+            raise ValueError(f"config must be an AutopilotConfig, got {type(config).__name__}")
+        old = self.config
+        self.config = config
+        if config.xy_gains != old.xy_gains:
+            self._px = PidAxis(config.xy_gains)
+            self._py = PidAxis(config.xy_gains)
+        if config.z_gains != old.z_gains:
+            self._pz = PidAxis(config.z_gains)
+        self._cos_floor = math.cos(config.tilt_floor_rad)
+
+    @property
+    def reference(self) -> tuple[float, float, float, float]:
+        """Current (x_m, y_m, h_m, yaw_rad) reference (NED x/y, h up)."""
+        return self._x_ref, self._y_ref, self._h_ref, self._yaw_ref
+
+    def _capture(self, mode: FlightMode, est: StateEstimate) -> None:
+        prev = self._mode if self._active else None
+        self._px.reset()
+        self._py.reset()
+        self._pz.reset()
+        self._ramp = 1.0
+        h = -est.z_m
+        if mode is FlightMode.HOLD and prev is FlightMode.TAKEOFF:
+            # Keep the take-off column and altitude (the switch happens just below the top).
+            self._h_ref = self.config.takeoff_alt_m
+        else:
+            self._x_ref, self._y_ref, self._yaw_ref = est.x_m, est.y_m, est.yaw_rad
+            self._h_ref = h
+        self._vh_ref = 0.0
+        self._mode = mode
+        self._active = True
+
+    def update(self, mode: FlightMode, est: StateEstimate, dt: float, *, armed: bool, landed: bool,
+               ground_contact: bool, mass_kg: float) -> AutopilotOutput:
+        """One period: the command for ``mode`` from the measured state ``est``.
+
+        armed/landed/ground_contact come from the commander; mass_kg is the hover-thrust mass
+        estimate (kg). OFFBOARD (not flown here) returns idle and forgets the capture. A
+        non-finite estimate holds the previous command (never applies NaN).
+        """
+        out = self.out
+        if (not armed or mode is FlightMode.OFFBOARD
+                or (landed and mode in (FlightMode.HOLD, FlightMode.LAND))):
+            self._active = False
+            out.idle = True
+            out.thrust_norm = 0.0
+            return out
+        if not est.is_finite():
+            return out
+        if not self._active or mode is not self._mode:
+            self._capture(mode, est)
+        c = self.config
+        h = -est.z_m
+        vh = -est.vz_m_s
+        dv = c.vertical_accel_m_s2 * dt
+        if mode is FlightMode.TAKEOFF:
+            target = c.takeoff_alt_m
+            # Climb speed ramps up, and down again over the last stretch (v^2 = 2 a d).
+            to_go = target - self._h_ref
+            v_max = min(c.climb_speed_m_s, math.sqrt(2.0 * c.vertical_accel_m_s2 * to_go)) if to_go > 0 else 0.0
+            vr = min(self._vh_ref + dv, v_max)
+            self._vh_ref = vr
+            self._h_ref = min(target, self._h_ref + vr * dt)
+        elif mode is FlightMode.LAND:
+            vr = max(self._vh_ref - dv, -c.land_speed_m_s)
+            self._vh_ref = vr
+            self._h_ref = max(self._h_ref + vr * dt, h - c.land_lead_m)
+            if ground_contact:
+                self._ramp = max(0.0, self._ramp - dt / c.land_ramp_s)
+        else:
+            self._vh_ref = 0.0
+        g = self.gravity
+        v_up = self._pz.update(h - self._h_ref, vh - self._vh_ref, 0.0, dt, -g, math.inf)
+        ax = self._px.update(est.x_m - self._x_ref, est.vx_m_s, 0.0, dt)
+        ay = self._py.update(est.y_m - self._y_ref, est.vy_m_s, 0.0, dt)
+        roll, pitch, _ = tilt_from_acceleration(ax, ay, v_up, est.yaw_rad, g, c.max_tilt_rad)
+        tilt = math.cos(est.roll_rad) * math.cos(est.pitch_rad)
+        if tilt < self._cos_floor:
+            tilt = self._cos_floor
+        thrust = mass_kg * (g + v_up) / tilt / self.max_thrust_n * self._ramp
+        out.idle = False
+        out.roll_rad = roll
+        out.pitch_rad = pitch
+        out.yaw_rad = self._yaw_ref
+        out.thrust_norm = 0.0 if thrust < 0.0 else (1.0 if thrust > 1.0 else thrust)
+        return out

@@ -1,0 +1,364 @@
+"""The emulated vehicle without MAVLink: physics + onboard flight controller + sensors + wind.
+
+``SimVehicle`` is what the MAVLink server and the in-process simulation both drive::
+
+    v = SimVehicle(payload_kg=0.02)
+    v.armed = True
+    v.set_attitude_target(0.0, 0.0, 0.0, 0.6, yaw_rate_rad_s=0.0)
+    for _ in range(200):                 # one second at the 200 Hz control rate
+        est = v.measure()                # noisy, delayed StateEstimate
+        ...                              # offboard controller -> next set_*_target
+        v.step(0.005)
+
+Onboard loop (PX4-like, at ``SimConfig.onboard_rate_hz`` on the true state): the latched command
+selects the mode:
+
+* attitude (``set_attitude_target``): roll/pitch attitude PID and yaw-rate loop of
+  ``controllers.attitude`` (eq. 6 corrected, E6); the yaw-rate reference is the command's body
+  yaw rate, or, when that is None, ``yaw_rate_from_angle`` of the command's yaw;
+* rate (``set_rate_target``): body-rate P+I loops on p, q, r;
+* torque (``set_torque_target``): normalised torques straight to the mixer (the paper-exact path);
+* idle (``set_motors_idle``, or nothing commanded): rotors at the armed idle thrust.
+
+Then the PX4-like mixer (sim_vehicle/mixer.py) and the rotors. A disarmed vehicle's rotors are
+stopped. The onboard loop knows only the nominal inertia (no payload) and resets its integrators
+while the vehicle rests on the ground (as PX4 does while landed).
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+import numbers
+import random
+
+from controllers.attitude import AttitudeController, AttitudeGains
+from controllers.pid import PidAxis, PidGains
+from controllers.types import StateEstimate
+from sim_vehicle.mixer import Mixer
+from sim_vehicle.params import SimConfig, VehicleParams
+from sim_vehicle.physics import RigidBody
+from sim_vehicle.sensors import Sensors
+
+__all__ = ["SimVehicle", "CommandMode"]
+
+
+class CommandMode(str, enum.Enum):
+    """Which latched command the onboard loop is flying."""
+
+    IDLE = "idle"
+    ATTITUDE = "attitude"
+    RATE = "rate"
+    TORQUE = "torque"
+
+
+# module-level aliases: looking an Enum member up on its class costs ~0.2 us on the hot path
+_IDLE = CommandMode.IDLE
+_ATTITUDE = CommandMode.ATTITUDE
+_RATE = CommandMode.RATE
+_TORQUE = CommandMode.TORQUE
+
+
+def _num(name: str, value: object) -> float:
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise ValueError(f"{name} must be a finite number, got {value!r}")
+    v = float(value)
+    if not math.isfinite(v):
+        raise ValueError(f"{name} must be a finite number, got {value!r}")
+    return v
+
+
+def _clamp(v: float, lo: float, hi: float) -> float:
+    return lo if v < lo else (hi if v > hi else v)
+
+
+class SimVehicle:
+    """Physics (``sim_vehicle.physics.RigidBody``) plus onboard loop, sensors and wind.
+
+    Attributes/properties: ``t_s`` (simulated time, s), ``armed`` (bool), ``payload_kg``,
+    ``mode`` (CommandMode), ``on_ground``, ``crashed``, ``rotor_thrusts_n``, ``thrust_n``,
+    ``accel_ned``, ``wind_ned_m_s``; ``body`` is the RigidBody (truth, read-only use),
+    ``params`` and ``config`` the frozen parameters.
+    """
+
+    __slots__ = (
+        "params", "config", "body", "attitude", "mixer", "sensors", "_armed", "_mode",
+        "_cmd", "_yaw_rate_cmd", "_rotor_cmd", "_steps", "_phys_dt", "_onboard_dt", "_ratio",
+        "_rate_hz", "_state", "_tlim", "_max_thrust", "_idle_cmd", "_zero_cmd",
+        "_rate_p", "_rate_q", "_rate_r", "_wind_rng", "_gust", "_gust_a", "_gust_b",
+        "_wind_mean", "_gusty", "_jnom",
+    )
+
+    def __init__(self, params: VehicleParams = VehicleParams.mambo(), config: SimConfig = SimConfig(),
+                 payload_kg: float = 0.0) -> None:
+        if not isinstance(params, VehicleParams):
+            raise TypeError(f"params must be VehicleParams, got {type(params).__name__}")
+        if not isinstance(config, SimConfig):
+            raise TypeError(f"config must be SimConfig, got {type(config).__name__}")
+        self.params = params
+        self.config = config
+        self.body = RigidBody(params, payload_kg=payload_kg,
+                              payload_yaw_effects=config.payload_yaw_effects)
+        gains = AttitudeGains.default()
+        # the flight controller knows the nominal vehicle only (no payload)
+        self.attitude = AttitudeController(gains, params.jxx_kg_m2, params.jyy_kg_m2, params.jzz_kg_m2)
+        # body-rate loops of the rate mode: the attitude PID's damping gain as the rate P gain
+        # (the cascade form of kp e + kd e_dot), a small integral to trim torque biases
+        self._rate_p = PidAxis(PidGains(kp=gains.roll.kd, ki=gains.roll.kd, kd=0.0))
+        self._rate_q = PidAxis(PidGains(kp=gains.pitch.kd, ki=gains.pitch.kd, kd=0.0))
+        self._rate_r = PidAxis(PidGains(kp=gains.yaw_rate_kp, ki=gains.yaw_rate_ki, kd=0.0))
+        self.mixer = Mixer(params)
+        self.sensors = Sensors(config.noise, config.sensor_delay_samples, config.seed)
+        self._rate_hz = config.physics_rate_hz
+        self._phys_dt = 1.0 / config.physics_rate_hz
+        self._onboard_dt = 1.0 / config.onboard_rate_hz
+        self._ratio = config.physics_rate_hz // config.onboard_rate_hz
+        self._tlim = (params.max_torque_roll_nm, params.max_torque_pitch_nm, params.max_torque_yaw_nm)
+        self._max_thrust = params.max_thrust_n
+        self._jnom = (params.jxx_kg_m2, params.jyy_kg_m2, params.jzz_kg_m2)
+        self._idle_cmd = (params.rotor_min_thrust_n,) * 4
+        self._zero_cmd = (0.0, 0.0, 0.0, 0.0)
+        self._state = StateEstimate()
+        # wind: mean + first-order Gauss-Markov gust per axis, exact discretisation at the
+        # onboard rate: g <- a g + b N(0, 1), a = exp(-dt/tau), b = std sqrt(1 - a^2)
+        w = config.wind
+        self._wind_mean = w.mean_ned_m_s
+        self._gusty = w.gust_std_m_s > 0.0
+        a = math.exp(-self._onboard_dt / w.gust_tau_s)
+        self._gust_a = a
+        self._gust_b = w.gust_std_m_s * math.sqrt(1.0 - a * a)
+        self._armed = False
+        self.reset()
+
+    # ---- set-up -------------------------------------------------------------------------
+    def reset(self, x_m: float = 0.0, y_m: float = 0.0, z_m: float = 0.0, yaw_rad: float = 0.0,
+              rotor_thrusts_n: tuple[float, float, float, float] | None = None) -> None:
+        """Back to t = 0, disarmed, idle command, sensors and wind restarted from the seed.
+
+        The vehicle rests on the ground at (x, y) unless ``z_m < 0`` (NED: in the air, at rest,
+        level); ``rotor_thrusts_n`` (N) sets the rotors' initial thrust (default 0). The payload
+        is kept.
+        """
+        self.body.reset(x_m=x_m, y_m=y_m, z_m=z_m, yaw_rad=yaw_rad,
+                        rotor_thrusts_n=rotor_thrusts_n or (0.0, 0.0, 0.0, 0.0))
+        self._steps = 0
+        self._armed = False
+        self._mode = _IDLE
+        self._cmd = (0.0, 0.0, 0.0, 0.0)
+        self._yaw_rate_cmd: float | None = 0.0
+        self._rotor_cmd = self._zero_cmd
+        self._reset_loops()
+        self.sensors.reset()
+        self._wind_rng = random.Random(f"fxt-wind-{self.config.seed}")
+        self._gust = [0.0, 0.0, 0.0]
+        if self._gusty:
+            # start the gust in its stationary distribution
+            std = self.config.wind.gust_std_m_s
+            self._gust = [self._wind_rng.gauss(0.0, std) for _ in range(3)]
+        self._apply_wind()
+
+    def _reset_loops(self) -> None:
+        self.attitude.reset()
+        self._rate_p.reset()
+        self._rate_q.reset()
+        self._rate_r.reset()
+
+    def _apply_wind(self) -> None:
+        b = self.body
+        mn, me, md = self._wind_mean
+        g = self._gust
+        b.wind_n = mn + g[0]
+        b.wind_e = me + g[1]
+        b.wind_d = md + g[2]
+
+    # ---- properties ---------------------------------------------------------------------
+    @property
+    def t_s(self) -> float:
+        """Simulated time since reset (s)."""
+        return self._steps / self._rate_hz
+
+    @property
+    def armed(self) -> bool:
+        """Armed rotors spin (idle thrust with no command); disarmed rotors are stopped.
+        Disarming also drops the latched command (back to idle)."""
+        return self._armed
+
+    @armed.setter
+    def armed(self, value: bool) -> None:
+        if not isinstance(value, bool):
+            raise ValueError(f"armed must be a bool, got {value!r}")
+        if value != self._armed:
+            self._armed = value
+            self._reset_loops()
+            if not value:
+                self._mode = _IDLE
+
+    @property
+    def mode(self) -> CommandMode:
+        return self._mode
+
+    @property
+    def payload_kg(self) -> float:
+        """Payload on board (kg), unknown to the onboard loop. Setting it changes the true mass
+        and inertia at once; outside [0, max_payload_kg] raises ValueError and changes nothing."""
+        return self.body.payload_kg
+
+    @payload_kg.setter
+    def payload_kg(self, value: float) -> None:
+        self.body.payload_kg = _num("payload_kg", value)  # validates the range
+
+    @property
+    def on_ground(self) -> bool:
+        return self.body.on_ground
+
+    @property
+    def crashed(self) -> bool:
+        return self.body.crashed
+
+    @property
+    def rotor_thrusts_n(self) -> tuple[float, float, float, float]:
+        """Actual (lagged) rotor thrusts D1..D4 (N)."""
+        return self.body.rotor_thrusts_n
+
+    @property
+    def rotor_commands_n(self) -> tuple[float, float, float, float]:
+        """The rotor thrusts the mixer last commanded (N)."""
+        return self._rotor_cmd
+
+    @property
+    def thrust_n(self) -> float:
+        """Actual collective thrust (N)."""
+        return self.body.thrust_n
+
+    @property
+    def accel_ned(self) -> tuple[float, float, float]:
+        """True acceleration (m/s^2, NED) with the current rotor thrusts."""
+        return self.body.accel_ned_m_s2
+
+    @property
+    def wind_ned_m_s(self) -> tuple[float, float, float]:
+        """Air velocity now (mean + gust) (m/s, NED)."""
+        b = self.body
+        return (b.wind_n, b.wind_e, b.wind_d)
+
+    # ---- commands (latched until replaced) ----------------------------------------------
+    def set_attitude_target(self, roll_rad: float, pitch_rad: float, yaw_rad: float, thrust_norm: float,
+                            yaw_rate_rad_s: float | None = None) -> None:
+        """Track roll/pitch (rad) and, if ``yaw_rate_rad_s`` is None, the yaw angle ``yaw_rad``,
+        else the body yaw rate (rad/s, ``yaw_rad`` ignored); collective thrust ``thrust_norm``
+        in [0, 1] of max_thrust_n (clamped). Non-finite input raises ValueError, nothing changes."""
+        r = _num("roll_rad", roll_rad)
+        p = _num("pitch_rad", pitch_rad)
+        y = _num("yaw_rad", yaw_rad)
+        t = _clamp(_num("thrust_norm", thrust_norm), 0.0, 1.0)
+        yr = None if yaw_rate_rad_s is None else _num("yaw_rate_rad_s", yaw_rate_rad_s)
+        if self._mode is not _ATTITUDE:
+            self._reset_loops()
+        self._cmd = (r, p, y, t)
+        self._yaw_rate_cmd = yr
+        self._mode = _ATTITUDE
+
+    def set_rate_target(self, p_rad_s: float, q_rad_s: float, r_rad_s: float, thrust_norm: float) -> None:
+        """Track body rates (rad/s, FRD) with collective thrust ``thrust_norm`` in [0, 1]
+        (clamped) (MAVSDK set_attitude_rate)."""
+        p = _num("p_rad_s", p_rad_s)
+        q = _num("q_rad_s", q_rad_s)
+        r = _num("r_rad_s", r_rad_s)
+        t = _clamp(_num("thrust_norm", thrust_norm), 0.0, 1.0)
+        if self._mode is not _RATE:
+            self._reset_loops()
+        self._cmd = (p, q, r, t)
+        self._mode = _RATE
+
+    def set_torque_target(self, tau_roll_norm: float, tau_pitch_norm: float, tau_yaw_norm: float,
+                          thrust_norm: float) -> None:
+        """Body torques normalised by the vehicle's max torques (each clamped to [-1, 1], FRD:
+        + rolls right, + pitches nose up, + yaws right) and thrust in [0, 1], straight to the
+        mixer with no onboard loop (SET_ACTUATOR_CONTROL_TARGET)."""
+        a = _clamp(_num("tau_roll_norm", tau_roll_norm), -1.0, 1.0)
+        b = _clamp(_num("tau_pitch_norm", tau_pitch_norm), -1.0, 1.0)
+        c = _clamp(_num("tau_yaw_norm", tau_yaw_norm), -1.0, 1.0)
+        t = _clamp(_num("thrust_norm", thrust_norm), 0.0, 1.0)
+        self._cmd = (a, b, c, t)
+        self._mode = _TORQUE
+
+    def set_motors_idle(self) -> None:
+        """Rotors at the armed idle thrust (stopped if disarmed)."""
+        self._mode = _IDLE
+        self._reset_loops()
+
+    # ---- simulation ---------------------------------------------------------------------
+    def step(self, dt_s: float) -> None:
+        """Advance ``dt_s`` seconds, a whole number (>= 1) of physics steps.
+
+        The onboard loop runs every ``physics_rate_hz / onboard_rate_hz`` physics steps on the
+        true state; wind gusts update at the same instants."""
+        n_f = _num("dt_s", dt_s) * self._rate_hz
+        n = round(n_f)
+        if n < 1 or abs(n_f - n) > 1e-6 * n:
+            raise ValueError(
+                f"dt_s must be a positive multiple of the physics step {self._phys_dt!r} s, got {dt_s!r}")
+        body = self.body
+        bstep = body.step
+        dt = self._phys_dt
+        ratio = self._ratio
+        k = self._steps
+        for _ in range(n):
+            if k % ratio == 0:
+                if self._gusty:
+                    self._update_gust()
+                self._onboard()
+            bstep(dt, self._rotor_cmd)
+            k += 1
+        self._steps = k
+
+    def _update_gust(self) -> None:
+        gauss = self._wind_rng.gauss
+        a, b = self._gust_a, self._gust_b
+        g = self._gust
+        g[0] = a * g[0] + b * gauss(0.0, 1.0)
+        g[1] = a * g[1] + b * gauss(0.0, 1.0)
+        g[2] = a * g[2] + b * gauss(0.0, 1.0)
+        self._apply_wind()
+
+    def _onboard(self) -> None:
+        """One onboard period: command -> torques -> mixer -> rotor commands."""
+        if not self._armed:
+            self._rotor_cmd = self._zero_cmd
+            return
+        mode = self._mode
+        if mode is _IDLE:
+            self._rotor_cmd = self._idle_cmd
+            return
+        c0, c1, c2, thrust_norm = self._cmd
+        lx, ly, lz = self._tlim
+        if mode is _TORQUE:
+            self._rotor_cmd = self.mixer.mix(thrust_norm * self._max_thrust, c0 * lx, c1 * ly, c2 * lz)
+            return
+        body = self.body
+        if body._on_ground:
+            self._reset_loops()  # no integrator wind-up against the ground
+        st = body.fill_state(self._state)
+        dt = self._onboard_dt
+        if mode is _ATTITUDE:
+            att = self.attitude
+            yr = self._yaw_rate_cmd
+            if yr is None:
+                yr = att.yaw_rate_from_angle(c2, st.yaw_rad)
+            tx, ty, tz = att.update(c0, c1, yr, st, dt, self._tlim)
+        else:  # rate mode, e = measured - reference
+            jxx, jyy, jzz = self._jnom
+            tx = jxx * self._rate_p.update(st.p_rad_s - c0, 0.0, 0.0, dt, -lx / jxx, lx / jxx)
+            ty = jyy * self._rate_q.update(st.q_rad_s - c1, 0.0, 0.0, dt, -ly / jyy, ly / jyy)
+            tz = jzz * self._rate_r.update(st.r_rad_s - c2, 0.0, 0.0, dt, -lz / jzz, lz / jzz)
+        self._rotor_cmd = self.mixer.mix(thrust_norm * self._max_thrust, tx, ty, tz)
+
+    # ---- measurements -------------------------------------------------------------------
+    def measure(self) -> StateEstimate:
+        """Noisy sample of the truth now, returned ``sensor_delay_samples`` calls late (call once
+        per control period)."""
+        return self.sensors.sample(self.body.fill_state(self._state))
+
+    def truth(self) -> StateEstimate:
+        """The true state now (a new object)."""
+        return self.body.state()
