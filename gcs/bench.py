@@ -116,6 +116,7 @@ def bench_sim(quick: bool) -> dict:
     params = VehicleParams.mambo()
     body = RigidBody(params)
     cmd = (params.mass_kg * params.gravity_m_s2 / 4.0,) * 4
+    body.reset(z_m=-100.0, rotor_thrusts_n=cmd)  # in flight: a body resting on the ground skips the RK4
     n = 2000 if quick else 10000
     body_runs = []
     for _ in range(3):

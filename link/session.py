@@ -242,7 +242,7 @@ class VehicleSession:
         heartbeat_type: int = MAV_TYPE_GCS,
     ) -> None:
         for name, v in (("source_system", source_system), ("source_component", source_component)):
-            if not isinstance(v, int) or not 1 <= v <= 255:
+            if isinstance(v, bool) or not isinstance(v, int) or not 1 <= v <= 255:
                 raise ValueError(f"{name} must be an integer 1..255, got {v!r}")
         if (source_system, source_component) == (255, 190):
             raise ValueError("255/190 is QGroundControl's address (MAVSDK drops it); pick another id")
@@ -294,7 +294,6 @@ class VehicleSession:
         self._att_tbm: int | None = None
         self._att_ok = False
         self._bad_tbm: int | None = None
-        self._warned_refusals = 0
         self._handlers = {
             "HEARTBEAT": self._on_heartbeat,
             "ATTITUDE": self._on_attitude,
@@ -479,6 +478,7 @@ class VehicleSession:
             self.state.component_id = comp
             log.info("vehicle %d/%d found on %s (autopilot %d, type %d)", src, comp, self.url,
                      msg.autopilot, msg.type)
+            self._send_heartbeat()  # let a udpin/tcpin peer see us at once, not up to 1 s later
         elif src != self._target or comp != self._target_comp:
             return
         st = self.state
@@ -631,8 +631,11 @@ class VehicleSession:
     # ------------------------------------------------------------------ housekeeping
 
     def _send_heartbeat(self) -> bool:
-        msg = self._ep.mav.heartbeat_encode(self.heartbeat_type, MAV_AUTOPILOT_INVALID, 0, 0, MAV_STATE_ACTIVE)
-        return self._ep.send(msg)
+        ep = self._ep
+        if ep.url.scheme in ("udpin", "tcpin") and not ep.peers:
+            return False  # nobody to send to yet: do not inflate tx_errors once a second
+        msg = ep.mav.heartbeat_encode(self.heartbeat_type, MAV_AUTOPILOT_INVALID, 0, 0, MAV_STATE_ACTIVE)
+        return ep.send(msg)
 
     async def _housekeeping(self) -> None:
         """Our HEARTBEAT at heartbeat_hz, and the vehicle-HEARTBEAT watchdog (link loss)."""
@@ -859,17 +862,19 @@ class VehicleSession:
         raise ParamRejected(name, value, reply.value, reason)
 
     def _statustext_since(self, t: float) -> str | None:
-        for ts, _sev, text in reversed(self.state.statustext):
-            if ts >= t:
-                return text
-            break
+        """Text of the newest STATUSTEXT if it arrived at or after monotonic time ``t``."""
+        st = self.state.statustext
+        if st and st[-1][0] >= t:
+            return st[-1][2]
         return None
 
     def send_param_set_nowait(self, name: str, value: float) -> bool:
         """Send PARAM_SET without waiting (scheduled payload changes on the control loop).
 
-        Validated like :meth:`param_set` (ValueError, nothing sent). The echo is checked by the reader:
-        a mismatch increments ``param_rejections`` and sets ``state.last_flag_text``.
+        Validated like :meth:`param_set` (ValueError, nothing sent). The type is the one learnt from an
+        earlier read (REAL32 if the parameter was never read: read integer parameters first). The echo
+        is checked by the reader: a mismatch increments ``param_rejections`` and sets
+        ``state.last_flag_text``.
         """
         pid = _validate_param_name(name)
         value = _validate_param_value(name, value)

@@ -24,6 +24,12 @@ Message objects are pymavlink's (``msg.get_type()``, ``msg.get_srcSystem()``, fi
 signing on, ``msg.get_signed()`` is True for authenticated messages; messages admitted unsigned through
 ``allow_unsigned`` have ``get_signed() == False`` and do not count as link liveness
 (``LinkStats.last_rx_monotonic``) nor teach a UDP peer address.
+
+udpin learns a peer address only from a datagram that carried an accepted (with signing: authenticated)
+message, so a stray host sending junk gets no telemetry; learned peers expire after ``peer_expiry_s`` and the
+table is bounded (least recently heard evicted). Use ``ep.mav`` only to build/pack messages: parsing with it
+would bring back pymavlink's flawed signature check. An endpoint is meant for one thread (the event loop);
+an exception raised by the ``attach`` callback propagates to the loop's exception handler.
 """
 
 from __future__ import annotations
@@ -44,7 +50,7 @@ import select  # noqa: E402
 import socket  # noqa: E402
 import time  # noqa: E402
 from dataclasses import asdict, dataclass, field  # noqa: E402
-from typing import Any, Callable, Iterable  # noqa: E402
+from typing import Any, Callable  # noqa: E402
 
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
@@ -463,6 +469,8 @@ class MavEndpoint:
                 self._allowed = {(self._resolve_numeric(h), p) for h, p in self._allowed_raw}
             if u.scheme in ("udpin", "udpout"):
                 self._open_udp()
+                if self._allowed is not None and self._target is not None:
+                    self._allowed.add(self._target)  # udpout always hears its own target
             elif u.scheme == "tcpin":
                 self._open_tcpin()
             elif u.scheme == "tcp":
@@ -551,7 +559,14 @@ class MavEndpoint:
             family, _, _, _, sockaddr = self._addrinfo(u.host, u.port, socket.SOCK_STREAM, False)
             self._tcp_addr = (family, sockaddr)
         family, sockaddr = self._tcp_addr
-        s = socket.socket(family, socket.SOCK_STREAM)
+        try:
+            s = socket.socket(family, socket.SOCK_STREAM)
+        except OSError as e:  # e.g. out of file descriptors
+            if initial:
+                raise
+            log.warning("%s: cannot create socket for reconnect: %s", u, e)
+            self._schedule_reconnect()
+            return
         s.setblocking(False)
         s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)  # small frames must not wait for Nagle
         err = s.connect_ex(sockaddr)
@@ -799,10 +814,12 @@ class MavEndpoint:
     def _check_connected(self, conn: _StreamConn) -> bool:
         """Non-blocking check whether a pending TCP connect finished; drops the connection if it failed."""
         try:
-            _, w, _ = select.select([], [conn.fd], [], 0)
-        except (OSError, ValueError):
-            w = [conn.fd]
-        if not w:
+            poller = select.poll()  # poll, not select: no FD_SETSIZE limit
+            poller.register(conn.fd, select.POLLOUT)
+            ready = bool(poller.poll(0))
+        except (AttributeError, OSError):  # no poll() on this platform
+            ready = bool(select.select([], [conn.fd], [], 0)[1])
+        if not ready:
             return False
         err = conn.sock.getsockopt(socket.SOL_SOCKET, socket.SO_ERROR)
         if err:
@@ -883,6 +900,31 @@ class MavEndpoint:
                 st.peer_rejected += 1
                 continue
             p = self._dgram_parser
+            n = len(data)
+            # Fast path: the usual datagram holds exactly one frame; decode it without the byte-wise
+            # state machine (same checks: pymavlink's decode verifies length, CRC and header).
+            b0 = data[0] if n else 0
+            if b0 == _STX_V2 and n >= 12 and not data[2] & ~_IFLAG_SIGNED \
+                    and n == data[1] + (25 if data[2] & _IFLAG_SIGNED else 12):
+                single = True
+            else:
+                single = b0 == _STX_V1 and n >= 8 and n == data[1] + 8
+            if single:
+                try:
+                    m = p.decode(bytearray(data))
+                except mavlink.MAVError:
+                    st.bad_frames += 1
+                    continue
+                mid = m._header.msgId
+                if mid < 0:
+                    st.unknown_msgs += 1
+                    continue
+                r = self._accept(m)
+                if r:
+                    out.append(m)
+                    if r == 2 and learn:
+                        self._learn_peer(addr)
+                continue
             _reset_parser(p)  # each datagram in isolation: no truncated frame carries over
             authenticated = self._feed(p, data, out)
             if p.buf_len() > 0:
@@ -983,6 +1025,11 @@ class MavEndpoint:
                 if not resync:
                     st.unknown_msgs += 1  # unknown ids bypass CRC and signature checks: never delivered
             m = p.parse_char(b"")
+        if p.buf_index > 65536:
+            # pymavlink only frees its buffer when it is fully consumed; a stream that always ends in a
+            # partial frame would grow it without bound
+            del p.buf[:p.buf_index]
+            p.buf_index = 0
         return authenticated
 
     def _accept(self, m: Any) -> int:

@@ -61,9 +61,9 @@ def decode_wire(wire: float, wire_type: int) -> float:
     if wire_type in _INT_WIRE_TYPES:
         if not isinstance(wire, float):
             wire = float(wire)
-        if math.isnan(wire):
-            # A NaN bit pattern cannot be told from an int32 reliably after float64 round trips.
-            raise ValueError("integer parameter value is a NaN bit pattern")
+        # Negative ints are NaN bit patterns: struct keeps a quiet NaN's payload through the
+        # float64 round trip, so the bytes survive (signalling-NaN patterns, |v| > 2**30 only,
+        # may be quieted by the platform).
         raw = _STRUCT_U.unpack(_STRUCT_F.pack(wire))[0]
         return float(_STRUCT_I.unpack(_STRUCT_U.pack(raw))[0])
     return float(wire)

@@ -194,6 +194,13 @@ class NoiseConfig:
     def is_zero(self) -> bool:
         return not (self.pos_std_m or self.vel_std_m_s or self.att_std_rad or self.rate_std_rad_s)
 
+    @classmethod
+    def scaled(cls, scale: float) -> "NoiseConfig":
+        """``scale`` times a typical small-drone estimator: 3 mm, 0.03 m/s (the noisy runs of
+        control-spec §4), 0.2 deg, 0.5 deg/s."""
+        require_nonnegative("noise scale", scale)
+        return cls(3e-3 * scale, 0.03 * scale, math.radians(0.2) * scale, math.radians(0.5) * scale)
+
 
 @dataclass(frozen=True, slots=True)
 class WindConfig:

@@ -13,7 +13,7 @@ xy (T1 + T2 - T3 - T4), tau_z = c sum(s_i T_i)) plus the payload's yaw disturban
 thrusts follow their commands (clamped to [0, rotor_max_thrust_n]) through a first-order lag
 discretised exactly per step; the rigid body sees each rotor's exact mean thrust over the step
 (held constant through the step's fixed-step RK4). Plain floats and ``math`` only: one 1 ms
-step costs ~10 us on a 2-core server.
+step costs ~9 us on this project's 2-core server (CPython 3.11).
 
 Ground: the plane z = 0 (NED, so the vehicle flies at z < 0). The vehicle starts resting on it.
 While resting, position is held, velocity and rates are zero and roll/pitch are levelled
@@ -90,14 +90,16 @@ class RigidBody:
     def reset(self, x_m: float = 0.0, y_m: float = 0.0, z_m: float = 0.0, yaw_rad: float = 0.0,
               vx_m_s: float = 0.0, vy_m_s: float = 0.0, vz_m_s: float = 0.0,
               rotor_thrusts_n: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0),
-              roll_rad: float = 0.0, pitch_rad: float = 0.0) -> None:
+              roll_rad: float = 0.0, pitch_rad: float = 0.0, t_s: float = 0.0) -> None:
         """Place the vehicle: position (m, NED), ZYX attitude (rad), velocity (m/s), rotor
-        thrusts (N). ``z_m >= 0`` puts it at rest on the ground (velocity and roll/pitch then
-        ignored). Clears time and the crash flag; keeps the payload and the wind."""
+        thrusts (N), at rest (zero body rates). ``z_m >= 0`` puts it on the ground (velocity and
+        roll/pitch then ignored). Sets the time to ``t_s`` (s), clears the crash flag; keeps
+        the payload and the wind."""
         vals = [_finite(n, v) for n, v in (
             ("x_m", x_m), ("y_m", y_m), ("z_m", z_m), ("yaw_rad", yaw_rad), ("vx_m_s", vx_m_s),
             ("vy_m_s", vy_m_s), ("vz_m_s", vz_m_s), ("roll_rad", roll_rad), ("pitch_rad", pitch_rad))]
         x, y, z, yaw, vx, vy, vz, roll, pitch = vals
+        t_s = _finite("t_s", t_s)
         rt = tuple(rotor_thrusts_n)
         if len(rt) != 4:
             raise ValueError(f"rotor_thrusts_n needs 4 values, got {rotor_thrusts_n!r}")
@@ -105,7 +107,7 @@ class RigidBody:
         self._x, self._y = x, y
         self._p = self._q = self._r = 0.0
         self._t1, self._t2, self._t3, self._t4 = rt
-        self._time = 0.0
+        self._time = t_s
         self._crashed = False
         if z >= 0.0:
             self._z = 0.0
@@ -227,27 +229,31 @@ class RigidBody:
         tm = thrust * self._inv_mass  # specific thrust (m/s^2)
         kd = self._drag * self._inv_mass
         # Translational derivative, thrust direction -R e3 = -(2(xz + wy), 2(yz - wx), 1 - 2(x^2 + y^2)):
-        #   v' = n2 (xz + wy, yz - wx, 0) + (cx, cy, cz) + tm2 (0, 0, x^2 + y^2) - kd v
-        # with the constant parts folded once per step (this loop is the simulator's hot spot).
+        #   v' = n2 (xz + wy, yz - wx, 0) + tm2 (0, 0, x^2 + y^2) + g e3 + kd (wind - v)
+        # with the constant parts folded once per step (this method is the simulator's hot spot).
+        # A stage velocity is v + h k_prev, so its drag term is kd (wind - v) - kd h k_prev
+        # (d0 - kd h k_prev), and the position update needs no stage velocities:
+        # x1 = x + dt v + dt^2/6 (k1 + k2 + k3).
         n2 = -2.0 * tm
         tm2 = 2.0 * tm
-        cx = kd * self.wind_n
-        cy = kd * self.wind_e
-        cz = self._g - tm + kd * self.wind_d
-        # Quaternion derivative q' = 1/2 q (x) w: the 1/2 is folded into the stage step sizes.
         hdt = 0.5 * dt
+        kdh = kd * hdt
+        kdf = kd * dt
+        # Quaternion derivative q' = 1/2 q (x) w: the 1/2 is folded into the stage step sizes.
         qh = 0.25 * dt
         qf = 0.5 * dt
 
-        x, y, z = self._x, self._y, self._z
         vx, vy, vz = self._vx, self._vy, self._vz
+        dx0 = kd * (self.wind_n - vx)
+        dy0 = kd * (self.wind_e - vy)
+        dz0 = self._g - tm + kd * (self.wind_d - vz)
         qw, qx, qy, qz = self._qw, self._qx, self._qy, self._qz
         p, q, r = self._p, self._q, self._r
 
         # ---- stage 1 (at the start)
-        k1vx = n2 * (qx * qz + qw * qy) + cx - kd * vx
-        k1vy = n2 * (qy * qz - qw * qx) + cy - kd * vy
-        k1vz = tm2 * (qx * qx + qy * qy) + cz - kd * vz
+        k1vx = n2 * (qx * qz + qw * qy) + dx0
+        k1vy = n2 * (qy * qz - qw * qx) + dy0
+        k1vz = tm2 * (qx * qx + qy * qy) + dz0
         k1qw = -(qx * p + qy * q + qz * r)
         k1qx = qw * p + qy * r - qz * q
         k1qy = qw * q + qz * p - qx * r
@@ -257,9 +263,6 @@ class RigidBody:
         k1r = az + bz * p * q
 
         # ---- stage 2 (mid-point with k1)
-        v2x = vx + hdt * k1vx
-        v2y = vy + hdt * k1vy
-        v2z = vz + hdt * k1vz
         a2w = qw + qh * k1qw
         a2x = qx + qh * k1qx
         a2y = qy + qh * k1qy
@@ -267,9 +270,9 @@ class RigidBody:
         p2 = p + hdt * k1p
         q2 = q + hdt * k1q
         r2 = r + hdt * k1r
-        k2vx = n2 * (a2x * a2z + a2w * a2y) + cx - kd * v2x
-        k2vy = n2 * (a2y * a2z - a2w * a2x) + cy - kd * v2y
-        k2vz = tm2 * (a2x * a2x + a2y * a2y) + cz - kd * v2z
+        k2vx = n2 * (a2x * a2z + a2w * a2y) + dx0 - kdh * k1vx
+        k2vy = n2 * (a2y * a2z - a2w * a2x) + dy0 - kdh * k1vy
+        k2vz = tm2 * (a2x * a2x + a2y * a2y) + dz0 - kdh * k1vz
         k2qw = -(a2x * p2 + a2y * q2 + a2z * r2)
         k2qx = a2w * p2 + a2y * r2 - a2z * q2
         k2qy = a2w * q2 + a2z * p2 - a2x * r2
@@ -279,9 +282,6 @@ class RigidBody:
         k2r = az + bz * p2 * q2
 
         # ---- stage 3 (mid-point with k2)
-        v3x = vx + hdt * k2vx
-        v3y = vy + hdt * k2vy
-        v3z = vz + hdt * k2vz
         a3w = qw + qh * k2qw
         a3x = qx + qh * k2qx
         a3y = qy + qh * k2qy
@@ -289,9 +289,9 @@ class RigidBody:
         p3 = p + hdt * k2p
         q3 = q + hdt * k2q
         r3 = r + hdt * k2r
-        k3vx = n2 * (a3x * a3z + a3w * a3y) + cx - kd * v3x
-        k3vy = n2 * (a3y * a3z - a3w * a3x) + cy - kd * v3y
-        k3vz = tm2 * (a3x * a3x + a3y * a3y) + cz - kd * v3z
+        k3vx = n2 * (a3x * a3z + a3w * a3y) + dx0 - kdh * k2vx
+        k3vy = n2 * (a3y * a3z - a3w * a3x) + dy0 - kdh * k2vy
+        k3vz = tm2 * (a3x * a3x + a3y * a3y) + dz0 - kdh * k2vz
         k3qw = -(a3x * p3 + a3y * q3 + a3z * r3)
         k3qx = a3w * p3 + a3y * r3 - a3z * q3
         k3qy = a3w * q3 + a3z * p3 - a3x * r3
@@ -301,9 +301,6 @@ class RigidBody:
         k3r = az + bz * p3 * q3
 
         # ---- stage 4 (end point with k3)
-        v4x = vx + dt * k3vx
-        v4y = vy + dt * k3vy
-        v4z = vz + dt * k3vz
         a4w = qw + qf * k3qw
         a4x = qx + qf * k3qx
         a4y = qy + qf * k3qy
@@ -311,9 +308,9 @@ class RigidBody:
         p4 = p + dt * k3p
         q4 = q + dt * k3q
         r4 = r + dt * k3r
-        k4vx = n2 * (a4x * a4z + a4w * a4y) + cx - kd * v4x
-        k4vy = n2 * (a4y * a4z - a4w * a4x) + cy - kd * v4y
-        k4vz = tm2 * (a4x * a4x + a4y * a4y) + cz - kd * v4z
+        k4vx = n2 * (a4x * a4z + a4w * a4y) + dx0 - kdf * k3vx
+        k4vy = n2 * (a4y * a4z - a4w * a4x) + dy0 - kdf * k3vy
+        k4vz = tm2 * (a4x * a4x + a4y * a4y) + dz0 - kdf * k3vz
         k4qw = -(a4x * p4 + a4y * q4 + a4z * r4)
         k4qx = a4w * p4 + a4y * r4 - a4z * q4
         k4qy = a4w * q4 + a4z * p4 - a4x * r4
@@ -323,11 +320,11 @@ class RigidBody:
         k4r = az + bz * p4 * q4
 
         s = dt / 6.0
+        sx = s * dt
         sq = 0.5 * s
-        # position: its stage derivatives are the stage velocities
-        x += s * (vx + 2.0 * (v2x + v3x) + v4x)
-        y += s * (vy + 2.0 * (v2y + v3y) + v4y)
-        z += s * (vz + 2.0 * (v2z + v3z) + v4z)
+        self._x += dt * vx + sx * (k1vx + k2vx + k3vx)
+        self._y += dt * vy + sx * (k1vy + k2vy + k3vy)
+        z = self._z + dt * vz + sx * (k1vz + k2vz + k3vz)
         vx += s * (k1vx + 2.0 * (k2vx + k3vx) + k4vx)
         vy += s * (k1vy + 2.0 * (k2vy + k3vy) + k4vy)
         vz += s * (k1vz + 2.0 * (k2vz + k3vz) + k4vz)
@@ -338,13 +335,13 @@ class RigidBody:
         self._p = p + s * (k1p + 2.0 * (k2p + k3p) + k4p)
         self._q = q + s * (k1q + 2.0 * (k2q + k3q) + k4q)
         self._r = r + s * (k1r + 2.0 * (k2r + k3r) + k4r)
-        # RK4 drifts off the unit sphere at O(dt^5) per step: project back
-        n = 1.0 / math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+        # RK4 drifts off the unit sphere by O(dt^5) per step: project back. 1/sqrt(n2) to
+        # first order about 1, exact to O((1 - n2)^2) ~ 1e-24 here.
+        n = 1.5 - 0.5 * (qw * qw + qx * qx + qy * qy + qz * qz)
         qw *= n
         qx *= n
         qy *= n
         qz *= n
-        self._x, self._y = x, y
         self._vx, self._vy, self._vz = vx, vy, vz
 
         if z < 0.0:

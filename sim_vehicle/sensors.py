@@ -47,12 +47,17 @@ class Sensors:
         self._line.clear()
         self._rng = random.Random(f"fxt-sensors-{self._seed}")
 
-    def sample(self, truth: StateEstimate) -> StateEstimate:
+    def clear(self) -> None:
+        """Empty the delay line only (the random stream continues)."""
+        self._line.clear()
+
+    def sample(self, truth: StateEstimate, *, owned: bool = False) -> StateEstimate:
         """Take one noisy sample of ``truth`` now and return the one ``delay_samples`` calls old.
 
-        The returned object is owned by the caller (the input is not modified or kept).
+        The returned object is owned by the caller. The input is copied first, unless
+        ``owned=True`` says the caller hands it over (it is then noised in place and kept).
         """
-        m = truth.copy()
+        m = truth if owned else truth.copy()
         gauss = self._rng.gauss
         s = self._sp
         if s:

@@ -60,6 +60,11 @@ _TORQUE = CommandMode.TORQUE
 
 
 def _num(name: str, value: object) -> float:
+    """``value`` as a finite float, else ValueError (bool and str are not numbers here)."""
+    if type(value) is float:  # fast path: the setters run at the control rate
+        if value - value == 0.0:  # false for inf and nan
+            return value
+        raise ValueError(f"{name} must be a finite number, got {value!r}")
     if isinstance(value, bool) or not isinstance(value, numbers.Real):
         raise ValueError(f"{name} must be a finite number, got {value!r}")
     v = float(value)
@@ -156,6 +161,31 @@ class SimVehicle:
             std = self.config.wind.gust_std_m_s
             self._gust = [self._wind_rng.gauss(0.0, std) for _ in range(3)]
         self._apply_wind()
+
+    def place_in_air(self, x_m: float, y_m: float, h_m: float, yaw_rad: float = 0.0,
+                     rotor_thrust_total_n: float | None = None) -> None:
+        """Put the vehicle at rest, level, at altitude ``h_m`` > 0 (m, up; z = -h) over (x, y)
+        (m, NED) with heading ``yaw_rad``, the rotors already at ``rotor_thrust_total_n`` (N,
+        split evenly; default the true weight including payload, i.e. an exact hover).
+
+        For airborne scenario starts. Keeps the time, arming and latched command; resets the
+        onboard loops and empties the sensor delay line (no samples from before the move)."""
+        x = _num("x_m", x_m)
+        y = _num("y_m", y_m)
+        h = _num("h_m", h_m)
+        yaw = _num("yaw_rad", yaw_rad)
+        if not h > 0.0:
+            raise ValueError(f"h_m must be > 0 (above the ground), got {h_m!r}")
+        body = self.body
+        total = body.mass_kg * self.params.gravity_m_s2 if rotor_thrust_total_n is None \
+            else _num("rotor_thrust_total_n", rotor_thrust_total_n)
+        if not 0.0 <= total <= self._max_thrust:
+            raise ValueError(f"rotor_thrust_total_n must be in [0, {self._max_thrust}] N, got {total!r}")
+        # t_s kept: the payload ripple's phase stays continuous
+        body.reset(x_m=x, y_m=y, z_m=-h, yaw_rad=yaw, rotor_thrusts_n=(0.25 * total,) * 4, t_s=body.t_s)
+        self._rotor_cmd = body.rotor_thrusts_n
+        self._reset_loops()
+        self.sensors.clear()
 
     def _reset_loops(self) -> None:
         self.attitude.reset()
@@ -298,16 +328,17 @@ class SimVehicle:
         if n < 1 or abs(n_f - n) > 1e-6 * n:
             raise ValueError(
                 f"dt_s must be a positive multiple of the physics step {self._phys_dt!r} s, got {dt_s!r}")
-        body = self.body
-        bstep = body.step
+        bstep = self.body.step
+        onboard = self._onboard
         dt = self._phys_dt
         ratio = self._ratio
+        gusty = self._gusty
         k = self._steps
         for _ in range(n):
             if k % ratio == 0:
-                if self._gusty:
+                if gusty:
                     self._update_gust()
-                self._onboard()
+                onboard()
             bstep(dt, self._rotor_cmd)
             k += 1
         self._steps = k
@@ -357,7 +388,7 @@ class SimVehicle:
     def measure(self) -> StateEstimate:
         """Noisy sample of the truth now, returned ``sensor_delay_samples`` calls late (call once
         per control period)."""
-        return self.sensors.sample(self.body.fill_state(self._state))
+        return self.sensors.sample(self.body.state(), owned=True)
 
     def truth(self) -> StateEstimate:
         """The true state now (a new object)."""

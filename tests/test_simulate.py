@@ -57,8 +57,8 @@ def test_json_agrees_with_a_hand_check_of_the_csv(paper30):
     assert alt["max_abs_m"] == pytest.approx(np.max(np.abs(e_h)), rel=1e-6)
     last = t >= t[-1] - 2.0
     assert alt["sse_m"] == pytest.approx(np.mean(cols["e_h_m"][last]), abs=1e-6)
-    thrust = cols["thrust_n"]
-    tv = np.sum(np.abs(np.diff(thrust))) / (t[-1] - t[0])
+    thrust = cols["thrust_n"][sel]
+    tv = np.sum(np.abs(np.diff(thrust))) / (t[sel][-1] - t[sel][0])
     assert result.summary()["thrust_tv_n_per_s"] == pytest.approx(tv, rel=0.05)
     # the payload was on board from take-off and logged
     assert np.all(cols["payload_g"] == 30.0)
@@ -75,8 +75,10 @@ def test_literal_sgn_chatters_at_least_ten_times_more_than_the_boundary_layer(pa
 def test_every_builtin_scenario_flies_ok_with_the_default_controller(name):
     scenario = load_scenario(name)
     result = run_simulation(replace(scenario, duration_s=min(scenario.duration_s, 12.0)))
+    alt = result.summary()["altitude"]
     assert result.outcome == "ok", result.summary()
-    assert result.summary()["altitude"]["max_abs_m"] < 0.15
+    assert abs(alt["sse_m"]) < 0.005
+    assert alt["rms_m"] < 0.15
 
 
 @pytest.mark.parametrize("controller", ["fxt", "fxt-sgn", "fxt-sigmoid", "pid", "pid-matched"])

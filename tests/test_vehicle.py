@@ -344,3 +344,25 @@ def test_commands_are_clamped_and_time_is_exact():
     for _ in range(1000):
         v.step(TS)
     assert v.t_s == 5.0
+
+
+def test_place_in_air_starts_an_exact_hover_and_keeps_time():
+    v = SimVehicle(P, QUIET, payload_kg=0.02)
+    v.armed = True
+    run(v, 0.1)
+    v.place_in_air(1.0, -2.0, 1.5, 0.3)
+    assert v.t_s == pytest.approx(0.1) and v.armed and not v.on_ground
+    s = v.measure()
+    assert (s.x_m, s.y_m, s.z_m, s.yaw_rad) == pytest.approx((1.0, -2.0, -1.5, 0.3))
+    assert v.thrust_n == pytest.approx(0.089 * G)
+    v.set_attitude_target(0.0, 0.0, 0.3, v.thrust_n / P.max_thrust_n, None)
+    run(v, 1.0)
+    assert v.truth().z_m == pytest.approx(-1.5, abs=1e-6)
+    # the nominal-hover start of a scenario: the unknown payload makes it sink
+    v.place_in_air(0.0, 0.0, 1.0, rotor_thrust_total_n=P.hover_thrust_n)
+    v.set_attitude_target(0.0, 0.0, 0.0, HOVER_NORM, 0.0)
+    run(v, 0.5)
+    assert v.truth().vz_m_s > 0.5
+    for bad in ({"h_m": 0.0}, {"h_m": float("nan")}, {"h_m": 1.0, "rotor_thrust_total_n": 5.0}):
+        with pytest.raises(ValueError):
+            v.place_in_air(0.0, 0.0, **bad)

@@ -1,0 +1,225 @@
+"""``fxt sim`` / ``python -m sim_vehicle``: run the MAVLink vehicle emulator.
+
+``add_sim_arguments(parser)`` adds the flags, ``run_sim(args)`` runs until Ctrl-C / SIGTERM / the
+``--duration`` and returns the exit status (0 ok, 1 runtime failure such as a port in use, 2 bad
+usage). ``config_from_args(args)`` builds the ``SimServerConfig`` (for ``fxt fly --sim`` in the same
+process: ``SimServer(config_from_args(args))`` with ``await start()`` / ``await stop()``), and
+``start_sim_subprocess(argv)`` starts the emulator as a child process.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import math
+import subprocess
+import sys
+from typing import Sequence
+
+__all__ = ["add_sim_arguments", "run_sim", "config_from_args", "start_sim_subprocess",
+           "parse_wind", "parse_noise", "NOISE_UNIT", "EXIT_OK", "EXIT_FAILED", "EXIT_USAGE"]
+
+EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
+
+# --noise 1.0 means these standard deviations (m, m/s, rad, rad/s), as `fxt simulate --noise`.
+NOISE_UNIT = (0.003, 0.03, math.radians(0.2), math.radians(0.5))
+
+
+def _float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"must be finite, got {text!r}")
+    return value
+
+
+def _positive(text: str) -> float:
+    value = _float(text)
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"must be > 0, got {text!r}")
+    return value
+
+
+def _nonnegative(text: str) -> float:
+    value = _float(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {text!r}")
+    return value
+
+
+def _int(text: str) -> int:
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+
+
+def _rate(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+    if value <= 0 or 1000 % value != 0:
+        raise argparse.ArgumentTypeError(
+            f"must divide the 1000 Hz physics rate (e.g. 100, 200, 250, 500), got {text!r}")
+    return value
+
+
+def parse_wind(text: str) -> tuple[float, float, float]:
+    """'N,E[,D]' mean wind (m/s, NED; (2, 0) blows towards the north)."""
+    parts = [p.strip() for p in str(text).split(",")]
+    if len(parts) not in (2, 3):
+        raise argparse.ArgumentTypeError(f"expected 'N,E' or 'N,E,D' in m/s, got {text!r}")
+    values = [_float(p) for p in parts]
+    if any(abs(v) > 10.0 for v in values[:2]) or (len(values) == 3 and abs(values[2]) > 5.0):
+        raise argparse.ArgumentTypeError(f"wind must be within 10 m/s (N, E) and 5 m/s (D), got {text!r}")
+    return (values[0], values[1], values[2] if len(values) == 3 else 0.0)
+
+
+def parse_noise(text: str) -> tuple[float, float, float, float]:
+    """A scale of NOISE_UNIT ('1.0' = 3 mm, 0.03 m/s, 0.2 deg, 0.5 deg/s) or four stds
+    'pos,vel,att,rate' in m, m/s, rad, rad/s."""
+    parts = [p.strip() for p in str(text).split(",")]
+    if len(parts) == 1:
+        k = _nonnegative(parts[0])
+        return tuple(k * u for u in NOISE_UNIT)  # type: ignore[return-value]
+    if len(parts) == 4:
+        values = tuple(_nonnegative(p) for p in parts)
+        return values  # type: ignore[return-value]
+    raise argparse.ArgumentTypeError(f"expected a scale or 'pos,vel,att,rate' standard deviations, got {text!r}")
+
+
+def add_sim_arguments(parser: argparse.ArgumentParser) -> None:
+    """The flags of ``fxt sim``."""
+    g = parser.add_argument_group("links")
+    g.add_argument("--mavlink", default="udpout:127.0.0.1:14540", metavar="URL",
+                   help="offboard/API link (default udpout:127.0.0.1:14540, like PX4 SITL; "
+                        "udpin:0.0.0.0:14540 to listen, tcpin:..., tcp:..., or a serial device)")
+    g.add_argument("--gcs", default=None, metavar="URL",
+                   help="optional second link for a ground station, e.g. udpout:127.0.0.1:14550")
+    g.add_argument("--baud", type=int, default=None, help="serial baud rate (default 115200)")
+    g.add_argument("--signing-key", default=None, metavar="FILE",
+                   help="MAVLink 2 signing key file (64 hex characters or 32 raw bytes): sign and require "
+                        "signatures on every link")
+    v = parser.add_argument_group("vehicle and world")
+    v.add_argument("--payload-g", type=_nonnegative, default=0.0,
+                   help="payload on board at start, grams (default 0; the SIM_PAYLOAD_G parameter changes it in flight)")
+    v.add_argument("--seed", type=_int, default=0, help="seed of the noise and gust streams (default 0)")
+    v.add_argument("--wind", type=parse_wind, default=(0.0, 0.0, 0.0), metavar="N,E[,D]",
+                   help="mean wind in m/s, NED (default calm)")
+    v.add_argument("--gust-std", type=_nonnegative, default=0.0, metavar="M_S",
+                   help="gust standard deviation per axis, m/s (default 0)")
+    v.add_argument("--noise", type=parse_noise, default=(0.0, 0.0, 0.0, 0.0), metavar="SCALE|P,V,A,R",
+                   help="sensor noise: a scale (1.0 = 3 mm, 0.03 m/s, 0.2 deg, 0.5 deg/s std) or four stds "
+                        "in m, m/s, rad, rad/s (default 0)")
+    t = parser.add_argument_group("time")
+    t.add_argument("--speed", type=_positive, default=1.0,
+                   help="real-time factor of the paced clock (default 1.0)")
+    t.add_argument("--lockstep", action="store_true",
+                   help="advance one control period per received setpoint (free-runs after 0.2 s without)")
+    t.add_argument("--rate", type=_rate, default=200, help="control (telemetry) rate, Hz (default 200)")
+    t.add_argument("--duration", type=_positive, default=None, metavar="S",
+                   help="stop after S seconds of simulated time (default: run until Ctrl-C)")
+    parser.add_argument("--quiet", action="store_true", help="print nothing but errors")
+
+
+def config_from_args(args: argparse.Namespace):
+    """The SimServerConfig of parsed ``fxt sim`` flags (ValueError with a clear message)."""
+    from link.transport import SigningConfig, parse_url
+    from sim_vehicle.mavlink_server import SimServerConfig
+    from sim_vehicle.params import NoiseConfig, SimConfig, VehicleParams, WindConfig
+
+    vehicle = VehicleParams.mambo()
+    payload_g = float(getattr(args, "payload_g", 0.0) or 0.0)
+    max_g = vehicle.max_payload_kg * 1e3
+    if not 0.0 <= payload_g <= max_g:
+        raise ValueError(f"--payload-g must be in [0, {max_g:g}] g, got {payload_g:g}")
+    baud = getattr(args, "baud", None)
+    mav_url = getattr(args, "mavlink", "udpout:127.0.0.1:14540")
+    gcs_url = getattr(args, "gcs", None)
+    for flag, url in (("--mavlink", mav_url), ("--gcs", gcs_url)):
+        if url is not None:
+            try:
+                parse_url(url, baud)
+            except ValueError as exc:
+                raise ValueError(f"{flag}: {exc}") from None
+    pos, vel, att, rate = getattr(args, "noise", (0.0, 0.0, 0.0, 0.0))
+    wind = WindConfig(tuple(getattr(args, "wind", (0.0, 0.0, 0.0))), float(getattr(args, "gust_std", 0.0)))
+    sim = SimConfig(control_rate_hz=int(getattr(args, "rate", 200)),
+                    noise=NoiseConfig(pos, vel, att, rate), wind=wind, seed=int(getattr(args, "seed", 0)))
+    signing = None
+    key_file = getattr(args, "signing_key", None)
+    if key_file:
+        try:
+            signing = SigningConfig.from_key_file(key_file)
+        except OSError as exc:
+            raise ValueError(f"--signing-key: {exc}") from None
+    return SimServerConfig(
+        mavlink_url=mav_url, gcs_url=gcs_url, vehicle=vehicle, sim=sim, payload_kg=payload_g * 1e-3,
+        speed=float(getattr(args, "speed", 1.0)), lockstep=bool(getattr(args, "lockstep", False)),
+        duration_s=getattr(args, "duration", None), signing=signing,
+    )
+
+
+def _print_event(event) -> None:
+    print(f"[{event.t_s:9.3f} s] {event.severity.name:<8s} {event.text}", flush=True)
+
+
+def run_sim(args: argparse.Namespace) -> int:
+    """Run the emulator until Ctrl-C / SIGTERM / --duration; the exit status."""
+    try:
+        config = config_from_args(args)
+    except ValueError as exc:
+        print(f"fxt sim: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    quiet = bool(getattr(args, "quiet", False))
+    try:
+        return asyncio.run(_main(config, quiet))
+    except OSError as exc:
+        print(f"fxt sim: error: {exc}", file=sys.stderr)
+        return EXIT_FAILED
+    except KeyboardInterrupt:  # Ctrl-C before the signal handlers were installed
+        return EXIT_OK
+
+
+async def _main(config, quiet: bool) -> int:
+    from sim_vehicle.mavlink_server import SimServer
+    import signal
+
+    server = SimServer(config, on_event=None if quiet else _print_event)
+    await server.start()
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        try:
+            loop.add_signal_handler(sig, server.request_stop)
+        except (NotImplementedError, RuntimeError):  # pragma: no cover - Windows
+            pass
+    if not quiet:
+        links = ", ".join(f"{link.ep.url} (local {_addr(link.ep.local_address)})" for link in server.links)
+        mode = "lockstep" if config.lockstep else f"real time x{config.speed:g}"
+        print(f"fxt sim: vehicle 1/1 (PX4-like quadrotor) on {links}; payload {config.payload_kg * 1e3:g} g; "
+              f"{mode} at {config.sim.control_rate_hz} Hz", flush=True)
+    try:
+        await server.wait()
+    finally:
+        await server.stop()
+    if not quiet:
+        c = server.counters
+        print(f"fxt sim: stopped at t = {server.vehicle.t_s:.3f} s sim ({c['ticks']} periods, "
+              f"{c['setpoints']} setpoints, {c['setpoints_invalid']} invalid, {c['commands']} commands)",
+              flush=True)
+    return EXIT_OK
+
+
+def _addr(addr) -> str:
+    return "?" if addr is None else f"{addr[0]}:{addr[1]}"
+
+
+def start_sim_subprocess(argv: Sequence[str] = (), **popen_kwargs) -> subprocess.Popen:
+    """Start ``python -m sim_vehicle ARGV`` with this interpreter (e.g. ``["--mavlink",
+    "udpout:127.0.0.1:14540", "--lockstep", "--quiet"]``). Stop it with ``proc.terminate()``
+    (SIGTERM: clean shutdown) and ``proc.wait()``."""
+    cmd = [sys.executable, "-m", "sim_vehicle", *[str(a) for a in argv]]
+    return subprocess.Popen(cmd, **popen_kwargs)
