@@ -407,6 +407,9 @@ class MavEndpoint:
                 raw.add(p)
             self._allowed_raw = raw
         self.stats = LinkStats()
+        # Optional observer of every good frame, for .tlog recording: tap(is_tx, frame_bytes).
+        # Called synchronously, so it must be cheap and must not raise.
+        self.tap: Callable[[bool, bytes], None] | None = None
         self._signing = signing
         self._peer_expiry_s = float(peer_expiry_s)
 
@@ -635,7 +638,14 @@ class MavEndpoint:
 
     def _deliver(self, msgs: list) -> None:
         if msgs and self._on_messages is not None:
+            self._tap_rx(msgs)
             self._on_messages(msgs)
+
+    def _tap_rx(self, msgs: list) -> None:
+        tap = self.tap
+        if tap is not None:
+            for m in msgs:
+                tap(False, bytes(m.get_msgbuf()))
 
     def _on_sock_readable(self) -> None:
         out: list = []
@@ -731,6 +741,8 @@ class MavEndpoint:
         ok = self._write(buf)
         if ok:
             self.stats.tx_msgs += 1
+            if self.tap is not None:
+                self.tap(True, bytes(buf))
         if self._ts_file is not None:
             ts = mav.signing.timestamp
             if ts >= self._ts_persisted or time.monotonic() >= self._ts_next_persist:
@@ -869,6 +881,7 @@ class MavEndpoint:
             return out
         if self.url.scheme in ("udpin", "udpout"):
             self._drain_udp(out)
+            self._tap_rx(out)
             return out
         if self.url.scheme == "tcpin":
             self._accept_clients()
@@ -876,6 +889,7 @@ class MavEndpoint:
             self._maybe_reconnect()
         for conn in list(self._conns):
             self._drain_conn(conn, out)
+        self._tap_rx(out)
         return out
 
     def _allowed_addr(self, addr: tuple[str, int]) -> bool:

@@ -10,7 +10,8 @@ PX4 behaviour copied (reference/mavlink-notes.md, part 1 §2 and part 2 §3):
 - ``custom_mode = main << 16 | sub << 24`` (OFFBOARD 6; AUTO 4 with TAKEOFF 2, LOITER 3 = HOLD,
   LAND 6). The boot mode is HOLD.
 - OFFBOARD is accepted only while the setpoint stream is alive: a setpoint within the last
-  ``proof_of_life_s`` (1 s) and a rate above ``min_stream_rate_hz`` (2 Hz); otherwise
+  ``proof_of_life_s`` (1 s) and a rate above ``min_stream_rate_hz`` (2 Hz), where a lone fresh
+  setpoint counts as a starting stream (MAVSDK's set_*() then start()); otherwise
   TEMPORARILY_REJECTED (MAVSDK reports COMMAND_DENIED).
 - Offboard loss: no setpoint for ``COM_OF_LOSS_T`` (1.0 s) while in OFFBOARD -> the
   ``COM_OBL_RC_ACT`` action (here 4 = Land by default, 5 = Hold), not deferred.
@@ -343,13 +344,22 @@ class Commander:
         return self._sp_last
 
     def offboard_signal_ok(self, t_s: float) -> bool:
-        """True if the stream is alive: newest setpoint within proof_of_life_s, and the last
-        _RING setpoints span less than (_RING - 1) intervals of 1/min_stream_rate_hz."""
+        """True if the setpoint stream is alive at t_s: the newest setpoint is at most
+        ``proof_of_life_s`` old and the stream is faster than ``min_stream_rate_hz``: the mean
+        interval of the (up to _RING) setpoints within ``proof_of_life_s`` before it is below
+        1/min_stream_rate_hz. A lone setpoint counts as the start of a stream while it is younger
+        than 1/min_stream_rate_hz: MAVSDK's ``set_*()`` sends one at once and then repeats it at
+        20 Hz, and ``start()`` usually follows immediately."""
         c = self.config
-        if self._sp_n < _RING or t_s - self._sp_last > c.proof_of_life_s + _EPS:
+        last = self._sp_last
+        if self._sp_n == 0 or t_s - last > c.proof_of_life_s + _EPS:
             return False
-        oldest = min(self._sp_times)
-        return (self._sp_last - oldest) < (_RING - 1) / c.min_stream_rate_hz
+        period = 1.0 / c.min_stream_rate_hz
+        horizon = last - c.proof_of_life_s - _EPS
+        recent = [ts for ts in self._sp_times if ts >= horizon]
+        if len(recent) < 2:
+            return t_s - last < period
+        return (last - min(recent)) / (len(recent) - 1) < period
 
     # ---- requests -----------------------------------------------------------------------
     def request_arm(self, t_s: float, arm: bool, *, force: bool = False, payload_kg: float = 0.0,

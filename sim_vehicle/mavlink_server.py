@@ -323,6 +323,7 @@ class SimServer:
         self._tasks: list[asyncio.Task] = []
         self._stopped: asyncio.Event | None = None  # created in start(), on the running loop
         self._running = False
+        self._halted = False  # stop requested or duration reached: the clock no longer advances
         self._last_sp_wall = -math.inf
         self._next_hb_wall = 0.0
         self._statustext_id = 0
@@ -474,6 +475,7 @@ class SimServer:
 
     def request_stop(self) -> None:
         """Ask the server to stop (safe from a signal handler); ``wait()`` returns."""
+        self._halted = True
         if self._stopped is not None:
             self._stopped.set()
 
@@ -514,7 +516,7 @@ class SimServer:
         next_t: float | None = None
         sleep = asyncio.sleep
         mono = time.monotonic
-        while True:
+        while not self._halted:
             now = mono()
             if cfg.lockstep:
                 idle = now - self._last_sp_wall
@@ -525,7 +527,7 @@ class SimServer:
             if next_t is None:
                 next_t = now
             n = 0
-            while now >= next_t and n < _MAX_CATCHUP_TICKS and self._running:
+            while now >= next_t and n < _MAX_CATCHUP_TICKS and not self._halted:
                 self.tick()
                 next_t += period
                 n += 1
@@ -857,7 +859,7 @@ class SimServer:
         if c.mode is FlightMode.OFFBOARD and c.armed:
             self._apply_setpoint()
             self._thrust_cmd = self._sp.thrust
-        if self.config.lockstep and self._running:
+        if self.config.lockstep and self._running and not self._halted:
             self._last_sp_wall = time.monotonic()
             self.tick()
 

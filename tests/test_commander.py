@@ -179,9 +179,9 @@ def test_offboard_rejected_without_stream_accepted_with_one():
     c = make()
     out = c.request_mode(0.0, FlightMode.OFFBOARD)
     assert out.result is CommandResult.TEMPORARILY_REJECTED and c.mode is FlightMode.HOLD
-    c.note_setpoint(0.0)
-    c.note_setpoint(0.05)  # two setpoints are not yet a stream
-    assert c.request_mode(0.06, FlightMode.OFFBOARD).result is CommandResult.TEMPORARILY_REJECTED
+    c.note_setpoint(0.0)  # a lone setpoint starts a stream only while younger than 0.5 s
+    assert c.request_mode(0.6, FlightMode.OFFBOARD).result is CommandResult.TEMPORARILY_REJECTED
+    assert c.offboard_signal_ok(0.45)  # MAVSDK: set_attitude() then start() at once
     stream(c, 0.1, 0.3, rate_hz=20.0)
     assert c.offboard_signal_ok(0.3)
     assert c.request_mode(0.3, FlightMode.OFFBOARD).accepted
@@ -199,6 +199,12 @@ def test_offboard_needs_recent_and_fast_stream():
     assert c.offboard_signal_ok(t_last + 0.99)
     assert not c.offboard_signal_ok(t_last + 1.01)  # older than 1 s
     assert c.request_mode(t_last + 1.5, FlightMode.OFFBOARD).result is CommandResult.TEMPORARILY_REJECTED
+    c = make()
+    c.note_setpoint(0.0)
+    c.note_setpoint(0.6)  # two setpoints 0.6 s apart: 1.7 Hz
+    assert not c.offboard_signal_ok(0.61)
+    c.note_setpoint(1.05)  # within 1 s before the newest: 0.6, 1.05 (2.2 Hz)
+    assert c.offboard_signal_ok(1.06)
 
 
 def _flying_offboard(**cfg):

@@ -86,9 +86,12 @@ async def teardown(server, client):
     await server.stop()
 
 
-def ticks(server, n):
-    for _ in range(n):
+async def ticks(server, n):
+    """Manual clock, in small batches so the client drains its socket (no loopback drops)."""
+    for k in range(n):
         server.tick()
+        if k % 20 == 19:
+            await asyncio.sleep(0)
 
 
 async def stream_and_tick(server, client, n, thrust, **kw):
@@ -229,19 +232,19 @@ async def test_set_message_interval_per_link():
             await asyncio.sleep(0.05)  # the lower-rate messages of that period follow LOCAL_POSITION_NED
 
         mark = len(client.msgs)
-        ticks(server, 80)
+        await ticks(server, 80)
         await settle(400)
         assert count("ATTITUDE", mark) == 80 and count("EXTENDED_SYS_STATE", mark) == 2  # 200 Hz, 5 Hz
         assert (await client.command(511, 30.0, -1.0)).result == R.MAV_RESULT_ACCEPTED  # off
         assert (await client.command(511, 245.0, 1e6)).result == R.MAV_RESULT_ACCEPTED  # 1 Hz
         mark = len(client.msgs)
-        ticks(server, 200)
+        await ticks(server, 200)
         await settle(1400)
         assert count("ATTITUDE", mark) == 0 and count("ATTITUDE_QUATERNION", mark) == 200
         assert count("EXTENDED_SYS_STATE", mark) == 1
         assert (await client.command(511, 30.0, 0.0)).result == R.MAV_RESULT_ACCEPTED  # default again
         mark = len(client.msgs)
-        ticks(server, 10)
+        await ticks(server, 10)
         await settle(1450)
         assert count("ATTITUDE", mark) == 10
         assert (await client.command(511, 9999.0, 1e6)).result == R.MAV_RESULT_DENIED
@@ -471,7 +474,9 @@ async def test_offboard_loss_lands_and_disarms_within_px4_timing():
         assert "Landing detected" in ev and "Auto-disarmed after landing" in ev
         assert ev["Auto-disarmed after landing"] - ev["Landing detected"] == pytest.approx(2.0, abs=0.006)
         assert not server.vehicle.crashed and server.vehicle.on_ground and not server.commander.armed
-        assert ev["Landing detected"] - t_fs < 6.0
+        ms_fs = round(t_fs * 1000)
+        h_fs = -next(m.z for m in client.of("LOCAL_POSITION_NED") if m.time_boot_ms == ms_fs)
+        assert ev["Landing detected"] - t_fs < h_fs / 0.5 + 3.0  # MPC_LAND_SPEED 0.5 m/s + detector
         st = await client.wait_for("STATUSTEXT", lambda m: "Failsafe" in m.text)
         assert st.severity == mavlink.MAV_SEVERITY_CRITICAL
     finally:
@@ -484,14 +489,14 @@ async def test_takeoff_hold_land_commands_fly_the_onboard_autopilot():
         assert (await client.command(22, NAN, NAN, NAN, NAN, NAN, NAN, NAN)).result == R.MAV_RESULT_ACCEPTED
         assert server.commander.mode is FlightMode.TAKEOFF
         assert (await client.command(400, 1.0)).result == R.MAV_RESULT_ACCEPTED
-        ticks(server, 200 * 4)
+        await ticks(server, 200 * 4)
         assert server.commander.mode is FlightMode.HOLD
         assert server.vehicle.truth().h_m == pytest.approx(1.0, abs=0.05)
-        ticks(server, 200 * 2)
+        await ticks(server, 200 * 2)
         tru = server.vehicle.truth()
         assert tru.h_m == pytest.approx(1.0, abs=0.03) and math.hypot(tru.x_m, tru.y_m) < 0.05
         assert (await client.command(21)).result == R.MAV_RESULT_ACCEPTED
-        ticks(server, 200 * 8)
+        await ticks(server, 200 * 8)
         assert not server.commander.armed and not server.vehicle.crashed and server.vehicle.on_ground
         texts = [e.text for e in server.events]
         assert "Takeoff complete, holding" in texts and "Auto-disarmed after landing" in texts

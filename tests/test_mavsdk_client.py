@@ -1,0 +1,139 @@
+"""MAVSDK (v4, native binding, ``mavsdk.asyncio``) as an independent client of ``fxt sim``.
+
+The emulator listens on an ephemeral udpin port and MAVSDK connects with ``udpout://`` (it then
+sends heartbeats from the start, so the emulator learns its address). The emulator runs in
+real time at 2x: MAVSDK's own timers (20 Hz setpoint re-sending, 0.5 s command timeouts, 3 s
+heartbeat timeout) run on the wall clock.
+"""
+
+import asyncio
+import contextlib
+import math
+
+import pytest
+
+mavsdk = pytest.importorskip("mavsdk.asyncio", reason="MAVSDK 4 native binding (mavsdk.asyncio) not installed")
+
+from mavsdk.asyncio import ComponentType, Configuration, Mavsdk  # noqa: E402
+from mavsdk.asyncio.plugins.action import ActionAsync  # noqa: E402
+from mavsdk.asyncio.plugins.offboard import Attitude, OffboardAsync  # noqa: E402
+from mavsdk.asyncio.plugins.telemetry import FlightMode, LandedState, TelemetryAsync  # noqa: E402
+
+from sim_vehicle.mavlink_server import SimServer, SimServerConfig  # noqa: E402
+
+pytestmark = pytest.mark.timeout(120)
+
+SPEED = 2.0
+
+
+class Latest:
+    """Keeps the newest value of a MAVSDK telemetry subscription (a background task)."""
+
+    def __init__(self, gen):
+        self.value = None
+        self.count = 0
+        self._gen = gen
+        self._task = asyncio.get_running_loop().create_task(self._run())
+
+    async def _run(self):
+        async for v in self._gen:
+            self.value = v
+            self.count += 1
+
+    async def until(self, pred, timeout=10.0, what="condition"):
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + timeout
+        while not (self.value is not None and pred(self.value)):
+            if loop.time() > deadline:
+                raise AssertionError(f"timed out waiting for {what}; last value {self.value}")
+            await asyncio.sleep(0.01)
+        return self.value
+
+    async def close(self):
+        self._task.cancel()
+        with contextlib.suppress(asyncio.CancelledError, Exception):
+            await self._task
+        with contextlib.suppress(Exception):
+            await self._gen.aclose()
+
+
+async def test_mavsdk_discovers_arms_flies_offboard_stops_lands_and_disarms():
+    server = SimServer(SimServerConfig(mavlink_url="udpin:127.0.0.1:0", speed=SPEED))
+    await server.start()
+    port = server.local_addresses[0][1]
+    subs = []
+    try:
+        cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+        async with Mavsdk(cfg) as m:
+            await m.add_any_connection(f"udpout://127.0.0.1:{port}")
+            system = await m.first_autopilot(timeout_s=10.0)
+            assert system is not None, "MAVSDK did not discover the emulator as an autopilot"
+            assert await system.has_autopilot()
+            tel, action, offboard = TelemetryAsync(system), ActionAsync(system), OffboardAsync(system)
+
+            pv = Latest(tel.subscribe_position_velocity_ned())
+            att = Latest(tel.subscribe_attitude_euler())
+            armed = Latest(tel.subscribe_armed())
+            mode = Latest(tel.subscribe_flight_mode())
+            landed = Latest(tel.subscribe_landed_state())
+            subs += [pv, att, armed, mode, landed]
+            await pv.until(lambda v: True, what="position/velocity NED")
+            await att.until(lambda v: True, what="attitude")
+            await armed.until(lambda v: v is False, what="disarmed")
+            await mode.until(lambda v: v == FlightMode.HOLD, what="HOLD at boot")
+            await landed.until(lambda v: v == LandedState.ON_GROUND, what="on ground")
+
+            hover = server.hover_thrust_norm
+            await action.arm()
+            await armed.until(lambda v: v is True, what="armed")
+            await offboard.set_attitude(Attitude(0.0, 0.0, 0.0, hover))
+            await offboard.start()
+            await mode.until(lambda v: v == FlightMode.OFFBOARD, timeout=5.0, what="OFFBOARD")
+
+            async def fly(h_ref, seconds_sim, climb=None):
+                """Simple altitude loop over MAVSDK set_attitude (hover thrust + PD), at ~25 Hz."""
+                t_end = server.vehicle.t_s + seconds_sim
+                errors = []
+                while server.vehicle.t_s < t_end:
+                    p = pv.value
+                    h, vh = -p.position.down_m, -p.velocity.down_m_s
+                    if climb is not None:
+                        thrust = climb
+                    else:
+                        thrust = hover + 0.15 * (h_ref - h) - 0.12 * vh
+                        errors.append(h - h_ref)
+                    await offboard.set_attitude(Attitude(0.0, 0.0, 0.0, min(max(thrust, 0.2), 0.9)))
+                    await asyncio.sleep(0.04)
+                return errors
+
+            await fly(None, 0.6, climb=hover * 1.15)  # leave the ground
+            await landed.until(lambda v: v == LandedState.IN_AIR, what="in air")
+            await fly(0.8, 3.0)  # settle
+            errors = await fly(0.8, 3.0)  # hold altitude a few seconds
+            assert len(errors) > 20
+            assert max(abs(e) for e in errors) < 0.15, max(abs(e) for e in errors)
+            e = att.value
+            assert abs(e.roll_deg) < 5 and abs(e.pitch_deg) < 5
+            assert server.commander.mode.name == "OFFBOARD" and not server.commander.failsafe
+
+            await offboard.stop()  # MAVSDK switches to Hold
+            await mode.until(lambda v: v == FlightMode.HOLD, timeout=5.0, what="HOLD after offboard stop")
+            await asyncio.sleep(1.0 / SPEED)
+            assert -pv.value.position.down_m > 0.5  # the emulator's autopilot holds it up
+
+            await action.land()
+            await mode.until(lambda v: v == FlightMode.LAND, timeout=5.0, what="LAND")
+            await landed.until(lambda v: v == LandedState.LANDING, timeout=5.0, what="LANDING")
+            await landed.until(lambda v: v == LandedState.ON_GROUND, timeout=20.0, what="landed")
+            await action.disarm()
+            await armed.until(lambda v: v is False, timeout=5.0, what="disarmed")
+            assert not server.vehicle.crashed and server.vehicle.on_ground
+            assert math.isfinite(pv.value.position.north_m)
+            assert server.counters["setpoints_invalid"] == 0
+            for s in subs:
+                await s.close()
+            subs.clear()
+    finally:
+        for s in subs:
+            await s.close()
+        await server.stop()
