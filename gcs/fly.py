@@ -65,6 +65,7 @@ class FlightOptions:
     baud: int | None = None
     verbose: bool = True
     sim_extra_args: tuple[str, ...] = ()
+    signing_key_file: str | None = None
 
 
 @dataclass
@@ -371,6 +372,9 @@ def _result(flight: Flight, scenario: Scenario, model: NominalModel, driver, ses
         "loop": loop,
         "link": {"tx": ls.tx_msgs, "rx": ls.rx_msgs, "lost": ls.lost, "bad": ls.bad_frames,
                  "loss_pct": ls.loss_pct(), "refused_setpoints": session.refused_setpoints,
+                 "signing": session.endpoint.signing_enabled if hasattr(session.endpoint, "signing_enabled")
+                 else opts_signing(session),
+                 "signing_rejected": ls.signing_rejected, "unsigned_rejected": ls.unsigned_rejected,
                  "invalid_samples": session.state.invalid_samples},
         "flown_s": flight.flown_s,
     }
@@ -381,6 +385,10 @@ def _result(flight: Flight, scenario: Scenario, model: NominalModel, driver, ses
         columns=columns, metrics=metrics, bounds=bounds_summary(flight.kind, flight.ctl.cascade.gains, model, scenario),
         extra=extra,
     )
+
+
+def opts_signing(session) -> bool:
+    return getattr(session.endpoint, "_signing", None) is not None
 
 
 def _num(x):
@@ -395,7 +403,19 @@ def sim_argv(scenario: Scenario, opts: FlightOptions, port: int) -> list[str]:
         argv += ["--noise", f"{opts.noise:g}"]
     if opts.lockstep:
         argv.append("--lockstep")
+    if opts.signing_key_file:
+        argv += ["--signing-key", opts.signing_key_file]
     return argv + list(opts.sim_extra_args)
+
+
+def signing_config(key_file: str | None):
+    """MAVLink 2 signing from a key file (64 hex chars or 32 raw bytes), with the outgoing timestamp
+    persisted beside it so a restart after more than 60 s still links. None: signing off."""
+    if not key_file:
+        return None
+    from link.transport import SigningConfig
+
+    return SigningConfig.from_key_file(key_file, timestamp_file=key_file + ".gcs-timestamp")
 
 
 async def fly_async(scenario: Scenario, opts: FlightOptions) -> FlightOutcome:
@@ -405,7 +425,7 @@ async def fly_async(scenario: Scenario, opts: FlightOptions) -> FlightOutcome:
     url = opts.connect_url
     if opts.sim:
         url = f"udpin:127.0.0.1:{_free_udp_port()}"
-    session = VehicleSession(url, baud=opts.baud)
+    session = VehicleSession(url, baud=opts.baud, signing=signing_config(opts.signing_key_file))
     try:
         await session.start()
         if opts.log_dir:
@@ -453,6 +473,9 @@ def add_fly_arguments(p: argparse.ArgumentParser) -> None:
                    help="with --sim: one control period per telemetry sample (fast, deterministic)")
     p.add_argument("--rate", type=positive_float, default=200.0, help="control rate, Hz (default 200)")
     p.add_argument("--log", default=None, metavar="DIR", help="write DIR/flight.tlog and DIR/control.csv")
+    p.add_argument("--signing-key-file", default=None, metavar="FILE",
+                   help="MAVLink 2 signing key (64 hex characters or 32 raw bytes): sign everything sent and "
+                        "reject unsigned or badly signed telemetry; with --sim the emulator uses the same key")
     p.add_argument("--vehicle-timeout", type=positive_float, default=15.0, metavar="S",
                    help="how long to wait for the vehicle's heartbeat (default 15 s)")
 
@@ -473,9 +496,15 @@ def run_fly(args: argparse.Namespace) -> int:
             raise UsageError(f"--connect: {exc}") from None
     if not float(args.rate).is_integer() or 1000 % int(args.rate) != 0:
         raise UsageError(f"--rate must divide 1000 Hz (e.g. 100, 200, 250, 500), got {args.rate:g}")
+    if args.signing_key_file:
+        try:
+            signing_config(args.signing_key_file)
+        except (OSError, ValueError) as exc:
+            raise UsageError(f"--signing-key-file: {exc}") from None
     opts = FlightOptions(connect_url=args.connect, sim=args.sim, lockstep=args.lockstep,
                          controller=args.controller, setpoint=args.setpoint, rate_hz=args.rate, seed=args.seed,
-                         noise=args.noise, log_dir=args.log, vehicle_timeout_s=args.vehicle_timeout, baud=args.baud)
+                         noise=args.noise, log_dir=args.log, vehicle_timeout_s=args.vehicle_timeout, baud=args.baud,
+                         signing_key_file=args.signing_key_file)
     loop = asyncio.new_event_loop()
     task = loop.create_task(fly_async(scenario, opts))
     for sig in (signal.SIGINT, signal.SIGTERM):

@@ -185,26 +185,17 @@ def run_sim(args: argparse.Namespace) -> int:
 
 
 async def _main(config, quiet: bool) -> int:
-    from sim_vehicle.mavlink_server import SimServer
-    import signal
+    from sim_vehicle.mavlink_server import serve
 
-    server = SimServer(config, on_event=None if quiet else _print_event)
-    await server.start()
-    loop = asyncio.get_running_loop()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        try:
-            loop.add_signal_handler(sig, server.request_stop)
-        except (NotImplementedError, RuntimeError):  # pragma: no cover - Windows
-            pass
-    if not quiet:
+    def banner(server) -> None:
+        if quiet:
+            return
         links = ", ".join(f"{link.ep.url} (local {_addr(link.ep.local_address)})" for link in server.links)
         mode = "lockstep" if config.lockstep else f"real time x{config.speed:g}"
         print(f"fxt sim: vehicle 1/1 (PX4-like quadrotor) on {links}; payload {config.payload_kg * 1e3:g} g; "
               f"{mode} at {config.sim.control_rate_hz} Hz", flush=True)
-    try:
-        await server.wait()
-    finally:
-        await server.stop()
+
+    server = await serve(config, on_event=None if quiet else _print_event, on_started=banner)
     if not quiet:
         c = server.counters
         print(f"fxt sim: stopped at t = {server.vehicle.t_s:.3f} s sim ({c['ticks']} periods, "

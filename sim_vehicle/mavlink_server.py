@@ -670,7 +670,7 @@ class SimServer:
             mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, base, c.custom_mode, int(c.mav_state), 3)
 
     def _send_streams(self, t: float, est) -> None:
-        n = self._tick_n
+        n = self._tick_n - 1  # phase 0 at the first period: every stream starts at once
         ms = int(round(t * 1000.0)) & 0xFFFFFFFF
         cache: dict[int, object] = {}
         for link in self.links:
@@ -1053,13 +1053,17 @@ _HANDLERS: dict[str, Callable[[SimServer, _Link, object], None]] = {
 
 
 async def serve(config: SimServerConfig | None = None, *, on_event: Callable[[Event], None] | None = None,
-                handle_signals: bool = True) -> SimServer:
+                handle_signals: bool = True,
+                on_started: Callable[[SimServer], None] | None = None) -> SimServer:
     """Run a SimServer until SIGINT/SIGTERM (when ``handle_signals``), ``request_stop()`` or the
-    duration; returns the stopped server (its counters and vehicle stay readable)."""
+    duration; ``on_started(server)`` runs once the links are open. Returns the stopped server
+    (its counters and vehicle stay readable)."""
     import signal
 
     server = SimServer(config, on_event=on_event)
     await server.start()
+    if on_started is not None:
+        on_started(server)
     loop = asyncio.get_running_loop()
     installed = []
     if handle_signals:
