@@ -169,13 +169,13 @@ class Flight:
             return False
         st = _fill_state(self.state, sample)
         if ph.name == "takeoff":
-            ts = t - ph.t_start
-            if ts >= self.takeoff_ctl.scenario.duration_s:
+            ts = max(0.0, t - ph.t_start)
+            if ts >= self.takeoff_ctl.scenario.duration_s - 1e-9:
                 self.phase = ph = _Phase("fly", t)
             else:
                 return self._send(self.takeoff_ctl.tick(ts, st)) or True
         if ph.name == "fly":
-            ts = t - ph.t_start
+            ts = max(0.0, t - ph.t_start)
             self.flown_s = ts
             if ts >= self.scenario.duration_s - 1e-9:
                 self.phase = _Phase("hold", t)
@@ -258,6 +258,7 @@ async def _fly_with_session(session: VehicleSession, scenario: Scenario, opts: F
     reason = ""
     exit_code = EXIT_OK
     flying_started = False
+    waiters: set[asyncio.Task] = set()
     try:
         if not await _wait_for(lambda: timing["t"] >= PRESTREAM_S or driver_task.done(), 10.0):
             raise FlightError("could not stream setpoints before the mode switch")
@@ -275,15 +276,14 @@ async def _fly_with_session(session: VehicleSession, scenario: Scenario, opts: F
             raise FlightError(f"vehicle did not report OFFBOARD (mode {session.state.mode_name})")
         _say(opts, f"OFFBOARD: flying {scenario.name} for {scenario.duration_s:g} s "
                    f"({opts.controller}, {opts.setpoint} setpoints, {'lockstep' if opts.lockstep else 'real time'})")
-        flight.start_flying(timing["t"])
+        # the scenario's t = 0 is the next control period
+        flight.start_flying(timing["t"] + 1.0 / opts.rate_hz)
         flying_started = True
         flown = asyncio.create_task(flight.holding.wait())
         failed = asyncio.create_task(flight.done.wait())
         lost = asyncio.create_task(session.link_lost.wait())
-        waiters = {flown, failed, lost, driver_task}
-        done, _ = await asyncio.wait(waiters, return_when=asyncio.FIRST_COMPLETED)
-        for w in waiters - {driver_task}:
-            w.cancel()
+        waiters = {flown, failed, lost}
+        done, _ = await asyncio.wait(waiters | {driver_task}, return_when=asyncio.FIRST_COMPLETED)
         if lost in done or not session.state.connected:
             raise FlightError("vehicle link lost: stopped sending setpoints")
         if flight.failed:
@@ -305,6 +305,8 @@ async def _fly_with_session(session: VehicleSession, scenario: Scenario, opts: F
         exit_code = EXIT_INTERRUPTED
         _say(opts, "interrupted: landing")
     finally:
+        for w in waiters:
+            w.cancel()
         flight_wall_s = time.monotonic() - wall0
         await _land_and_disarm(session, flight, driver, driver_task, opts, airborne=flying_started)
         flight.log.close()
@@ -347,8 +349,9 @@ async def _land_and_disarm(session, flight: Flight, driver, driver_task, opts: F
 def _result(flight: Flight, scenario: Scenario, model: NominalModel, driver, session, wall_s: float,
             exit_code: int, reason: str) -> SimulationResult:
     columns = flight.log.columns()
-    flown = dataclasses.replace(scenario, duration_s=max(flight.flown_s, 1e-3)) if exit_code else scenario
-    metrics = compute_flight_metrics(columns, flown)
+    # An interrupted flight keeps the scenario's definitions; metrics over what was flown (None where
+    # the log is too short for a metric).
+    metrics = compute_flight_metrics(columns, scenario)
     if flight.crashed:
         outcome = "crashed"
     elif flight.ctl.diverged:
@@ -372,8 +375,7 @@ def _result(flight: Flight, scenario: Scenario, model: NominalModel, driver, ses
         "loop": loop,
         "link": {"tx": ls.tx_msgs, "rx": ls.rx_msgs, "lost": ls.lost, "bad": ls.bad_frames,
                  "loss_pct": ls.loss_pct(), "refused_setpoints": session.refused_setpoints,
-                 "signing": session.endpoint.signing_enabled if hasattr(session.endpoint, "signing_enabled")
-                 else opts_signing(session),
+                 "signing": session.endpoint.signing_enabled,
                  "signing_rejected": ls.signing_rejected, "unsigned_rejected": ls.unsigned_rejected,
                  "invalid_samples": session.state.invalid_samples},
         "flown_s": flight.flown_s,
@@ -385,10 +387,6 @@ def _result(flight: Flight, scenario: Scenario, model: NominalModel, driver, ses
         columns=columns, metrics=metrics, bounds=bounds_summary(flight.kind, flight.ctl.cascade.gains, model, scenario),
         extra=extra,
     )
-
-
-def opts_signing(session) -> bool:
-    return getattr(session.endpoint, "_signing", None) is not None
 
 
 def _num(x):

@@ -1162,6 +1162,11 @@ class MavEndpoint:
         return list(self._udp_peers)
 
     @property
+    def signing_enabled(self) -> bool:
+        """True when this endpoint signs what it sends and requires signatures on what it accepts."""
+        return self._signing is not None
+
+    @property
     def peers(self) -> list[tuple[str, int]]:
         """Known remote addresses: udpin's learned live peers (most recent first), udpout's target, the
         connected tcp server / tcpin clients, or [(device, baud)] for serial."""

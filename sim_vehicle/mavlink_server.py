@@ -262,13 +262,15 @@ class SimServerConfig:
 class _Link:
     """One endpoint plus its own stream intervals (in control periods; 0 = off) and param queue."""
 
-    __slots__ = ("name", "ep", "every", "param_queue")
+    __slots__ = ("name", "ep", "every", "param_queue", "n_peers", "listening")
 
     def __init__(self, name: str, ep: MavEndpoint, every: dict[int, int]) -> None:
         self.name = name
         self.ep = ep
         self.every = every
         self.param_queue: collections.deque[int] = collections.deque()
+        self.n_peers = 0
+        self.listening = ep.url.scheme in ("udpin", "tcpin")
 
 
 class _Setpoint:
@@ -310,6 +312,8 @@ class SimServer:
         self.autopilot = Autopilot(vp.max_thrust_n, vp.gravity_m_s2,
                                    AutopilotConfig(takeoff_alt_m=cfg.takeoff_alt_m,
                                                    land_speed_m_s=cfg.land_speed_m_s))
+        self._noise: NoiseConfig = sc.noise
+        self._wind: WindConfig = sc.wind
         self.params = self._make_params()
         self.counters: dict[str, int] = collections.defaultdict(int)
         self.links: list[_Link] = []
@@ -375,26 +379,24 @@ class SimServer:
         return table
 
     def _set_noise(self, fld: str, value: float) -> None:
+        """SIM_NOISE_*: a new NoiseConfig at once. Uses ``SimVehicle.set_noise`` when it exists;
+        otherwise swaps in new ``Sensors`` (its public constructor: the delay line and the noise
+        stream restart, so one sample comes without delay)."""
         v = self.vehicle
-        noise = replace(v.sensors.noise, **{fld: value})
+        noise = replace(self._noise, **{fld: value})  # validates (ValueError -> rejected)
         setter = getattr(v, "set_noise", None)
         if setter is not None:
             setter(noise)
-            return
-        # SimVehicle without set_noise: swap in new Sensors (public constructor; the delay line and
-        # the noise stream restart, one sample without delay).
-        v.sensors = Sensors(noise, v.config.sensor_delay_samples, v.config.seed)
+        else:
+            v.sensors = Sensors(noise, v.config.sensor_delay_samples, v.config.seed)
+        self._noise = noise
 
     def _set_wind(self, *, axis: int | None = None, value: float = 0.0, gust_std: float | None = None) -> None:
+        """SIM_WIND_* / SIM_GUST_STD: a new WindConfig at once. Uses ``SimVehicle.set_wind`` when it
+        exists; otherwise updates the vehicle's wind state (the gust keeps its current value and
+        relaxes to the new statistics); a SimVehicle without either refuses the change."""
         v = self.vehicle
-        cur = getattr(v, "wind_config", None)
-        if cur is None:
-            cur = v.config.wind
-            mean = getattr(v, "_wind_mean", cur.mean_ned_m_s)
-            b = getattr(v, "_gust_b", None)
-            a = getattr(v, "_gust_a", None)
-            std = cur.gust_std_m_s if (a is None or b is None or a >= 1.0) else b / math.sqrt(1.0 - a * a)
-            cur = WindConfig(tuple(mean), std, cur.gust_tau_s)
+        cur = self._wind
         mean = list(cur.mean_ned_m_s)
         if axis is not None:
             mean[axis] = value
@@ -402,17 +404,18 @@ class SimServer:
         setter = getattr(v, "set_wind", None)
         if setter is not None:
             setter(wind)
-            return
-        # SimVehicle without set_wind: update its wind state directly (fails cleanly if it changed).
-        try:
-            a = math.exp(-v.config.onboard_dt_s / wind.gust_tau_s)
-            v._wind_mean = wind.mean_ned_m_s
-            v._gust_a = a
-            v._gust_b = wind.gust_std_m_s * math.sqrt(1.0 - a * a)
-            v._gusty = wind.gust_std_m_s > 0.0
-            v._apply_wind()
-        except AttributeError:
-            raise ValueError("wind changes are not supported by this SimVehicle") from None
+        else:
+            try:
+                a = math.exp(-v.config.onboard_dt_s / wind.gust_tau_s)
+                _ = (v._wind_mean, v._gust_a, v._gust_b, v._gusty)  # all present, or refuse
+                v._wind_mean = wind.mean_ned_m_s
+                v._gust_a = a
+                v._gust_b = wind.gust_std_m_s * math.sqrt(1.0 - a * a)
+                v._gusty = wind.gust_std_m_s > 0.0
+                v._apply_wind()
+            except AttributeError:
+                raise ValueError("wind changes are not supported by this SimVehicle") from None
+        self._wind = wind
 
     # ---- lifecycle ------------------------------------------------------------------------
     @property
@@ -487,6 +490,7 @@ class SimServer:
 
     async def stop(self) -> None:
         """Stop the clock, detach and close every link. Idempotent."""
+        self._halted = True
         if self._stopped is not None:
             self._stopped.set()
         tasks, self._tasks = self._tasks, []
@@ -495,7 +499,7 @@ class SimServer:
         for t in tasks:
             try:
                 await t
-            except (asyncio.CancelledError, Exception):  # noqa: PERF203 - shutdown path
+            except (asyncio.CancelledError, Exception):  # shutdown: the tasks only sleep and send
                 pass
         self._running = False
         for link in self.links:
@@ -768,6 +772,11 @@ class SimServer:
     # ---- receiving ------------------------------------------------------------------------
     def handle_messages(self, link: _Link, msgs: list) -> None:
         """Handle a batch from one link (the endpoint's reader callback)."""
+        if link.listening:
+            n = len(link.ep.peers)
+            if n > link.n_peers:  # a new client: greet it now rather than at the next 1 Hz beat
+                link.ep.send(self._heartbeat_msg())
+            link.n_peers = n
         for m in msgs:
             handler = _HANDLERS.get(m.get_type())
             if handler is None:

@@ -5,6 +5,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 
 import pytest
@@ -100,28 +101,26 @@ def test_fly_bad_usage_exits_2(argv, needle):
     assert needle in proc.stderr
 
 
-def test_ctrl_c_mid_flight_lands_and_disarms_first(tmp_path):
+def test_ctrl_c_mid_flight_lands_and_disarms_first():
     proc = subprocess.Popen([*FXT, "fly", "--sim", "--scenario", "hover", "--duration", "30"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    lines: list[str] = []
+    reader = threading.Thread(target=lambda: lines.extend(iter(proc.stderr.readline, "")), daemon=True)
+    reader.start()
     try:
         deadline = time.monotonic() + 60
-        seen = ""
-        os.set_blocking(proc.stderr.fileno(), False)
-        while time.monotonic() < deadline and "OFFBOARD" not in seen:
-            chunk = proc.stderr.read()
-            if chunk:
-                seen += chunk
+        while time.monotonic() < deadline and not any("OFFBOARD" in ln for ln in lines):
             time.sleep(0.1)
-        assert "OFFBOARD" in seen, seen
+        assert any("OFFBOARD" in ln for ln in lines), lines
         time.sleep(3.0)  # airborne in the take-off climb
         proc.send_signal(signal.SIGINT)
         proc.wait(timeout=60)
-        rest = proc.stderr.read() or ""
-        seen += rest
+        reader.join(timeout=5)
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.wait()
+    seen = "".join(lines)
     assert proc.returncode == 130, seen
     assert "interrupted: landing" in seen
     assert "disarmed (ON_GROUND)" in seen

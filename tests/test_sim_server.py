@@ -4,16 +4,14 @@ setpoints, failsafe timing and lockstep (in-process server, ephemeral ports, bou
 import asyncio
 import math
 import struct
-import sys
 
 import pytest
 
-from link.transport import MavEndpoint, mavlink
+from link.transport import MavEndpoint, SigningConfig, mavlink
 from sim_vehicle.cli import add_sim_arguments, config_from_args, parse_noise, run_sim, start_sim_subprocess
 from sim_vehicle.commander import FlightMode, LandedState
 from sim_vehicle.mavlink_server import SimServer, SimServerConfig, euler_to_quaternion, quaternion_to_euler
 from sim_vehicle.parameters import ParamType, decode_wire, encode_wire
-from sim_vehicle.params import SimConfig
 
 NAN = math.nan
 HOLD = 50593792
@@ -24,8 +22,9 @@ R = mavlink  # MAV_RESULT_*
 class Client:
     """A GCS-side endpoint that records everything it receives."""
 
-    def __init__(self, port: int, sysid: int = 245, compid: int = 190):
-        self.ep = MavEndpoint(f"udpout:127.0.0.1:{port}", source_system=sysid, source_component=compid)
+    def __init__(self, port: int, sysid: int = 245, compid: int = 190, signing=None):
+        self.ep = MavEndpoint(f"udpout:127.0.0.1:{port}", source_system=sysid, source_component=compid,
+                              signing=signing)
         self.ep.open()
         self.msgs: list = []
         self.ep.attach(asyncio.get_running_loop(), self.msgs.extend)
@@ -310,6 +309,10 @@ async def test_param_list_read_and_set_with_rejections():
         assert decode_wire(pv.param_value, 6) == 5 and server.commander.config.offboard_loss_action == 5
         pv, _ = await set_param("SIM_WIND_N", 1.5)
         assert server.vehicle.wind_ned_m_s[0] == pytest.approx(1.5)
+        pv, _ = await set_param("SIM_GUST_STD", 0.5)
+        assert pv.param_value == pytest.approx(0.5)
+        await ticks(server, 200)
+        assert server.vehicle.wind_ned_m_s[1] != 0.0  # gusts now blow on every axis
         pv, _ = await set_param("SIM_NOISE_POS", 0.01)
         assert server.vehicle.sensors.noise.pos_std_m == pytest.approx(0.01)
         mark = len(client.msgs)
@@ -502,6 +505,57 @@ async def test_takeoff_hold_land_commands_fly_the_onboard_autopilot():
         assert "Takeoff complete, holding" in texts and "Auto-disarmed after landing" in texts
     finally:
         await teardown(server, client)
+
+
+async def test_two_links_have_their_own_streams_and_share_events():
+    server = SimServer(SimServerConfig(mavlink_url="udpin:127.0.0.1:0", gcs_url="udpin:127.0.0.1:0"))
+    await server.start(clock=False)
+    a = Client(server.local_addresses[0][1])
+    b = Client(server.local_addresses[1][1], sysid=255, compid=230)
+    try:
+        for c in (a, b):
+            c.send(c.mav.heartbeat_encode(6, 8, 0, 0, 0))
+        await a.wait_for("HEARTBEAT")  # greeted at once on first contact
+        await b.wait_for("HEARTBEAT")
+        assert (await a.command(511, 30.0, -1.0)).result == R.MAV_RESULT_ACCEPTED
+        mark_a, mark_b = len(a.msgs), len(b.msgs)
+        await ticks(server, 10)
+        await a.wait_for("LOCAL_POSITION_NED", lambda m: m.time_boot_ms == 50, start=mark_a)
+        await b.wait_for("LOCAL_POSITION_NED", lambda m: m.time_boot_ms == 50, start=mark_b)
+        assert not [m for m in a.msgs[mark_a:] if m.get_type() == "ATTITUDE"]
+        assert len([m for m in b.msgs[mark_b:] if m.get_type() == "ATTITUDE"]) == 10
+        mark_a = len(a.msgs)
+        ack = await b.command(400, 1.0)
+        assert ack.result == R.MAV_RESULT_ACCEPTED and (ack.target_system, ack.target_component) == (255, 230)
+        await a.wait_for("STATUSTEXT", lambda m: "Armed" in m.text, start=mark_a)  # events on every link
+        await asyncio.sleep(0.05)
+        assert not [m for m in a.msgs[mark_a:] if m.get_type() == "COMMAND_ACK"]  # the ACK went to b only
+    finally:
+        a.close()
+        b.close()
+        await server.stop()
+
+
+async def test_signing_rejects_unsigned_commands_and_signs_replies():
+    key = bytes(range(32))
+    server = SimServer(SimServerConfig(mavlink_url="udpin:127.0.0.1:0", signing=SigningConfig(key)))
+    await server.start(clock=False)
+    port = server.local_addresses[0][1]
+    plain = Client(port)
+    signed = Client(port, sysid=246, signing=SigningConfig(key, link_id=1))
+    try:
+        plain.send(plain.mav.heartbeat_encode(6, 8, 0, 0, 0))
+        with pytest.raises(AssertionError):
+            await plain.command(400, 1.0, timeout=0.3)
+        assert not server.commander.armed
+        assert server.links[0].ep.stats.unsigned_rejected >= 2
+        signed.send(signed.mav.heartbeat_encode(6, 8, 0, 0, 0))
+        ack = await signed.command(400, 1.0)
+        assert ack.result == R.MAV_RESULT_ACCEPTED and ack.get_signed() and server.commander.armed
+    finally:
+        plain.close()
+        signed.close()
+        await server.stop()
 
 
 # ---- lifecycle and CLI ------------------------------------------------------------------------
