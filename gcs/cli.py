@@ -112,6 +112,13 @@ def build_parser() -> argparse.ArgumentParser:
         add_flight_arguments(p)
         add_fly_arguments(p)
 
+    from gcs.campaign.cli import add_campaign_arguments
+
+    p = sub.add_parser("campaign", help="scenario x controller x payload matrix with a report and figures",
+                       description="Run a campaign (the paper's protocol, robustness sweeps, Monte Carlo) and write "
+                                   "report.md, metrics.csv, metrics.json and figures.")
+    add_campaign_arguments(p)
+
     try:
         from gcs.bench import add_bench_arguments
     except ImportError:
@@ -200,6 +207,9 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "fly":
             from gcs.fly import run_fly
             return run_fly(args)
+        if args.command == "campaign":
+            from gcs.campaign.cli import run_campaign
+            return run_campaign(args)
         if args.command == "bench":
             from gcs.bench import run_bench
             return run_bench(args)
