@@ -1,12 +1,14 @@
-"""Flight-mode names <-> HEARTBEAT.custom_mode, as data (one table per autopilot profile).
+"""Flight-mode names <-> HEARTBEAT.custom_mode, as data (one table per autopilot).
 
 PX4 packs its mode into ``custom_mode`` as ``union {uint16 reserved; uint8 main_mode; uint8 sub_mode}``,
 i.e. ``custom_mode = main << 16 | sub << 24`` (PX4 ``px4_custom_mode.h``, MAVSDK ``px4_custom_mode.hpp``).
 The mode is meaningful only when ``HEARTBEAT.base_mode & MAV_MODE_FLAG_CUSTOM_MODE_ENABLED (1)``.
 ``MAV_CMD_DO_SET_MODE`` carries it as param1 = 1 (| 128 when armed), param2 = main, param3 = sub.
 
-The profile is plain data so that another autopilot (ArduPilot: ``custom_mode`` is the mode number,
-DO_SET_MODE param2 = that number) can be added beside it as a second :class:`ModeProfile` instance.
+ArduPilot Copter (mavlink-notes part 3): ``custom_mode`` is the plain mode number (0 STABILIZE at
+boot, 4 GUIDED, 5 LOITER, 6 RTL, 9 LAND, ...), DO_SET_MODE param1 = 1 (custom mode enabled; ArduPilot
+ignores the armed bit, so none is sent), param2 = the number. It is the second :class:`ModeProfile`
+instance below. The rest of what differs between the autopilots is in :mod:`link.profiles`.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ from typing import Callable, Mapping
 
 MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
 MAV_MODE_FLAG_SAFETY_ARMED = 128
+MAV_AUTOPILOT_ARDUPILOTMEGA = 3
 MAV_AUTOPILOT_PX4 = 12
 
 # PX4 main modes (px4_custom_mode.h).
@@ -81,6 +84,8 @@ class ModeProfile:
     ``modes`` maps the display name to the DO_SET_MODE (param2, param3) pair; ``pack`` turns that pair
     into HEARTBEAT.custom_mode. ``main_only`` lists param2 values whose param3 is not part of the mode
     (PX4 leaves the sub-mode byte 0 there, but a stray value must still decode to the main mode).
+    ``armed_flag``: DO_SET_MODE param1 carries MAV_MODE_FLAG_SAFETY_ARMED (128) while armed, as
+    MAVSDK sends it to PX4; ArduPilot reads only the custom-mode bit, so its profile sends 1.
     """
 
     name: str
@@ -88,7 +93,8 @@ class ModeProfile:
     modes: Mapping[str, tuple[int, int]]
     pack: Callable[[int, int], int]
     unpack: Callable[[int], tuple[int, int]]
-    main_only: frozenset[int] = frozenset()
+    main_only: frozenset[int] = field(default=frozenset(), repr=False)
+    armed_flag: bool = True
     _by_pair: Mapping[tuple[int, int], str] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -125,7 +131,7 @@ class ModeProfile:
     def set_mode_params(self, mode_name: str, armed: bool) -> tuple[float, float, float]:
         """MAV_CMD_DO_SET_MODE (param1, param2, param3) as MAVSDK sends them."""
         main, sub = self.pair(mode_name)
-        base = MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (MAV_MODE_FLAG_SAFETY_ARMED if armed else 0)
+        base = MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (MAV_MODE_FLAG_SAFETY_ARMED if armed and self.armed_flag else 0)
         return float(base), float(main), float(sub)
 
 
@@ -138,8 +144,42 @@ PX4 = ModeProfile(
     main_only=frozenset(m for m in range(256) if m != PX4_MAIN_AUTO),
 )
 
+# ArduCopter mode numbers (ArduCopter/mode.h, ``enum class Mode::Number``).
+ARDUCOPTER_MODES: Mapping[str, tuple[int, int]] = MappingProxyType({
+    name: (number, 0) for name, number in (
+        ("STABILIZE", 0), ("ACRO", 1), ("ALT_HOLD", 2), ("AUTO", 3), ("GUIDED", 4), ("LOITER", 5),
+        ("RTL", 6), ("CIRCLE", 7), ("LAND", 9), ("DRIFT", 11), ("SPORT", 13), ("FLIP", 14),
+        ("AUTOTUNE", 15), ("POSHOLD", 16), ("BRAKE", 17), ("THROW", 18), ("AVOID_ADSB", 19),
+        ("GUIDED_NOGPS", 20), ("SMART_RTL", 21), ("FLOWHOLD", 22), ("FOLLOW", 23), ("ZIGZAG", 24),
+        ("SYSTEMID", 25), ("AUTOROTATE", 26), ("AUTO_RTL", 27), ("TURTLE", 28),
+    )
+})
+
+
+def ardupilot_custom_mode(number: int, sub: int = 0) -> int:
+    """HEARTBEAT.custom_mode of an ArduPilot mode: the mode number itself (``sub`` is unused, 0)."""
+    if not 0 <= number <= 0xFFFFFFFF or sub != 0:
+        raise ValueError(f"ArduPilot mode number must be 0..2**32-1 with no sub-mode, got {number!r}/{sub!r}")
+    return int(number)
+
+
+def ardupilot_split(custom_mode: int) -> tuple[int, int]:
+    """(mode number, 0) of an ArduPilot HEARTBEAT.custom_mode."""
+    return int(custom_mode), 0
+
+
+ARDUPILOT = ModeProfile(
+    name="ardupilot",
+    autopilots=frozenset({MAV_AUTOPILOT_ARDUPILOTMEGA}),
+    modes=ARDUCOPTER_MODES,
+    pack=ardupilot_custom_mode,
+    unpack=ardupilot_split,
+    armed_flag=False,
+)
+
 # Autopilot id -> profile. Unknown autopilots (incl. GENERIC) decode with the PX4 layout, as MAVSDK does.
-PROFILES: Mapping[int, ModeProfile] = MappingProxyType({MAV_AUTOPILOT_PX4: PX4})
+PROFILES: Mapping[int, ModeProfile] = MappingProxyType({MAV_AUTOPILOT_PX4: PX4,
+                                                        MAV_AUTOPILOT_ARDUPILOTMEGA: ARDUPILOT})
 
 
 def profile_for(autopilot: int) -> ModeProfile:

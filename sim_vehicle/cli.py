@@ -4,7 +4,8 @@
 ``--duration`` and returns the exit status (0 ok, 1 runtime failure such as a port in use, 2 bad
 usage). ``config_from_args(args)`` builds the ``SimServerConfig`` (for ``fxt fly --sim`` in the same
 process: ``SimServer(config_from_args(args))`` with ``await start()`` / ``await stop()``), and
-``start_sim_subprocess(argv)`` starts the emulator as a child process.
+``start_sim_subprocess(argv)`` starts the emulator as a child process. ``--personality ardupilot``
+makes it an ArduPilot Copter (``--arming-delay S``: EKF ready after S s of sim time).
 """
 
 from __future__ import annotations
@@ -103,6 +104,15 @@ def add_sim_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--signing-key", default=None, metavar="FILE",
                    help="MAVLink 2 signing key file (64 hex characters or 32 raw bytes): sign and require "
                         "signatures on every link")
+    a = parser.add_argument_group("autopilot personality")
+    a.add_argument("--personality", choices=("px4", "ardupilot"), default="px4",
+                   help="which autopilot to behave like (default px4): PX4 (HEARTBEAT autopilot 12, OFFBOARD, "
+                        "streams unprompted, bytewise parameters) or ArduPilot Copter (autopilot 3, GUIDED, "
+                        "telemetry only on SET_MESSAGE_INTERVAL, GUID_OPTIONS thrust semantics, C-cast parameters, "
+                        "arming refused until the EKF is ready)")
+    a.add_argument("--arming-delay", type=_nonnegative, default=None, metavar="S",
+                   help="with --personality ardupilot: seconds of simulated time after boot until the EKF has a "
+                        "position and arming is allowed (default 3; ArduPilot's SITL needs 35-45)")
     v = parser.add_argument_group("vehicle and world")
     v.add_argument("--payload-g", type=_nonnegative, default=0.0,
                    help="payload on board at start, grams (default 0; the SIM_PAYLOAD_G parameter changes it in flight)")
@@ -149,6 +159,10 @@ def config_from_args(args: argparse.Namespace):
     wind = WindConfig(tuple(getattr(args, "wind", (0.0, 0.0, 0.0))), float(getattr(args, "gust_std", 0.0)))
     sim = SimConfig(control_rate_hz=int(getattr(args, "rate", 200)),
                     noise=NoiseConfig(pos, vel, att, rate), wind=wind, seed=int(getattr(args, "seed", 0)))
+    personality = getattr(args, "personality", "px4") or "px4"
+    arming_delay = getattr(args, "arming_delay", None)
+    if arming_delay is not None and personality != "ardupilot":
+        raise ValueError("--arming-delay is for --personality ardupilot (the PX4 personality arms at once)")
     signing = None
     key_file = getattr(args, "signing_key", None)
     if key_file:
@@ -159,7 +173,8 @@ def config_from_args(args: argparse.Namespace):
     return SimServerConfig(
         mavlink_url=mav_url, gcs_url=gcs_url, vehicle=vehicle, sim=sim, payload_kg=payload_g * 1e-3,
         speed=float(getattr(args, "speed", 1.0)), lockstep=bool(getattr(args, "lockstep", False)),
-        duration_s=getattr(args, "duration", None), signing=signing,
+        duration_s=getattr(args, "duration", None), signing=signing, personality=personality,
+        arming_delay_s=3.0 if arming_delay is None else float(arming_delay),
     )
 
 
@@ -192,7 +207,9 @@ async def _main(config, quiet: bool) -> int:
             return
         links = ", ".join(f"{link.ep.url} (local {_addr(link.ep.local_address)})" for link in server.links)
         mode = "lockstep" if config.lockstep else f"real time x{config.speed:g}"
-        print(f"fxt sim: vehicle 1/1 (PX4-like quadrotor) on {links}; payload {config.payload_kg * 1e3:g} g; "
+        who = ("ArduPilot-Copter-like quadrotor, EKF ready after "
+               f"{config.arming_delay_s:g} s" if config.personality == "ardupilot" else "PX4-like quadrotor")
+        print(f"fxt sim: vehicle 1/1 ({who}) on {links}; payload {config.payload_kg * 1e3:g} g; "
               f"{mode} at {config.sim.control_rate_hz} Hz", flush=True)
 
     server = await serve(config, on_event=None if quiet else _print_event, on_started=banner)

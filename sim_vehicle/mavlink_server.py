@@ -30,6 +30,31 @@ what reference/mavlink-notes.md ("Checklist for the emulator") asks of a vehicle
   lockstep advances exactly one control period per received setpoint and then sends that
   period's telemetry, and free-runs in (paced) real time after ``lockstep_idle_s`` of wall time
   without setpoints, so failsafes and disarmed idling still progress.
+
+``personality="ardupilot"`` (``fxt sim --personality ardupilot``) turns the same vehicle into an
+ArduPilot Copter as observed on its SITL (mavlink-notes part 3), so the app's ArduPilot profile is
+tested end to end without ArduPilot:
+
+- HEARTBEAT autopilot 3 (ARDUPILOTMEGA), base_mode 0x59 (+0x80 armed), custom_mode the plain mode
+  number (0 STABILIZE at boot, 4 GUIDED, 5 LOITER, 6 RTL (lands in place), 9 LAND); DO_SET_MODE
+  param1 = 1 (custom mode), param2 = the number; unknown modes FAILED (``CopterCommander``).
+- Arming refused (FAILED) with "PreArm: Need Position Estimate" until ``arming_delay_s`` of sim time
+  after boot (the EKF; ArduPilot SITL needs 35-45 s); auto-disarm DISARM_DELAY (10 s) after arming
+  without take-off; LAND descends at LAND_SPEED and disarms ~2 s after touchdown.
+- Telemetry only on request: SET_MESSAGE_INTERVAL (or REQUEST_DATA_STREAM) starts each stream;
+  LOCAL_POSITION_NED and HOME_POSITION only once the EKF is ready.
+- SET_ATTITUDE_TARGET only in GUIDED (ignored otherwise, still a lockstep period). Rejected, and
+  GUIDED falls back to holding position: THROTTLE_IGNORE set, a non-unit q (|q| off by > 1e-3)
+  unless ATTITUDE_IGNORE, body rates only partly given. Yaw from q with the body rates as
+  feed-forward (q zero / ATTITUDE_IGNORE: body rates). Thrust: with GUID_OPTIONS bit 3 (8) real
+  normalised thrust, times ArduPilot's angle boost 1/cos(tilt) unless ATC_ANGLE_BOOST = 0; else a
+  climb-rate demand (0.5 holds, 1.0 climbs at WPNAV_SPEED_UP, 0 descends at WPNAV_SPEED_DN) flown
+  by the emulator's own altitude loop. On the ground only a positive thrust / climb takes off.
+- GUID_TIMEOUT (3 s) without a target: level, keep yaw, zero climb rate (hold altitude), stay
+  GUIDED and armed (a NOTICE STATUSTEXT says so; ArduPilot itself is silent). No GCS-loss failsafe
+  (FS_GCS_ENABLE = 0). The roll/pitch body-rate feed-forward is not modelled (only yaw's).
+- Parameters C-cast (GUID_OPTIONS INT32, DISARM_DELAY / ATC_ANGLE_BOOST INT8, LAND_SPEED INT16, ...);
+  SET_ACTUATOR_CONTROL_TARGET is not flown (ArduCopter does not accept it); NAV_TAKEOFF UNSUPPORTED.
 """
 
 from __future__ import annotations
@@ -44,22 +69,28 @@ from typing import Callable, Mapping
 
 from link.transport import MavEndpoint, SigningConfig, mavlink
 from sim_vehicle.autopilot import Autopilot, AutopilotConfig
+from controllers.pid import PidAxis
 from sim_vehicle.commander import (
     FORCE_MAGIC,
     Commander,
     CommanderConfig,
     CommandResult,
+    CopterCommander,
+    CopterConfig,
+    CopterMode,
     Event,
     FlightMode,
     Severity,
 )
-from sim_vehicle.parameters import ParameterTable, sim_parameter_specs
+from sim_vehicle.parameters import BYTEWISE, C_CAST, ParameterTable, ardupilot_parameter_specs, sim_parameter_specs
 from sim_vehicle.params import NoiseConfig, SimConfig, VehicleParams, WindConfig
 from sim_vehicle.sensors import Sensors
 from sim_vehicle.vehicle import SimVehicle
 
 __all__ = ["SimServerConfig", "SimServer", "serve", "DEFAULT_STREAM_RATES_HZ", "euler_to_quaternion",
-           "quaternion_to_euler"]
+           "quaternion_to_euler", "PERSONALITIES"]
+
+PERSONALITIES = ("px4", "ardupilot")
 
 log = logging.getLogger(__name__)
 
@@ -90,6 +121,7 @@ DEFAULT_STREAM_RATES_HZ: Mapping[int, float] = {
     _ID_HOME: 0.2,
 }
 _STREAM_ORDER = (_ID_ATT, _ID_ATTQ, _ID_LPOS, _ID_GPOS, _ID_ATT_TGT, _ID_EXT, _ID_SYS, _ID_HOME)
+_AP_NEEDS_EKF = frozenset({_ID_LPOS, _ID_HOME})
 
 # MAV_CMD ids handled.
 CMD_NAV_LAND = 21
@@ -131,6 +163,22 @@ _CAPABILITIES = (
     | mavlink.MAV_PROTOCOL_CAPABILITY_FLIGHT_TERMINATION
 )
 _FLIGHT_SW_VERSION = (1 << 24) | (15 << 16) | (0 << 8) | 255  # "PX4 v1.15.0, official"
+_AP_CAPABILITIES = (
+    mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
+    | mavlink.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+    | mavlink.MAV_PROTOCOL_CAPABILITY_FLIGHT_TERMINATION
+)
+_AP_FLIGHT_SW_VERSION = (4 << 24) | (7 << 16) | (0 << 8) | 0  # "ArduCopter 4.7.0-dev"
+_AP_BASE_MODE = 0x59  # CUSTOM_MODE_ENABLED | GUIDED_ENABLED | STABILIZE_ENABLED | MANUAL_INPUT_ENABLED
+_AP_Q_UNIT_TOL = 1e-3  # ArduPilot's Quaternion::is_unit_length
+# REQUEST_DATA_STREAM ids (MAV_DATA_STREAM) -> the streams they start here (ArduPilot's SRn groups).
+_AP_DATA_STREAMS = {
+    2: (_ID_SYS, _ID_EXT),  # EXTENDED_STATUS
+    6: (_ID_LPOS, _ID_GPOS),  # POSITION
+    10: (_ID_ATT, _ID_ATTQ),  # EXTRA1
+    11: (_ID_ATT_TGT,),  # EXTRA2
+    12: (_ID_HOME,),  # EXTRA3
+}
 _EARTH_RADIUS_M = 6378137.0
 _MAX_CATCHUP_TICKS = 200  # real time: ticks run per wake-up at most before re-basing the clock
 _PARAMS_PER_BURST = 4  # PARAM_REQUEST_LIST pacing: this many per housekeeping period and link
@@ -196,7 +244,10 @@ class SimServerConfig:
     DEFAULT_STREAM_RATES_HZ (msg id -> Hz; inf = every period, 0 = off).
     home_*: the geodetic home the NED origin maps to (PX4 SITL's default).
     offboard_loss_timeout_s, takeoff_alt_m, land_speed_m_s: starting COM_OF_LOSS_T,
-    MIS_TAKEOFF_ALT, MPC_LAND_SPEED.
+    MIS_TAKEOFF_ALT, MPC_LAND_SPEED (ArduPilot: LAND_SPEED).
+    personality: "px4" (default) or "ardupilot" (see the module docstring).
+    arming_delay_s: ArduPilot only: sim time after boot until the EKF has a position estimate and
+    arming is allowed (s, >= 0; ArduPilot SITL needs 35-45 s).
     """
 
     mavlink_url: str = "udpout:127.0.0.1:14540"
@@ -219,8 +270,15 @@ class SimServerConfig:
     offboard_loss_timeout_s: float = 1.0
     takeoff_alt_m: float = 1.0
     land_speed_m_s: float = 0.5
+    personality: str = "px4"
+    arming_delay_s: float = 3.0
 
     def __post_init__(self) -> None:
+        if self.personality not in PERSONALITIES:
+            raise ValueError(f"personality must be one of {', '.join(PERSONALITIES)}, got {self.personality!r}")
+        a = self.arming_delay_s
+        if not (isinstance(a, (int, float)) and not isinstance(a, bool) and math.isfinite(a) and a >= 0):
+            raise ValueError(f"arming_delay_s must be a finite number >= 0 s, got {a!r}")
         if not isinstance(self.mavlink_url, str) or not self.mavlink_url.strip():
             raise ValueError(f"mavlink_url must be a connection string, got {self.mavlink_url!r}")
         if self.gcs_url is not None and (not isinstance(self.gcs_url, str) or not self.gcs_url.strip()):
@@ -285,6 +343,76 @@ class _Setpoint:
         self.type_mask = 0
 
 
+_G_HOLD, _G_ANGLE, _G_TIMEOUT = 0, 1, 2  # GUIDED sub-states (ArduPilot personality)
+
+
+class _GuidedTarget:
+    """ArduPilot GUIDED: the latest accepted SET_ATTITUDE_TARGET and what GUIDED flies now.
+
+    state: _G_HOLD (position hold: on entry and after a rejected target), _G_ANGLE (the target),
+    _G_TIMEOUT (GUID_TIMEOUT passed: level, ``hold_yaw``, zero climb rate). Angles rad; ``ff`` the
+    body-rate feed-forward (p, q, r) rad/s or None; ``rate_mode``: q ignored, fly the body rates.
+    ``use_thrust``: ``value`` is thrust 0..1, else a climb rate (m/s, up).
+    """
+
+    __slots__ = ("state", "roll", "pitch", "yaw", "ff", "rate_mode", "use_thrust", "value", "hold_yaw",
+                 "type_mask")
+
+    def __init__(self) -> None:
+        self.state = _G_HOLD
+        self.roll = self.pitch = self.yaw = self.value = self.hold_yaw = 0.0
+        self.ff: tuple[float, float, float] | None = None
+        self.rate_mode = False
+        self.use_thrust = False
+        self.type_mask = 0
+
+
+class _ClimbRateLoop:
+    """The ArduPilot personality's altitude loop for climb-rate thrust semantics (ArduPilot's
+    ``set_pos_target_z_from_climb_rate`` + z controller): the altitude reference integrates the
+    demanded climb rate, its rate ramping at ``accel_m_s2`` (WPNAV_ACCEL_Z 1 m/s^2) and kept within
+    ``lead_m`` of the vehicle; the emulator's altitude PID (``AutopilotConfig.z_gains``) turns the
+    error into thrust = m (g + a) / (cos(phi) cos(theta)) / T_max, with the mass the caller passes
+    (the true mass: ArduPilot's learnt hover thrust)."""
+
+    __slots__ = ("_pid", "h_ref", "vh_ref", "accel_m_s2", "lead_m", "g", "max_thrust_n", "_cos_floor")
+
+    def __init__(self, max_thrust_n: float, gravity_m_s2: float, accel_m_s2: float = 1.0, lead_m: float = 1.0) -> None:
+        cfg = AutopilotConfig()
+        self._pid = PidAxis(cfg.z_gains)
+        self._cos_floor = math.cos(cfg.tilt_floor_rad)
+        self.max_thrust_n = max_thrust_n
+        self.g = gravity_m_s2
+        self.accel_m_s2 = accel_m_s2
+        self.lead_m = lead_m
+        self.h_ref = self.vh_ref = 0.0
+
+    def reset(self, h_m: float) -> None:
+        """Hold altitude ``h_m`` (m, up) from now on, at rest."""
+        self._pid.reset()
+        self.h_ref = h_m if math.isfinite(h_m) else 0.0
+        self.vh_ref = 0.0
+
+    def update(self, h_m: float, vh_m_s: float, climb_m_s: float, dt: float, roll: float, pitch: float,
+               mass_kg: float) -> float:
+        """One period: normalised thrust (0..1) that flies ``climb_m_s`` (m/s, up)."""
+        dv = self.accel_m_s2 * dt
+        vr = self.vh_ref
+        vr = min(vr + dv, climb_m_s) if climb_m_s > vr else max(vr - dv, climb_m_s)
+        self.vh_ref = vr
+        hr = self.h_ref + vr * dt
+        lead = self.lead_m
+        hr = h_m + lead if hr > h_m + lead else (h_m - lead if hr < h_m - lead else hr)
+        self.h_ref = hr
+        g = self.g
+        a = self._pid.update(h_m - hr, vh_m_s - vr, 0.0, dt, -g, math.inf)
+        tilt = math.cos(roll) * math.cos(pitch)
+        if tilt < self._cos_floor:
+            tilt = self._cos_floor
+        t = mass_kg * (g + a) / tilt / self.max_thrust_n
+        return 0.0 if t < 0.0 else (1.0 if t > 1.0 else t)
+
+
 # ---- the server -------------------------------------------------------------------------------
 
 class SimServer:
@@ -306,9 +434,22 @@ class SimServer:
         self.vehicle = SimVehicle(vp, sc, payload_kg=float(cfg.payload_kg))
         self.dt_s = sc.control_dt_s
         self.hover_thrust_norm = vp.mass_kg * vp.gravity_m_s2 / vp.max_thrust_n
-        self.commander = Commander(CommanderConfig(
-            offboard_loss_timeout_s=cfg.offboard_loss_timeout_s, takeoff_alt_m=cfg.takeoff_alt_m,
-            hover_thrust_norm=self.hover_thrust_norm))
+        self.personality = cfg.personality
+        self._ap = ap = cfg.personality == "ardupilot"
+        if ap:
+            self.commander = CopterCommander(CopterConfig(
+                arming_delay_s=float(cfg.arming_delay_s), hover_thrust_norm=self.hover_thrust_norm))
+        else:
+            self.commander = Commander(CommanderConfig(
+                offboard_loss_timeout_s=cfg.offboard_loss_timeout_s, takeoff_alt_m=cfg.takeoff_alt_m,
+                hover_thrust_norm=self.hover_thrust_norm))
+        # ArduPilot GUIDED state and its parameters (GUID_OPTIONS, ATC_ANGLE_BOOST, WPNAV_SPEED_UP/DN).
+        self._g = _GuidedTarget()
+        self._climb = _ClimbRateLoop(vp.max_thrust_n, vp.gravity_m_s2)
+        self._guid_options = 0
+        self._angle_boost = True
+        self._speed_up_m_s = 2.5
+        self._speed_dn_m_s = 1.5
         self.autopilot = Autopilot(vp.max_thrust_n, vp.gravity_m_s2,
                                    AutopilotConfig(takeoff_alt_m=cfg.takeoff_alt_m,
                                                    land_speed_m_s=cfg.land_speed_m_s))
@@ -322,7 +463,8 @@ class SimServer:
         self._thrust_cmd = 0.0
         self._tick_n = 0
         self._est = self.vehicle.measure()
-        self._rates = dict(DEFAULT_STREAM_RATES_HZ)
+        # ArduPilot streams nothing until asked (its "default rate" is off).
+        self._rates = {mid: 0.0 for mid in DEFAULT_STREAM_RATES_HZ} if ap else dict(DEFAULT_STREAM_RATES_HZ)
         self._rates.update(cfg.stream_rates_hz or {})
         self._tasks: list[asyncio.Task] = []
         self._stopped: asyncio.Event | None = None  # created in start(), on the running loop
@@ -339,7 +481,7 @@ class SimServer:
     def _make_params(self) -> ParameterTable:
         cfg, vp, sc = self.config, self.config.vehicle, self.config.sim
         seed = sc.seed if -2**31 <= sc.seed < 2**31 else sc.seed & 0x7FFFFFFF
-        table = ParameterTable(sim_parameter_specs(
+        specs = sim_parameter_specs(
             max_payload_kg=vp.max_payload_kg, payload_kg=cfg.payload_kg, max_thrust_n=vp.max_thrust_n,
             hover_thrust_norm=self.hover_thrust_norm,
             pos_std_m=sc.noise.pos_std_m, vel_std_m_s=sc.noise.vel_std_m_s, att_std_rad=sc.noise.att_std_rad,
@@ -347,7 +489,12 @@ class SimServer:
             gust_std_m_s=sc.wind.gust_std_m_s, offboard_loss_timeout_s=cfg.offboard_loss_timeout_s,
             takeoff_alt_m=cfg.takeoff_alt_m, land_speed_m_s=cfg.land_speed_m_s, seed=seed,
             control_rate_hz=sc.control_rate_hz, physics_rate_hz=sc.physics_rate_hz, system_id=cfg.system_id,
-        ))
+        )
+        if self._ap:
+            specs = ardupilot_parameter_specs(
+                sim_specs=specs, hover_thrust_norm=self.hover_thrust_norm, arming_delay_s=float(cfg.arming_delay_s),
+                land_speed_cm_s=int(round(cfg.land_speed_m_s * 100.0)), system_id=cfg.system_id)
+        table = ParameterTable(specs, encoding=C_CAST if self._ap else BYTEWISE)
 
         def payload(g: float) -> None:
             self.vehicle.payload_kg = g * 1e-3  # validated setter: ValueError leaves it unchanged
@@ -363,13 +510,16 @@ class SimServer:
             self.autopilot.set_config(replace(self.autopilot.config, takeoff_alt_m=v))
 
         table.bind("SIM_PAYLOAD_G", payload)
-        table.bind("COM_OF_LOSS_T", commander(offboard_loss_timeout_s=float))
-        table.bind("COM_OBL_RC_ACT", commander(offboard_loss_action=int))
-        table.bind("COM_DISARM_LAND", commander(disarm_land_s=float))
-        table.bind("COM_DISARM_PRFLT", commander(disarm_preflight_s=float))
-        table.bind("MIS_TAKEOFF_ALT", takeoff_alt)
-        table.bind("MPC_LAND_SPEED",
-                   lambda v: self.autopilot.set_config(replace(self.autopilot.config, land_speed_m_s=v)))
+        if self._ap:
+            self._bind_ardupilot_params(table, commander)
+        else:
+            table.bind("COM_OF_LOSS_T", commander(offboard_loss_timeout_s=float))
+            table.bind("COM_OBL_RC_ACT", commander(offboard_loss_action=int))
+            table.bind("COM_DISARM_LAND", commander(disarm_land_s=float))
+            table.bind("COM_DISARM_PRFLT", commander(disarm_preflight_s=float))
+            table.bind("MIS_TAKEOFF_ALT", takeoff_alt)
+            table.bind("MPC_LAND_SPEED",
+                       lambda v: self.autopilot.set_config(replace(self.autopilot.config, land_speed_m_s=v)))
         for name, fld in (("SIM_NOISE_POS", "pos_std_m"), ("SIM_NOISE_VEL", "vel_std_m_s"),
                           ("SIM_NOISE_ATT", "att_std_rad"), ("SIM_NOISE_RATE", "rate_std_rad_s")):
             table.bind(name, lambda v, fld=fld: self._set_noise(fld, v))
@@ -377,6 +527,29 @@ class SimServer:
             table.bind(name, lambda v, axis=axis: self._set_wind(axis=axis, value=v))
         table.bind("SIM_GUST_STD", lambda v: self._set_wind(gust_std=v))
         return table
+
+    def _bind_ardupilot_params(self, table: ParameterTable, commander) -> None:
+        def guid_options(v: float) -> None:
+            self._guid_options = int(v)
+
+        def angle_boost(v: float) -> None:
+            self._angle_boost = bool(int(v))
+
+        def speed(attr: str) -> Callable[[float], None]:
+            return lambda v: setattr(self, attr, v * 0.01)  # cm/s -> m/s
+
+        table.bind("GUID_OPTIONS", guid_options)
+        table.bind("GUID_TIMEOUT", commander(guided_timeout_s=float))
+        table.bind("DISARM_DELAY", commander(disarm_delay_s=float))
+        table.bind("ATC_ANGLE_BOOST", angle_boost)
+        table.bind("WPNAV_SPEED_UP", speed("_speed_up_m_s"))
+        table.bind("WPNAV_SPEED_DN", speed("_speed_dn_m_s"))
+        table.bind("LAND_SPEED",
+                   lambda v: self.autopilot.set_config(replace(self.autopilot.config, land_speed_m_s=v * 0.01)))
+        self._guid_options = int(table.get("GUID_OPTIONS"))
+        self._angle_boost = bool(int(table.get("ATC_ANGLE_BOOST")))
+        self._speed_up_m_s = table.get("WPNAV_SPEED_UP") * 0.01
+        self._speed_dn_m_s = table.get("WPNAV_SPEED_DN") * 0.01
 
     def _set_noise(self, fld: str, value: float) -> None:
         """SIM_NOISE_*: a new NoiseConfig at once. Uses ``SimVehicle.set_noise`` when it exists;
@@ -577,6 +750,9 @@ class SimServer:
         self._busy_s += time.perf_counter() - w0
 
     def _command_vehicle(self, est) -> None:
+        if self._ap:
+            self._ap_command_vehicle(est)
+            return
         v, c = self.vehicle, self.commander
         armed = c.armed
         if v.armed != armed:
@@ -598,6 +774,90 @@ class SimServer:
             if armed:
                 out.apply(v)
             self._thrust_cmd = 0.0 if out.idle else out.thrust_norm
+
+    # ---- ArduPilot personality: what the vehicle flies ---------------------------------------
+    def _ap_command_vehicle(self, est) -> None:
+        """One period of the ArduPilot personality: LOITER/LAND/RTL and GUIDED's position hold by
+        the Autopilot, GUIDED's attitude target (or its timeout) by ``_guided_apply``; STABILIZE
+        without a pilot idles the motors (throttle stick at zero)."""
+        v, c = self.vehicle, self.commander
+        armed = c.armed
+        if v.armed != armed:
+            v.armed = armed
+        mode = c.mode
+        g = self._g
+        ap_mode = FlightMode.OFFBOARD  # the Autopilot idles and forgets its capture
+        if armed:
+            if mode is CopterMode.LOITER:
+                ap_mode = FlightMode.HOLD
+            elif mode is CopterMode.LAND or mode is CopterMode.RTL:
+                ap_mode = FlightMode.LAND
+            elif mode is CopterMode.GUIDED:
+                if g.state == _G_ANGLE and c.guided_target_stale(v.t_s):
+                    g.state = _G_TIMEOUT  # level, keep yaw, zero climb rate: hold altitude from here
+                    g.hold_yaw = est.yaw_rad if math.isfinite(est.yaw_rad) else g.yaw
+                    self._climb.reset(-est.z_m)
+                    self._event(Severity.NOTICE, "Guided: no attitude target for GUID_TIMEOUT, levelling")
+                if g.state == _G_HOLD:
+                    ap_mode = FlightMode.HOLD
+        else:
+            g.state = _G_HOLD
+        out = self.autopilot.update(ap_mode, est, self.dt_s, armed=armed, landed=c.landed,
+                                    ground_contact=c.ground_contact,
+                                    mass_kg=self.config.vehicle.mass_kg + v.payload_kg)
+        if not armed:
+            self._thrust_cmd = 0.0
+            return
+        if ap_mode is not FlightMode.OFFBOARD:
+            out.apply(v)
+            self._thrust_cmd = 0.0 if out.idle else out.thrust_norm
+        elif mode is CopterMode.GUIDED:
+            self._guided_apply(est, True)
+        else:
+            v.set_motors_idle()
+            self._thrust_cmd = 0.0
+
+    def _guided_apply(self, est, tick: bool) -> None:
+        """Fly GUIDED's attitude target (or the timeout's level hold). ``tick``: a control period
+        (the climb-rate loop advances); False: a new target applied at once between periods."""
+        v, c, g = self.vehicle, self.commander, self._g
+        if g.state == _G_TIMEOUT:
+            roll = pitch = 0.0
+            yaw, ff, rate_mode, use_thrust, value = g.hold_yaw, None, False, False, 0.0
+        else:
+            roll, pitch, yaw, ff = g.roll, g.pitch, g.yaw, g.ff
+            rate_mode, use_thrust, value = g.rate_mode, g.use_thrust, g.value
+        h = -est.z_m
+        if c.landed and not value > 0.0:
+            v.set_motors_idle()  # on the ground only a positive thrust / climb rate takes off
+            self._thrust_cmd = 0.0
+            self._climb.reset(h)
+            return
+        if use_thrust:
+            thrust = value
+            if self._angle_boost:  # AC_AttitudeControl_Multi::get_throttle_boosted
+                cos_tilt = math.cos(est.roll_rad) * math.cos(est.pitch_rad)
+                inverted = 10.0 * cos_tilt
+                inverted = 0.0 if not inverted > 0.0 else (1.0 if inverted > 1.0 else inverted)
+                cos_target = math.cos(roll) * math.cos(pitch)
+                thrust *= inverted / (0.1 if cos_target < 0.1 else (1.0 if cos_target > 1.0 else cos_target))
+                thrust = 1.0 if thrust > 1.0 else thrust
+            if tick:
+                self._climb.reset(h)  # a timeout then holds the altitude reached
+        elif tick:
+            thrust = self._climb.update(h, -est.vz_m_s, value, self.dt_s, est.roll_rad, est.pitch_rad,
+                                        self.config.vehicle.mass_kg + v.payload_kg)
+        else:
+            thrust = self._thrust_cmd  # the loop's output of this period
+        if rate_mode:
+            p, q, r = ff if ff is not None else (0.0, 0.0, 0.0)
+            v.set_rate_target(p, q, r, thrust)
+        else:
+            yr = v.attitude.yaw_rate_from_angle(yaw, v.body.euler_rad[2])
+            if ff is not None:
+                yr += ff[2]  # body yaw rate as feed-forward (ArduPilot input_quaternion)
+            v.set_attitude_target(roll, pitch, yaw, thrust, yr)
+        self._thrust_cmd = thrust
 
     def _sync_armed(self) -> None:
         v, c = self.vehicle, self.commander
@@ -663,6 +923,11 @@ class SimServer:
 
     def _heartbeat_msg(self):
         c = self.commander
+        if self._ap:
+            return mavlink.MAVLink_heartbeat_message(
+                mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                _AP_BASE_MODE | (mavlink.MAV_MODE_FLAG_SAFETY_ARMED if c.armed else 0), c.custom_mode,
+                int(c.mav_state), 3)
         base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
         if c.mode is FlightMode.OFFBOARD:
             base |= mavlink.MAV_MODE_FLAG_GUIDED_ENABLED
@@ -677,12 +942,14 @@ class SimServer:
         n = self._tick_n - 1  # phase 0 at the first period: every stream starts at once
         ms = int(round(t * 1000.0)) & 0xFFFFFFFF
         cache: dict[int, object] = {}
+        # ArduPilot: no local position (nor home) until the EKF origin is set
+        hidden = _AP_NEEDS_EKF if self._ap and not self.commander.ready else ()
         for link in self.links:
             every = link.every
             ep = link.ep
             for mid in _STREAM_ORDER:
                 k = every.get(mid, 0)
-                if k and n % k == 0:
+                if k and n % k == 0 and mid not in hidden:
                     msg = cache.get(mid)
                     if msg is None:
                         msg = cache[mid] = self._build(mid, ms, est)
@@ -728,6 +995,14 @@ class SimServer:
 
     def _attitude_target(self, ms: int):
         c, sp = self.commander, self._sp
+        if self._ap:
+            g = self._g
+            if c.armed and c.mode is CopterMode.GUIDED and g.state != _G_HOLD:
+                yaw = g.hold_yaw if g.state == _G_TIMEOUT else g.yaw
+                roll, pitch = (0.0, 0.0) if g.state == _G_TIMEOUT else (g.roll, g.pitch)
+                return mavlink.MAVLink_attitude_target_message(ms, g.type_mask & 0xFF,
+                                                               euler_to_quaternion(roll, pitch, yaw),
+                                                               0.0, 0.0, 0.0, self._thrust_cmd)
         if c.mode is FlightMode.OFFBOARD and sp.kind and c.armed:
             if sp.kind in ("att_yaw", "att_rate"):
                 q = euler_to_quaternion(sp.a, sp.b, sp.c)
@@ -765,8 +1040,9 @@ class SimServer:
             0.0, 0.0, 0.0, (1.0, 0.0, 0.0, 0.0), 0.0, 0.0, 0.0, int(self.vehicle.t_s * 1e6))
 
     def _autopilot_version(self):
+        caps, version = (_AP_CAPABILITIES, _AP_FLIGHT_SW_VERSION) if self._ap else (_CAPABILITIES, _FLIGHT_SW_VERSION)
         return mavlink.MAVLink_autopilot_version_message(
-            _CAPABILITIES, _FLIGHT_SW_VERSION, 0, 0, 0, (0,) * 8, (0,) * 8, (0,) * 8, 0, 0,
+            caps, version, 0, 0, 0, (0,) * 8, (0,) * 8, (0,) * 8, 0, 0,
             0x46585453494D0001, (0,) * 18)  # uid "FXTSIM" + 1
 
     # ---- receiving ------------------------------------------------------------------------
@@ -795,6 +1071,9 @@ class SimServer:
     def _on_set_attitude_target(self, link: _Link, m) -> None:
         if not self._for_us(m.target_system, m.target_component):
             self.counters["setpoints_not_for_us"] += 1
+            return
+        if self._ap:
+            self._ap_on_set_attitude_target(m)
             return
         mask = m.type_mask
         if not self._parse_attitude_target(m, mask):
@@ -846,6 +1125,9 @@ class SimServer:
         if not self._for_us(m.target_system, m.target_component):
             self.counters["setpoints_not_for_us"] += 1
             return
+        if self._ap:  # ArduCopter does not fly SET_ACTUATOR_CONTROL_TARGET
+            self.counters["setpoints_unsupported"] += 1
+            return
         if m.group_mlx != 0:
             self.counters["setpoints_invalid"] += 1
             return
@@ -868,9 +1150,74 @@ class SimServer:
         if c.mode is FlightMode.OFFBOARD and c.armed:
             self._apply_setpoint()
             self._thrust_cmd = self._sp.thrust
+        self._lockstep_period()
+
+    def _lockstep_period(self) -> None:
+        """Lockstep: a received setpoint advances one control period."""
         if self.config.lockstep and self._running and not self._halted:
             self._last_sp_wall = time.monotonic()
             self.tick()
+
+    def _ap_on_set_attitude_target(self, m) -> None:
+        """ArduCopter's handle_message_set_attitude_target: ignored outside GUIDED; rejected (and
+        GUIDED holds position) on THROTTLE_IGNORE, a non-unit q without ATTITUDE_IGNORE, or body
+        rates only partly given; else the GUIDED target, restarting GUID_TIMEOUT. Non-finite values
+        are counted as invalid and never applied."""
+        mask = m.type_mask
+        reject = ""
+        thrust = m.thrust
+        roll = pitch = yaw = 0.0
+        ff = None
+        rate_mode = bool(mask & _IGN_ATTITUDE)
+        if mask & _IGN_THRUST:
+            reject = "throttle ignored"
+        elif not math.isfinite(thrust):
+            self.counters["setpoints_invalid"] += 1
+            return
+        if not reject and not rate_mode:
+            w, x, y, z = m.q
+            if not _finite(w, x, y, z):
+                self.counters["setpoints_invalid"] += 1
+                return
+            if abs(math.sqrt(w * w + x * x + y * y + z * z) - 1.0) > _AP_Q_UNIT_TOL:
+                reject = "attitude quaternion not unit length"
+            else:
+                roll, pitch, yaw = quaternion_to_euler(w, x, y, z)
+        if not reject:
+            rates = mask & (_IGN_ROLL_RATE | _IGN_PITCH_RATE | _IGN_YAW_RATE)
+            if rates == 0:
+                ff = (m.body_roll_rate, m.body_pitch_rate, m.body_yaw_rate)
+                if not _finite(*ff):
+                    self.counters["setpoints_invalid"] += 1
+                    return
+            elif rates != (_IGN_ROLL_RATE | _IGN_PITCH_RATE | _IGN_YAW_RATE):
+                reject = "body rates partly given"
+        c = self.commander
+        in_guided = c.mode is CopterMode.GUIDED
+        if reject:
+            self.counters["setpoints_rejected"] += 1
+            if in_guided and self._g.state != _G_HOLD:
+                self._g.state = _G_HOLD  # mode_guided.init(true): stop, hold position
+            log.debug("SET_ATTITUDE_TARGET rejected: %s", reject)
+            return
+        self.counters["setpoints"] += 1
+        if not in_guided:
+            self.counters["setpoints_ignored"] += 1
+        else:
+            g = self._g
+            g.state = _G_ANGLE
+            g.roll, g.pitch, g.yaw, g.ff, g.rate_mode, g.type_mask = roll, pitch, yaw, ff, rate_mode, mask
+            g.use_thrust = bool(self._guid_options & 8)
+            if g.use_thrust:  # real thrust, -1..1 on the wire; rotors cannot push down
+                g.value = 0.0 if thrust < 0.0 else (1.0 if thrust > 1.0 else thrust)
+            else:  # climb-rate demand: 0.5 holds, 1 climbs at WPNAV_SPEED_UP, 0 sinks at WPNAV_SPEED_DN
+                t = 0.0 if thrust < 0.0 else (1.0 if thrust > 1.0 else thrust)
+                g.value = ((t - 0.5) * 2.0 * self._speed_up_m_s if t > 0.5
+                           else -(0.5 - t) * 2.0 * self._speed_dn_m_s)
+            c.note_setpoint(self.vehicle.t_s)
+            if c.armed:
+                self._guided_apply(self._est, False)
+        self._lockstep_period()
 
     # commands
     def _on_command_long(self, link: _Link, m) -> None:
@@ -890,6 +1237,7 @@ class SimServer:
         after: Callable[[], None] | None = None
         result = CommandResult.UNSUPPORTED
         c, v, t = self.commander, self.vehicle, self.vehicle.t_s
+        mode_before = c.mode
         if command == CMD_COMPONENT_ARM_DISARM:
             arm = p[0]
             if arm == 1.0 or arm == 0.0:
@@ -899,12 +1247,15 @@ class SimServer:
             else:
                 result = CommandResult.DENIED
         elif command == CMD_DO_SET_MODE:
-            if _as_int(p[1]) is None:
-                result = CommandResult.DENIED
+            base = _as_int(p[0]) if self._ap else 1
+            if _as_int(p[1]) is None or base is None or not base & 1:
+                result = CommandResult.DENIED  # ArduPilot: custom mode flag missing -> DENIED
+            elif self._ap:
+                result = c.request_mode(t, p[1]).result
             else:
                 result = c.request_mode(t, FlightMode.from_main_sub(p[1], p[2])).result
         elif command == CMD_NAV_TAKEOFF:
-            result = c.request_takeoff(t).result
+            result = CommandResult.UNSUPPORTED if self._ap else c.request_takeoff(t).result
         elif command == CMD_NAV_LAND:
             result = c.request_land(t).result
         elif command == CMD_DO_FLIGHTTERMINATION:
@@ -932,10 +1283,15 @@ class SimServer:
             else:
                 result = CommandResult.DENIED
         elif command == CMD_GET_HOME_POSITION:
-            result = CommandResult.ACCEPTED
-            after = lambda: link.ep.send(self._home_position())  # noqa: E731
+            if self._ap and not c.ready:
+                result = CommandResult.FAILED  # no home before the EKF origin
+            else:
+                result = CommandResult.ACCEPTED
+                after = lambda: link.ep.send(self._home_position())  # noqa: E731
         elif command == CMD_PREFLIGHT_REBOOT_SHUTDOWN:
             result = CommandResult.DENIED if c.armed else CommandResult.UNSUPPORTED
+        if self._ap and c.mode is not mode_before:
+            self._g.state = _G_HOLD  # a new GUIDED starts holding position, without a target
         self._sync_armed()  # arming/disarming acts at once, not a period later
         link.ep.send(mavlink.MAVLink_command_ack_message(command, int(result), 0, 0,
                                                          m.get_srcSystem(), m.get_srcComponent()))
@@ -947,6 +1303,8 @@ class SimServer:
         self._flush_events()
 
     def _one_shot(self, mid: int) -> Callable[[], object] | None:
+        if self._ap and mid in _AP_NEEDS_EKF and not self.commander.ready:
+            return None
         if mid == _ID_VERSION:
             return self._autopilot_version
         if mid == _ID_HB:
@@ -970,13 +1328,35 @@ class SimServer:
         return CommandResult.ACCEPTED
 
     def _on_set_mode(self, link: _Link, m) -> None:
-        """Legacy SET_MODE (some GCS mode commands): custom_mode carries the PX4 mode."""
+        """Legacy SET_MODE (some GCS mode commands): custom_mode carries the PX4 mode (ArduPilot:
+        the mode number)."""
         if m.target_system not in (0, self.config.system_id):
             return
-        mode = FlightMode.from_custom_mode(m.custom_mode) if m.base_mode & 1 else None
-        self.commander.request_mode(self.vehicle.t_s, mode)
+        c = self.commander
+        if self._ap:
+            before = c.mode
+            if m.base_mode & 1:
+                c.request_mode(self.vehicle.t_s, m.custom_mode)
+            if c.mode is not before:
+                self._g.state = _G_HOLD
+        else:
+            mode = FlightMode.from_custom_mode(m.custom_mode) if m.base_mode & 1 else None
+            c.request_mode(self.vehicle.t_s, mode)
         self._send_heartbeat()
         self._flush_events()
+
+    def _on_request_data_stream(self, link: _Link, m) -> None:
+        """Legacy REQUEST_DATA_STREAM (MAVProxy, DroneKit), ArduPilot only: start/stop a group of
+        streams at req_message_rate Hz on this link (MAV_DATA_STREAM_ALL = 0: every group)."""
+        if not self._ap or not self._for_us(m.target_system, m.target_component):
+            return
+        sid = m.req_stream_id
+        mids = [mid for group in _AP_DATA_STREAMS.values() for mid in group] if sid == 0 else _AP_DATA_STREAMS.get(sid)
+        if not mids:
+            return
+        every = self._periods(float(m.req_message_rate)) if m.start_stop and m.req_message_rate > 0 else 0
+        for mid in mids:
+            link.every[mid] = every
 
     # parameters
     def _send_param(self, link: _Link, index: int) -> None:
@@ -1052,6 +1432,7 @@ _HANDLERS: dict[str, Callable[[SimServer, _Link, object], None]] = {
     "COMMAND_LONG": SimServer._on_command_long,
     "COMMAND_INT": SimServer._on_command_int,
     "SET_MODE": SimServer._on_set_mode,
+    "REQUEST_DATA_STREAM": SimServer._on_request_data_stream,
     "PARAM_REQUEST_LIST": SimServer._on_param_request_list,
     "PARAM_REQUEST_READ": SimServer._on_param_request_read,
     "PARAM_SET": SimServer._on_param_set,

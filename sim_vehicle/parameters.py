@@ -1,11 +1,18 @@
 """The emulator's parameter table (the MAVLink parameter protocol's data; no MAVLink here).
 
 Each parameter has a name (<= 16 characters, the PARAM_VALUE.param_id limit), a wire type
-(REAL32 or INT32, MAV_PARAM_TYPE values), a default, inclusive bounds, a unit, a doc line and how
-it applies. PX4 names are used where PX4 has the parameter (COM_OF_LOSS_T, MPC_THR_HOVER, ...),
-``SIM_*`` for the emulator's own. INT32 values travel bytewise in the float field (PX4's
-``PARAM_ENCODE_BYTEWISE``): the int32's four bytes are reinterpreted as a float32, which MAVSDK
-and MAVProxy decode for a vehicle whose HEARTBEAT.autopilot is PX4.
+(REAL32, INT32, INT16 or INT8, MAV_PARAM_TYPE values), a default, inclusive bounds, a unit, a doc
+line and how it applies. The PX4 personality uses PX4 names where PX4 has the parameter
+(COM_OF_LOSS_T, MPC_THR_HOVER, ...), the ArduPilot one ArduCopter's (GUID_OPTIONS, GUID_TIMEOUT,
+MOT_THST_HOVER, ...), both ``SIM_*`` for the emulator's own.
+
+Integer values travel in the float field in one of two encodings (mavlink-notes part 1 §3):
+
+- ``bytewise`` (PX4, ``PARAM_ENCODE_BYTEWISE``): the integer's bytes are reinterpreted as a float32,
+  which MAVSDK and MAVProxy decode for a vehicle whose HEARTBEAT.autopilot is PX4;
+- ``c_cast`` (ArduPilot): the float of the same value; a PARAM_SET is decoded by the parameter's
+  own type (ArduPilot ignores the message's param_type), truncating after a 0.01 nudge away from
+  zero as ArduPilot's ``AP_Param::set_float``.
 
 A set is bounds-checked and then handed to the parameter's applier (bound by the server); a
 rejection by either leaves the value unchanged and returns the reason, which the server sends as
@@ -22,7 +29,7 @@ from typing import Callable, Iterable, NamedTuple
 
 __all__ = [
     "ParamType", "Apply", "ParamSpec", "SetResult", "ParameterTable", "encode_wire", "decode_wire",
-    "sim_parameter_specs", "PARAM_ID_MAX_LEN",
+    "sim_parameter_specs", "ardupilot_parameter_specs", "PARAM_ID_MAX_LEN", "BYTEWISE", "C_CAST",
 ]
 
 PARAM_ID_MAX_LEN = 16
@@ -32,14 +39,24 @@ _STRUCT_U = struct.Struct("<I")
 
 
 class ParamType(enum.IntEnum):
-    """MAV_PARAM_TYPE values of the two types used."""
+    """MAV_PARAM_TYPE values of the types used."""
 
+    INT8 = 2
+    INT16 = 4
     INT32 = 6
     REAL32 = 9
 
 
-# Integer MAV_PARAM_TYPEs a client may put in PARAM_SET (UINT8..INT32); all decode bytewise.
-_INT_WIRE_TYPES = frozenset({1, 2, 3, 4, 5, 6})
+BYTEWISE = "bytewise"
+C_CAST = "c_cast"
+_ENCODINGS = (BYTEWISE, C_CAST)
+
+# Integer MAV_PARAM_TYPEs a client may put in PARAM_SET (UINT8..INT32) and their byte layouts.
+_INT_FORMATS = {1: struct.Struct("<B"), 2: struct.Struct("<b"), 3: struct.Struct("<H"),
+                4: struct.Struct("<h"), 5: struct.Struct("<I"), 6: struct.Struct("<i")}
+_INT_WIRE_TYPES = frozenset(_INT_FORMATS)
+_INT_BOUNDS = {ParamType.INT8: (-2**7, 2**7 - 1), ParamType.INT16: (-2**15, 2**15 - 1),
+               ParamType.INT32: (-2**31, 2**31 - 1)}
 
 
 class Apply(str, enum.Enum):
@@ -49,23 +66,33 @@ class Apply(str, enum.Enum):
     READ_ONLY = "read-only"
 
 
-def encode_wire(value: float, ptype: ParamType) -> float:
-    """The PARAM_VALUE.param_value float for a value: REAL32 as is, INT32 bytewise."""
+def encode_wire(value: float, ptype: ParamType, encoding: str = BYTEWISE) -> float:
+    """The PARAM_VALUE.param_value float for a value: REAL32 as is; an integer type bytewise (its
+    bytes, zero-padded to four, read as a float32) or, with ``encoding="c_cast"``, as its float."""
+    if ptype == ParamType.REAL32:
+        return float(value)
+    if encoding == C_CAST:
+        return float(int(value))
     if ptype == ParamType.INT32:
         return _STRUCT_F.unpack(_STRUCT_I.pack(int(value)))[0]
-    return float(value)
+    return _STRUCT_F.unpack(_INT_FORMATS[int(ptype)].pack(int(value)).ljust(4, b"\0"))[0]
 
 
-def decode_wire(wire: float, wire_type: int) -> float:
-    """The value a PARAM_SET carries: integer types bytewise, REAL32 (or unknown) as the float."""
+def decode_wire(wire: float, wire_type: int, encoding: str = BYTEWISE) -> float:
+    """The value a PARAM_SET carries: integer types bytewise (or C-cast, see the module docstring;
+    NaN/inf then raise ValueError), REAL32 (or unknown) as the float."""
     if wire_type in _INT_WIRE_TYPES:
         if not isinstance(wire, float):
             wire = float(wire)
+        if encoding == C_CAST:
+            if not math.isfinite(wire):
+                raise ValueError(f"not a finite number: {wire!r}")
+            return float(int(wire + (0.01 if wire >= 0 else -0.01)))
         # Negative ints are NaN bit patterns: struct keeps a quiet NaN's payload through the
         # float64 round trip, so the bytes survive (signalling-NaN patterns, |v| > 2**30 only,
         # may be quieted by the platform).
-        raw = _STRUCT_U.unpack(_STRUCT_F.pack(wire))[0]
-        return float(_STRUCT_I.unpack(_STRUCT_U.pack(raw))[0])
+        raw = _STRUCT_U.pack(_STRUCT_U.unpack(_STRUCT_F.pack(wire))[0])
+        return float(_INT_FORMATS[wire_type].unpack_from(raw)[0])
     return float(wire)
 
 
@@ -73,7 +100,7 @@ def decode_wire(wire: float, wire_type: int) -> float:
 class ParamSpec:
     """One parameter: name, type, default, inclusive [min_value, max_value], unit, doc, apply.
 
-    ``choices`` (INT32 only) restricts the value to a set inside the bounds.
+    ``choices`` (integer types only) restricts the value to a set inside the bounds.
     """
 
     name: str
@@ -98,13 +125,15 @@ class ParamSpec:
                 raise ValueError(f"{self.name}: {field_name} must be a finite number, got {v!r}")
         if self.min_value > self.max_value:
             raise ValueError(f"{self.name}: min_value {self.min_value!r} > max_value {self.max_value!r}")
-        if self.ptype == ParamType.INT32:
+        if self.ptype != ParamType.REAL32:
+            lo, hi = _INT_BOUNDS[self.ptype]
             for field_name in ("default", "min_value", "max_value"):
                 v = getattr(self, field_name)
-                if v != int(v) or not -2**31 <= v < 2**31:
-                    raise ValueError(f"{self.name}: INT32 {field_name} must be an int32, got {v!r}")
+                if v != int(v) or not lo <= v <= hi:
+                    raise ValueError(f"{self.name}: {self.ptype.name} {field_name} must be an integer in "
+                                     f"[{lo}, {hi}], got {v!r}")
         elif self.choices is not None:
-            raise ValueError(f"{self.name}: choices are for INT32 parameters")
+            raise ValueError(f"{self.name}: choices are for integer parameters")
         reason = self.check(self.default, ignore_read_only=True)
         if reason:
             raise ValueError(f"{self.name}: default {self.default!r}: {reason}")
@@ -117,7 +146,7 @@ class ParamSpec:
             return f"not a number: {value!r}"
         if not math.isfinite(value):
             return f"not a finite number: {value!r}"
-        if self.ptype == ParamType.INT32 and value != int(value):
+        if self.ptype != ParamType.REAL32 and value != int(value):
             return f"must be an integer, got {value:g}"
         if not self.min_value <= value <= self.max_value:
             return f"{value:g} out of range [{self.min_value:g}, {self.max_value:g}]{_unit(self.unit)}"
@@ -145,12 +174,16 @@ class ParameterTable:
     """Parameters by name and by index (the order of the specs), with bounds-checked writes.
 
     ``bind(name, fn)``: ``fn(value)`` applies a value to the running system; it may raise
-    ValueError to refuse it (the table value then stays unchanged).
+    ValueError to refuse it (the table value then stays unchanged). ``encoding``: how integers
+    travel, ``"bytewise"`` (PX4) or ``"c_cast"`` (ArduPilot).
     """
 
-    __slots__ = ("_specs", "_index", "_values", "_appliers")
+    __slots__ = ("_specs", "_index", "_values", "_appliers", "encoding")
 
-    def __init__(self, specs: Iterable[ParamSpec]) -> None:
+    def __init__(self, specs: Iterable[ParamSpec], *, encoding: str = BYTEWISE) -> None:
+        if encoding not in _ENCODINGS:
+            raise ValueError(f"encoding must be one of {', '.join(_ENCODINGS)}, got {encoding!r}")
+        self.encoding = encoding
         self._specs: list[ParamSpec] = list(specs)
         self._index: dict[str, int] = {}
         for i, spec in enumerate(self._specs):
@@ -192,7 +225,8 @@ class ParameterTable:
         """(param_id, param_value as sent, param_type, param_count, param_index) for PARAM_VALUE."""
         i = self._index[key] if isinstance(key, str) else key
         spec = self.spec(i)
-        return spec.name, encode_wire(self._values[i], spec.ptype), int(spec.ptype), len(self._specs), i
+        return (spec.name, encode_wire(self._values[i], spec.ptype, self.encoding), int(spec.ptype),
+                len(self._specs), i)
 
     def bind(self, name: str, applier: Applier) -> None:
         if name not in self._index:
@@ -219,9 +253,14 @@ class ParameterTable:
         return SetResult(True, new)
 
     def set_wire(self, name: str, wire_value: float, wire_type: int) -> SetResult:
-        """Write from a PARAM_SET (decodes integer types bytewise)."""
+        """Write from a PARAM_SET: bytewise by the message's param_type, or (C-cast) by the
+        parameter's own type, as ArduPilot does."""
         try:
-            value = decode_wire(wire_value, wire_type)
+            if self.encoding == C_CAST:
+                i = self._index.get(name)
+                if i is not None:
+                    wire_type = int(self._specs[i].ptype)
+            value = decode_wire(wire_value, wire_type, self.encoding)
         except ValueError as exc:
             i = self._index.get(name)
             return SetResult(False, self._values[i] if i is not None else math.nan, str(exc))
@@ -238,7 +277,7 @@ class ParameterTable:
 
 
 def _native(spec: ParamSpec, value: float) -> float:
-    return float(int(value)) if spec.ptype == ParamType.INT32 else float(value)
+    return float(value) if spec.ptype == ParamType.REAL32 else float(int(value))
 
 
 def sim_parameter_specs(
@@ -305,3 +344,46 @@ def sim_parameter_specs(
         ParamSpec("MAV_TYPE", I, 2, 2, 2, "", "MAV_TYPE: 2 = quadrotor", ro),
         ParamSpec("SYS_AUTOSTART", I, 4001, 4001, 4001, "", "Airframe id (4001 generic quadrotor)", ro),
     ]
+
+
+def ardupilot_parameter_specs(
+    *,
+    sim_specs: Iterable[ParamSpec],
+    hover_thrust_norm: float,
+    arming_delay_s: float,
+    guided_timeout_s: float = 3.0,
+    disarm_delay_s: int = 10,
+    land_speed_cm_s: int = 50,
+    speed_up_cm_s: float = 250.0,
+    speed_down_cm_s: float = 150.0,
+    system_id: int = 1,
+) -> list[ParamSpec]:
+    """The ArduPilot personality's parameters: ArduCopter's names and types (GUID_OPTIONS is an
+    AP_Int32, DISARM_DELAY and ATC_ANGLE_BOOST AP_Int8, LAND_SPEED AP_Int16, the rest AP_Float),
+    then the ``SIM_*`` entries of ``sim_specs`` (``sim_parameter_specs``' list)."""
+    R, I32, I16, I8 = ParamType.REAL32, ParamType.INT32, ParamType.INT16, ParamType.INT8
+    ro = Apply.READ_ONLY
+    specs = [
+        ParamSpec("GUID_OPTIONS", I32, 0, 0, 255, "",
+                  "Guided options bitmask; bit 3 (8): SET_ATTITUDE_TARGET thrust is thrust, else a climb rate"),
+        ParamSpec("GUID_TIMEOUT", R, guided_timeout_s, 0.1, 5.0, "s",
+                  "Guided: no attitude target for this long -> level, zero climb rate, hold altitude"),
+        ParamSpec("MOT_THST_HOVER", R, hover_thrust_norm, hover_thrust_norm, hover_thrust_norm, "",
+                  "Hover thrust of the empty vehicle, m g / SIM_THR_MAX_N (normalised; not learnt here)", ro),
+        ParamSpec("ATC_ANGLE_BOOST", I8, 1, 0, 1, "",
+                  "Angle boost: GUIDED thrust is divided by cos(tilt) (1 enabled, 0 disabled)", choices=(0, 1)),
+        ParamSpec("DISARM_DELAY", I8, disarm_delay_s, 0, 127, "s",
+                  "Auto-disarm this long after landing / arming without take-off (0 disables)"),
+        ParamSpec("LAND_SPEED", I16, land_speed_cm_s, 30, 200, "cm/s", "Descent speed in LAND"),
+        ParamSpec("WPNAV_SPEED_UP", R, speed_up_cm_s, 10.0, 1000.0, "cm/s",
+                  "Climb rate of SET_ATTITUDE_TARGET thrust 1.0 (climb-rate semantics)"),
+        ParamSpec("WPNAV_SPEED_DN", R, speed_down_cm_s, 10.0, 500.0, "cm/s",
+                  "Descent rate of SET_ATTITUDE_TARGET thrust 0.0 (climb-rate semantics)"),
+        ParamSpec("FS_GCS_ENABLE", I8, 0, 0, 0, "", "GCS-loss failsafe (0 disabled, ArduPilot's default)", ro),
+        ParamSpec("SYSID_THISMAV", I16, system_id, 1, 255, "", "MAVLink system id of the vehicle", ro),
+        ParamSpec("FRAME_CLASS", I8, 1, 1, 1, "", "Frame class: 1 = quad", ro),
+        ParamSpec("SIM_EKF_READY_S", R, arming_delay_s, arming_delay_s, arming_delay_s, "s",
+                  "Sim time after boot when the EKF has a position (arming refused before)", ro),
+    ]
+    specs.extend(s for s in sim_specs if s.name.startswith("SIM_"))
+    return specs
