@@ -119,6 +119,12 @@ def build_parser() -> argparse.ArgumentParser:
                                    "report.md, metrics.csv, metrics.json and figures.")
     add_campaign_arguments(p)
 
+    from gcs.proxy import add_proxy_arguments
+
+    p = sub.add_parser("proxy", help="UDP fault-injection proxy (loss, latency, jitter, reorder, corruption, cuts)",
+                       description="Forward UDP between a vehicle and an app, injecting faults per direction.")
+    add_proxy_arguments(p)
+
     try:
         from gcs.bench import add_bench_arguments
     except ImportError:
@@ -207,6 +213,9 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "fly":
             from gcs.fly import run_fly
             return run_fly(args)
+        if args.command == "proxy":
+            from gcs.proxy import run_proxy
+            return run_proxy(args)
         if args.command == "campaign":
             from gcs.campaign.cli import run_campaign
             return run_campaign(args)

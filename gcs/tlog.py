@@ -2,7 +2,7 @@
 
 Format (mavlink-notes part 1 §3): each record is an 8-byte big-endian uint64 of microseconds since
 the Unix epoch followed by the raw MAVLink frame. pymavlink's ``mavlogdump.py`` and MAVExplorer read
-it. Records are buffered and flushed (with fsync) at least every ``flush_interval_s``, so a killed
+it. Records are buffered and flushed (to the OS, which keeps them through a kill) at least every ``flush_interval_s``, so a killed
 run loses at most about a second; a partial last record is skipped by readers.
 
 SETUP_SIGNING frames (which carry a key) are never written.
@@ -52,11 +52,9 @@ class TlogWriter:
 
     def flush(self, now: float | None = None) -> None:
         if self._f is not None:
+            # flush, no fsync: the page cache survives a killed process, and an fsync (4-12 ms
+            # measured on these VMs) would stall the 5 ms control period.
             self._f.flush()
-            try:
-                os.fsync(self._f.fileno())
-            except OSError:
-                pass
         self._last_flush = time.monotonic() if now is None else now
 
     def close(self) -> None:

@@ -58,6 +58,7 @@ MAV_CMD_DO_SET_MODE = 176
 MAV_CMD_COMPONENT_ARM_DISARM = 400
 MAV_CMD_SET_MESSAGE_INTERVAL = 511
 
+MODE_REQUEST_GRACE_S = 5.0  # the mode we asked for, shown this soon after our DO_SET_MODE, is its result
 SAMPLE_PAIRING_MS = 20  # LOCAL_POSITION_NED pairs with an ATTITUDE at most this far apart (ms)
 PARAM_ID_MAXLEN = 16
 _FLOAT32_MAX = 3.4028234663852886e38
@@ -225,6 +226,9 @@ class VehicleSession:
     the last valid :class:`Sample` and ``sample_count`` how many were emitted. ``on_sample`` (a
     callable or None) is called synchronously from the reader for each sample: keep it short.
     ``link_lost`` / ``link_restored`` are asyncio.Events toggled by the HEARTBEAT watchdog.
+    ``offboard_lost`` is set when a vehicle HEARTBEAT shows it left OFFBOARD (its own failsafe, a pilot,
+    or our own land/hold request) and cleared when it reports OFFBOARD again: an offboard loop waits on it
+    so it stops at once instead of streaming into a mode that ignores it (and never resumes by itself).
     """
 
     def __init__(
@@ -269,6 +273,8 @@ class VehicleSession:
         self.on_sample: Callable[[Sample], Any] | None = None
         self.link_lost = asyncio.Event()
         self.link_restored = asyncio.Event()
+        self.offboard_lost = asyncio.Event()
+        self._mode_requested = (-math.inf, -1)  # (monotonic, custom_mode) of our last DO_SET_MODE
         # Counters (plain ints, read them any time).
         self.refused_setpoints = 0
         self.sent_setpoints = 0
@@ -399,9 +405,13 @@ class VehicleSession:
             hint = f" (udpin: the vehicle must send to port {u.port} first)"
         elif u.scheme in ("udpout", "tcp"):
             hint = f" (is the vehicle listening on {u.host}:{u.port}?)"
-        rx = self._ep.stats.rx_msgs
+        ls = self._ep.stats
+        why = ""
+        if ls.signing_rejected or ls.unsigned_rejected:
+            why = (f"; {ls.unsigned_rejected} unsigned and {ls.signing_rejected} badly signed, replayed or too old "
+                   f"frames rejected by signing: do both ends use the same key?")
         return (f"no autopilot HEARTBEAT (component 1, {who}) on {self.url} within {timeout_s:g} s"
-                f"{hint}; {rx} messages received")
+                f"{hint}; {ls.rx_msgs} messages received{why}")
 
     # ------------------------------------------------------------------ reader
 
@@ -478,6 +488,14 @@ class VehicleSession:
             self.state.component_id = comp
             log.info("vehicle %d/%d found on %s (autopilot %d, type %d)", src, comp, self.url,
                      msg.autopilot, msg.type)
+            buf = msg.get_msgbuf()
+            if not self._ep.signing_enabled and buf[0] == mavlink.PROTOCOL_MARKER_V2 \
+                    and buf[2] & mavlink.MAVLINK_IFLAG_SIGNED:
+                # It signs, we do not: it will most likely drop every command and setpoint we send.
+                self._flag("the vehicle signs its messages but signing is off here: it will ignore our "
+                           "unsigned commands (give the same signing key)", now)
+                log.warning("vehicle %d on %s signs its messages but this session has no signing key: "
+                            "its commands and setpoints will most likely be rejected", src, self.url)
             self._send_heartbeat()  # let a udpin/tcpin peer see us at once, not up to 1 s later
         elif src != self._target or comp != self._target_comp:
             return
@@ -489,7 +507,19 @@ class VehicleSession:
         st.base_mode = msg.base_mode
         st.custom_mode = msg.custom_mode
         st.armed = bool(msg.base_mode & 128)
+        prev_mode = st.mode_name
         st.mode_name = decode_mode(msg.autopilot, msg.base_mode, msg.custom_mode)
+        if st.mode_name != prev_mode:
+            if st.mode_name == "OFFBOARD":
+                self.offboard_lost.clear()
+            elif prev_mode == "OFFBOARD":
+                self.offboard_lost.set()
+                t_req, mode_req = self._mode_requested
+                if msg.custom_mode == mode_req and now - t_req < MODE_REQUEST_GRACE_S:
+                    log.info("vehicle %d on %s left OFFBOARD (now %s, as requested)", src, self.url, st.mode_name)
+                else:  # its failsafe, a pilot, another GCS
+                    self._flag(f"vehicle left OFFBOARD (now {st.mode_name})", now)
+                    log.warning("vehicle %d on %s left OFFBOARD (now %s)", src, self.url, st.mode_name)
         if not st.connected:
             st.connected = True
             if self._ever_lost:
@@ -753,6 +783,7 @@ class VehicleSession:
         if not (isinstance(main, int) and 0 <= main <= 255 and isinstance(sub, int) and 0 <= sub <= 255):
             raise ValueError(f"PX4 main/sub mode must be integers 0..255, got {main!r}/{sub!r}")
         base = 1 | (128 if self.state.armed else 0)
+        self._mode_requested = (time.monotonic(), (main << 16) | (sub << 24))
         return await self.command_long(MAV_CMD_DO_SET_MODE, (float(base), float(main), float(sub)))
 
     async def start_offboard(self) -> CommandResult:
@@ -947,13 +978,14 @@ class VehicleSession:
         return False
 
     def send_attitude_target(self, roll: float, pitch: float, yaw: float, thrust_norm: float,
-                             body_yaw_rate: float | None = None, *, time_boot_ms: int = 0) -> bool:
+                             body_yaw_rate: float | None = None, *, time_boot_ms: int | None = None) -> bool:
         """SET_ATTITUDE_TARGET: q from ZYX Euler (rad), collective thrust 0..1, optional yaw rate (rad/s).
 
         ``body_yaw_rate`` given: type_mask 3 (roll/pitch rates ignored), the vehicle tracks roll/pitch
         from q and yaw via ``body_yaw_rate``; None: type_mask 7, yaw tracked from q. NaN/Inf or thrust
         outside [0, 1] is refused before encoding (returns False, ``refused_setpoints`` += 1).
-        Returns True when the frame was written.
+        ``time_boot_ms`` defaults to that of the latest state sample, the one this setpoint answers,
+        so the vehicle can drop a reordered, older setpoint. Returns True when the frame was written.
         """
         m = math
         if not (m.isfinite(roll) and m.isfinite(pitch) and m.isfinite(yaw) and 0.0 <= thrust_norm <= 1.0
@@ -972,6 +1004,9 @@ class VehicleSession:
             mask, yaw_rate = 7, 0.0
         else:
             mask, yaw_rate = 3, body_yaw_rate
+        if time_boot_ms is None:
+            latest = self.latest_sample
+            time_boot_ms = latest.time_boot_ms if latest is not None else 0
         msg = mavlink.MAVLink_set_attitude_target_message(
             time_boot_ms, target, self._target_comp, mask, q, 0.0, 0.0, yaw_rate, thrust_norm)
         if self._ep.send(msg):
@@ -980,7 +1015,7 @@ class VehicleSession:
         return False
 
     def send_actuator_controls(self, tau_roll: float, tau_pitch: float, tau_yaw: float, thrust: float, *,
-                               time_usec: int = 0) -> bool:
+                               time_usec: int | None = None) -> bool:
         """SET_ACTUATOR_CONTROL_TARGET group 0: controls[0..3] = roll, pitch, yaw torque (-1..1), thrust (0..1).
 
         Non-finite or out-of-range values are refused before encoding (False, ``refused_setpoints`` += 1).
@@ -991,6 +1026,9 @@ class VehicleSession:
         target = self._target
         if target is None or self._closed:
             return False
+        if time_usec is None:  # stamped with the answered sample's time, as send_attitude_target
+            latest = self.latest_sample
+            time_usec = latest.time_boot_ms * 1000 if latest is not None else 0
         msg = mavlink.MAVLink_set_actuator_control_target_message(
             time_usec, 0, target, self._target_comp,
             [tau_roll, tau_pitch, tau_yaw, thrust, 0.0, 0.0, 0.0, 0.0])

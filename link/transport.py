@@ -1013,8 +1013,21 @@ class MavEndpoint:
         authenticated message (any good message when signing is off) was accepted."""
         st = self.stats
         authenticated = False
-        m = p.parse_char(data)
-        while m is not None:
+        p.buf.extend(data)
+        while True:
+            buf, i0 = p.buf, p.buf_index
+            if i0 < len(buf) and buf[i0] != _STX_V2 and buf[i0] != _STX_V1:
+                # Noise before the next frame marker: skip it in C (pymavlink's robust parser walks it one
+                # byte per Python loop iteration, which made random floods ~5x more expensive).
+                j = _find_stx(buf, i0)
+                if j < 0:
+                    j = len(buf)
+                st.junk_bytes += j - i0
+                p.buf_index = j
+                p.expected_length = _PARSER_IDLE_EXPECTED
+            m = p.parse_char(b"")
+            if m is None:
+                break
             mid = m._header.msgId
             if mid >= 0:
                 resync = False  # back in step with the frames
@@ -1038,7 +1051,6 @@ class MavEndpoint:
             else:
                 if not resync:
                     st.unknown_msgs += 1  # unknown ids bypass CRC and signature checks: never delivered
-            m = p.parse_char(b"")
         if p.buf_index > 65536:
             # pymavlink only frees its buffer when it is fully consumed; a stream that always ends in a
             # partial frame would grow it without bound
@@ -1195,9 +1207,9 @@ class MavEndpoint:
         return fds + [c.fd for c in self._conns]
 
 
-def _find_stx(data: bytes) -> int:
-    a = data.find(_STX_V2)
-    b = data.find(_STX_V1)
+def _find_stx(data: bytes | bytearray, start: int = 0) -> int:
+    a = data.find(_STX_V2, start)
+    b = data.find(_STX_V1, start)
     if a < 0:
         return b
     if b < 0:

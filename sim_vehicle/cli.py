@@ -101,7 +101,7 @@ def add_sim_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--gcs", default=None, metavar="URL",
                    help="optional second link for a ground station, e.g. udpout:127.0.0.1:14550")
     g.add_argument("--baud", type=int, default=None, help="serial baud rate (default 115200)")
-    g.add_argument("--signing-key", default=None, metavar="FILE",
+    g.add_argument("--signing-key-file", "--signing-key", dest="signing_key", default=None, metavar="FILE",
                    help="MAVLink 2 signing key file (64 hex characters or 32 raw bytes): sign and require "
                         "signatures on every link")
     a = parser.add_argument_group("autopilot personality")
@@ -167,7 +167,8 @@ def config_from_args(args: argparse.Namespace):
     key_file = getattr(args, "signing_key", None)
     if key_file:
         try:
-            signing = SigningConfig.from_key_file(key_file)
+            # the outgoing timestamp is persisted beside the key, so a restart after > 60 s still links
+            signing = SigningConfig.from_key_file(key_file, timestamp_file=key_file + ".sim-timestamp")
         except OSError as exc:
             raise ValueError(f"--signing-key: {exc}") from None
     return SimServerConfig(

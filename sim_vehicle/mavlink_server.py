@@ -457,6 +457,7 @@ class SimServer:
         self._wind: WindConfig = sc.wind
         self.params = self._make_params()
         self.counters: dict[str, int] = collections.defaultdict(int)
+        self._last_sp_stamp_ms = 0
         self.links: list[_Link] = []
         self._sp = _Setpoint()
         self._sp_applied = False
@@ -1072,6 +1073,8 @@ class SimServer:
         if not self._for_us(m.target_system, m.target_component):
             self.counters["setpoints_not_for_us"] += 1
             return
+        if self._stale(m.time_boot_ms):
+            return
         if self._ap:
             self._ap_on_set_attitude_target(m)
             return
@@ -1131,6 +1134,8 @@ class SimServer:
         if m.group_mlx != 0:
             self.counters["setpoints_invalid"] += 1
             return
+        if self._stale(m.time_usec // 1000):
+            return
         c = m.controls
         a, b, y, t = c[0], c[1], c[2], c[3]
         if not _finite(a, b, y, t):
@@ -1141,6 +1146,20 @@ class SimServer:
         sp.thrust = 0.0 if t < 0.0 else (1.0 if t > 1.0 else t)
         sp.type_mask = 0
         self._accept_setpoint()
+
+    def _stale(self, stamp_ms: int) -> bool:
+        """True (and counted) for a setpoint older than one already applied: a reordered datagram
+        must not replace a newer command. Stamps come from the sender (ours: the time_boot_ms of
+        the telemetry sample the setpoint answers); 0 means unstamped. A stamp more than 1 s older
+        is a new sender's clock, not reordering, and restarts the sequence."""
+        if stamp_ms <= 0:
+            return False
+        last = self._last_sp_stamp_ms
+        if last - 1000 < stamp_ms < last:
+            self.counters["setpoints_stale"] += 1
+            return True
+        self._last_sp_stamp_ms = stamp_ms
+        return False
 
     def _accept_setpoint(self) -> None:
         self.counters["setpoints"] += 1
