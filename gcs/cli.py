@@ -112,6 +112,12 @@ def build_parser() -> argparse.ArgumentParser:
         add_flight_arguments(p)
         add_fly_arguments(p)
 
+    from gcs.tui.cli import add_tui_arguments
+
+    p = sub.add_parser("tui", help="the Textual dashboard: live references, errors, commands, payload",
+                       description="Fly and watch a vehicle (or the bundled emulator with --sim) in a terminal dashboard.")
+    add_tui_arguments(p)
+
     from gcs.campaign.cli import add_campaign_arguments
 
     p = sub.add_parser("campaign", help="scenario x controller x payload matrix with a report and figures",
@@ -213,6 +219,9 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "fly":
             from gcs.fly import run_fly
             return run_fly(args)
+        if args.command == "tui":
+            from gcs.tui.cli import run_tui
+            return run_tui(args)
         if args.command == "proxy":
             from gcs.proxy import run_proxy
             return run_proxy(args)

@@ -1,0 +1,83 @@
+"""``fxt tui``: flags and entry point. ``gcs.cli`` registers them; see :mod:`gcs.tui.app`."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+
+def add_tui_arguments(p: argparse.ArgumentParser) -> None:
+    from gcs.cli import CONTROLLERS, SETPOINT_MODES, nonnegative_float, nonnegative_int, positive_float
+
+    p.add_argument("--connect", default="udpin:0.0.0.0:14540", metavar="URL",
+                   help="vehicle connection (pymavlink syntax: udpin:0.0.0.0:14540 (default), udpout:HOST:PORT, "
+                        "tcp:HOST:PORT, tcpin:..., or a serial device with --baud)")
+    p.add_argument("--baud", type=int, default=None, help="serial baud rate")
+    p.add_argument("--sim", action="store_true",
+                   help="start the bundled emulator on loopback (payload presets and drop appear)")
+    p.add_argument("--lockstep", action="store_true",
+                   help="with --sim: one control period per telemetry sample (faster than real time; for tests)")
+    p.add_argument("--signing-key-file", default=None, metavar="FILE",
+                   help="MAVLink 2 signing key (64 hex characters or 32 raw bytes); with --sim the emulator "
+                        "uses the same key")
+    p.add_argument("--controller", choices=CONTROLLERS, default="fxt",
+                   help="altitude/yaw law at start (default fxt); 'c' switches FxT <-> PID in flight")
+    p.add_argument("--setpoint", choices=SETPOINT_MODES, default="attitude",
+                   help="attitude: SET_ATTITUDE_TARGET with body yaw rate (default); torque: normalised torques")
+    p.add_argument("--rate", type=positive_float, default=200.0, help="control rate, Hz (default 200)")
+    p.add_argument("--log", default=None, metavar="DIR",
+                   help="where 'r' records (DIR/tui-<time>/flight.tlog and control.csv; default fxt-logs)")
+    p.add_argument("--seed", type=nonnegative_int, default=0, help="with --sim: noise and gust seed (default 0)")
+    p.add_argument("--noise", type=nonnegative_float, default=0.0,
+                   help="with --sim: sensor noise scale (1.0 = 3 mm / 0.03 m/s / 0.2 deg / 0.5 deg/s std)")
+
+
+def options_from_args(args: argparse.Namespace):
+    """FlightOptions from the flags; UsageError (exit 2) on a bad combination."""
+    from gcs.cli import UsageError
+    from gcs.engine import FlightOptions, signing_config
+    from link.transport import parse_url
+
+    if args.lockstep and not args.sim:
+        raise UsageError("--lockstep needs --sim (a real vehicle runs in real time)")
+    if not args.sim:
+        try:
+            parse_url(args.connect, args.baud)
+        except ValueError as exc:
+            raise UsageError(f"--connect: {exc}") from None
+    if not float(args.rate).is_integer() or 1000 % int(args.rate) != 0:
+        raise UsageError(f"--rate must divide 1000 Hz (e.g. 100, 200, 250, 500), got {args.rate:g}")
+    if args.signing_key_file:
+        try:
+            signing_config(args.signing_key_file)
+        except (OSError, ValueError) as exc:
+            raise UsageError(f"--signing-key-file: {exc}") from None
+    return FlightOptions(connect_url=args.connect, sim=args.sim, lockstep=args.lockstep, controller=args.controller,
+                         setpoint=args.setpoint, rate_hz=args.rate, seed=args.seed, noise=args.noise,
+                         log_dir=args.log, baud=args.baud, verbose=False, signing_key_file=args.signing_key_file)
+
+
+def run_tui(args: argparse.Namespace) -> int:
+    """Run the dashboard until the operator quits; the engine lands the vehicle first if it is
+    still airborne (e.g. the App crashed). Exit status 0, or 1 when the engine failed."""
+    from gcs.engine import FlightEngine
+    from gcs.tui.app import FxtApp, tune_gc_for_ui
+
+    opts = options_from_args(args)
+    engine = FlightEngine(opts, capture_logging=True).start()
+    tune_gc_for_ui()
+    try:
+        FxtApp(engine).run()
+    finally:
+        snap = engine.snapshot()
+        if snap.airborne or snap.armed:
+            print("fxt tui: landing before exit…", file=sys.stderr, flush=True)
+        engine.close(land=True)
+    snap = engine.snapshot()
+    if snap.airborne:
+        print("fxt tui: error: the vehicle did not land", file=sys.stderr)
+        return 1
+    if engine.error:
+        print(f"fxt tui: error: {engine.error}", file=sys.stderr)
+        return 1
+    return 0
