@@ -89,14 +89,15 @@ class AttitudeGains:
 class AttitudeController:
     """Onboard roll/pitch attitude loop and yaw-rate loop (torques in N m, FRD).
 
-    ``update`` returns (tau_x, tau_y, tau_z). The sub-loops are exposed as ``roll_axis``,
-    ``pitch_axis`` (PidAxis on the angle) and ``yaw_rate_axis`` (PidAxis on e = r - r_r with
-    kd = 0) for logs; ``saturated`` is (roll, pitch, yaw) after the last update.
+    ``update`` returns (tau_x, tau_y, tau_z); ``update_values`` is the same on plain floats.
+    The sub-loops are exposed as ``roll_axis``, ``pitch_axis`` (PidAxis on the angle) and
+    ``yaw_rate_axis`` (PidAxis on e = r - r_r with kd = 0) for logs; ``saturated`` is
+    (roll, pitch, yaw) after the last update.
     """
 
     __slots__ = (
         "gains", "jxx", "jyy", "jzz", "roll_axis", "pitch_axis", "yaw_rate_axis",
-        "_max_tilt", "_max_rate", "_kpsi", "saturated",
+        "_max_tilt", "_max_rate", "_kpsi", "saturated", "_tl_key", "_acc_lims",
     )
 
     def __init__(self, gains: AttitudeGains, jxx: float, jyy: float, jzz: float) -> None:
@@ -117,6 +118,8 @@ class AttitudeController:
         self._max_rate = float(gains.max_yaw_rate_rad_s)
         self._kpsi = float(gains.yaw_angle_kp)
         self.saturated = (False, False, False)
+        self._tl_key: tuple | None = None  # the torque_limits that _acc_lims was computed for
+        self._acc_lims = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 
     def reset(self) -> None:
         self.roll_axis.reset()
@@ -147,25 +150,135 @@ class AttitudeController:
         The references are clamped to max_tilt_rad and max_yaw_rate_rad_s; torques to
         +/- torque_limits (N m, each > 0), with anti-windup in every loop.
         """
+        return self.update_values(
+            roll_r, pitch_r, yaw_rate_r, state.roll_rad, state.pitch_rad,
+            state.p_rad_s, state.q_rad_s, state.r_rad_s, dt, torque_limits,
+        )
+
+    def _set_limits(self, torque_limits: tuple[float, float, float]) -> None:
+        # The acceleration window of each PidAxis.update call, combined with the axis's own
+        # output clamp exactly as PidAxis.update combines them (cached: the limits rarely change).
+        lx, ly, lz = torque_limits
+        out = []
+        for axis, lim, j in ((self.roll_axis, lx, self.jxx), (self.pitch_axis, ly, self.jyy),
+                             (self.yaw_rate_axis, lz, self.jzz)):
+            v_min, v_max = -lim / j, lim / j
+            out.append(v_min if v_min > axis._omin else axis._omin)
+            out.append(v_max if v_max < axis._omax else axis._omax)
+        self._acc_lims = tuple(out)
+        self._tl_key = tuple(torque_limits)
+
+    def update_values(
+        self,
+        roll_r: float,
+        pitch_r: float,
+        yaw_rate_r: float,
+        roll: float,
+        pitch: float,
+        p: float,
+        q: float,
+        r: float,
+        dt: float,
+        torque_limits: tuple[float, float, float] = (_INF, _INF, _INF),
+    ) -> tuple[float, float, float]:
+        """``update`` on plain floats: the measured roll, pitch (rad) and body rates p, q, r
+        (rad/s) instead of a StateEstimate (the onboard loop calls this at 500 Hz)."""
+        if not dt > 0.0:
+            raise ValueError(f"dt must be > 0, got {dt!r}")
         mt = self._max_tilt
         roll_r = mt if roll_r > mt else (-mt if roll_r < -mt else roll_r)
         pitch_r = mt if pitch_r > mt else (-mt if pitch_r < -mt else pitch_r)
         mr = self._max_rate
         yaw_rate_r = mr if yaw_rate_r > mr else (-mr if yaw_rate_r < -mr else yaw_rate_r)
-        lx, ly, lz = torque_limits
-        jxx = self.jxx
-        jyy = self.jyy
-        jzz = self.jzz
-        ax = self.roll_axis
-        ay = self.pitch_axis
-        az = self.yaw_rate_axis
+        key = self._tl_key
+        if torque_limits is not key and torque_limits != key:
+            self._set_limits(torque_limits)
+        lo_x, hi_x, lo_y, hi_y, lo_z, hi_z = self._acc_lims
+        # The three PidAxis.update(e, e_dot, 0.0, dt, lo, hi) calls, inlined (this runs at the
+        # onboard rate on every simulated vehicle): the same arithmetic in the same order, and
+        # the same state left in each axis (integral, s, saturated, v_unclamped, e_dot).
         # Small-angle Euler rates: phi' ~ p, theta' ~ q (see the module docstring).
-        ex = state.roll_rad - roll_r
+        ex = roll - roll_r
         if ex > math.pi or ex <= -math.pi:  # roll near +/-pi (inverted): keep the short way round
             ex = math.atan2(math.sin(ex), math.cos(ex))
-        ey = state.pitch_rad - pitch_r
-        vx = ax.update(ex, state.p_rad_s, 0.0, dt, -lx / jxx, lx / jxx)
-        vy = ay.update(ey, state.q_rad_s, 0.0, dt, -ly / jyy, ly / jyy)
-        vz = az.update(state.r_rad_s - yaw_rate_r, 0.0, 0.0, dt, -lz / jzz, lz / jzz)
-        self.saturated = (ax.saturated, ay.saturated, az.saturated)
-        return (jxx * vx, jyy * vy, jzz * vz)
+        ax = self.roll_axis
+        ax._prev_e = ex
+        ax.e_dot = p
+        i = ax.integral
+        kd = ax._kd
+        vu = 0.0 - ax._kp * ex - kd * p - ax._ki * i
+        ax.v_unclamped = vu
+        if vu > hi_x:
+            vx = hi_x
+            sat_x = True
+            integrate = ex >= 0.0  # clamped high: e < 0 would raise v further (deepen)
+        elif vu < lo_x:
+            vx = lo_x
+            sat_x = True
+            integrate = ex <= 0.0
+        else:
+            vx = vu
+            sat_x = False
+            integrate = True
+        ax.saturated = sat_x
+        ax.s = p + ax._kp_kd * ex + ax._ki_kd * i if kd > 0.0 else ex
+        if integrate:
+            i += ex * dt
+            lim = ax._ilim
+            ax.integral = lim if i > lim else (-lim if i < -lim else i)
+
+        ey = pitch - pitch_r
+        ay = self.pitch_axis
+        ay._prev_e = ey
+        ay.e_dot = q
+        i = ay.integral
+        kd = ay._kd
+        vu = 0.0 - ay._kp * ey - kd * q - ay._ki * i
+        ay.v_unclamped = vu
+        if vu > hi_y:
+            vy = hi_y
+            sat_y = True
+            integrate = ey >= 0.0
+        elif vu < lo_y:
+            vy = lo_y
+            sat_y = True
+            integrate = ey <= 0.0
+        else:
+            vy = vu
+            sat_y = False
+            integrate = True
+        ay.saturated = sat_y
+        ay.s = q + ay._kp_kd * ey + ay._ki_kd * i if kd > 0.0 else ey
+        if integrate:
+            i += ey * dt
+            lim = ay._ilim
+            ay.integral = lim if i > lim else (-lim if i < -lim else i)
+
+        # yaw rate: e = r - r_r, e_dot = 0 and kd = 0 by construction (so no D term and s = e)
+        ez = r - yaw_rate_r
+        az = self.yaw_rate_axis
+        az._prev_e = ez
+        az.e_dot = 0.0
+        i = az.integral
+        vu = 0.0 - az._kp * ez - az._ki * i
+        az.v_unclamped = vu
+        if vu > hi_z:
+            vz = hi_z
+            sat_z = True
+            integrate = ez >= 0.0
+        elif vu < lo_z:
+            vz = lo_z
+            sat_z = True
+            integrate = ez <= 0.0
+        else:
+            vz = vu
+            sat_z = False
+            integrate = True
+        az.saturated = sat_z
+        az.s = ez
+        if integrate:
+            i += ez * dt
+            lim = az._ilim
+            az.integral = lim if i > lim else (-lim if i < -lim else i)
+        self.saturated = (sat_x, sat_y, sat_z)
+        return (self.jxx * vx, self.jyy * vy, self.jzz * vz)

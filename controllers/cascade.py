@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 from controllers.attitude import AttitudeController, AttitudeGains
 from controllers.fixed_time import FixedTimeGains, FixedTimeSMC, SwitchingFunction
 from controllers.model import NominalModel
-from controllers.outer_loop import tilt_from_acceleration
+from controllers.outer_loop import tilt_from_acceleration_unchecked
 from controllers.pid import PidAxis, PidGains
 from controllers.types import Reference, Setpoint, SetpointMode, StateEstimate
 
@@ -39,6 +39,9 @@ class ControllerKind(str, enum.Enum):
     def is_fixed_time(self) -> bool:
         return self in (ControllerKind.FXT, ControllerKind.FXT_SGN, ControllerKind.FXT_SIGMOID)
 
+
+# module-level alias: looking an Enum member up on its class costs ~0.15 us on the hot path
+_ATTITUDE = SetpointMode.ATTITUDE
 
 SWITCHING = {
     ControllerKind.FXT: SwitchingFunction.SAT,
@@ -90,11 +93,15 @@ class Cascade:
     """Position PID -> tilt, altitude law -> thrust, yaw law -> yaw command (DESIGN.md data flow).
 
     ``model`` is the controller's nominal copy of the vehicle: it never sees the payload.
+    ``model`` and ``gains`` are fixed at construction (``step`` uses figures derived from them).
     """
 
     __slots__ = (
         "model", "gains", "kind", "mode", "altitude", "yaw", "pos_x", "pos_y", "attitude",
         "yaw_rate_cmd", "_cos_floor", "_last",
+        # constants of step(), read from model and gains once (attribute chains cost on the hot path)
+        "_g", "_mass", "_tmax", "_jzz", "_jxx_jyy", "_tan_max_tilt", "_r_max", "_a_lim",
+        "_yaw_tlim", "_kr", "_tq_lims", "_tq_roll", "_tq_pitch", "_tq_yaw",
     )
 
     def __init__(
@@ -114,7 +121,22 @@ class Cascade:
         self.attitude = AttitudeController(
             self.gains.attitude, self.model.jxx_kg_m2, self.model.jyy_kg_m2, self.model.jzz_kg_m2
         )
-        self._cos_floor = math.cos(self.model.tilt_floor_rad)
+        m = self.model
+        self._cos_floor = math.cos(m.tilt_floor_rad)
+        self._g = m.gravity_m_s2
+        self._mass = m.mass_kg
+        self._tmax = m.max_thrust_n
+        self._jzz = m.jzz_kg_m2
+        self._jxx_jyy = m.jxx_kg_m2 - m.jyy_kg_m2
+        self._tan_max_tilt = math.tan(self.gains.max_tilt_rad)
+        self._r_max = self.gains.max_yaw_rate_rad_s
+        self._yaw_tlim = m.yaw_torque_limit_nm
+        self._a_lim = m.yaw_torque_limit_nm / m.jzz_kg_m2  # attitude mode's yaw-acceleration bound
+        self._kr = self.gains.yaw_rate_loop_kp
+        self._tq_roll = m.max_torque_roll_nm
+        self._tq_pitch = m.max_torque_pitch_nm
+        self._tq_yaw = m.max_torque_yaw_nm
+        self._tq_lims = (m.max_torque_roll_nm, m.max_torque_pitch_nm, m.max_torque_yaw_nm)
         self.yaw_rate_cmd = 0.0
         self._last: Setpoint | None = None
 
@@ -155,74 +177,99 @@ class Cascade:
         return e, yaw_rate - ref.yaw.vel, f1
 
     def step(self, st: StateEstimate, ref: Reference, dt: float) -> Setpoint:
-        m = self.model
-        g = m.gravity_m_s2
-        mass = m.mass_kg
+        """One control period: state estimate, references, dt (s) -> the setpoint (a new object).
+
+        Hot path (200 Hz and up): constants are cached in __init__, the roll/pitch cosines are
+        shared by the altitude and yaw laws, and min/max are written as comparisons (same
+        results, NaN included).
+        """
+        g = self._g
+        mass = self._mass
+        tmax = self._tmax
+        roll = st.roll_rad
+        pitch = st.pitch_rad
+        cr = math.cos(roll)
+        cpitch = math.cos(pitch)
+        h_pos, h_vel, h_acc = ref.h
+        yaw_pos, yaw_vel, yaw_acc = ref.yaw
 
         # Altitude (control-spec §2.1): v is the commanded vertical acceleration (up); the thrust
         # that produces it is m0 (g + v) / max(cos phi cos theta, cos floor), saturated to [0, Tmax].
-        tilt_cos = max(math.cos(st.roll_rad) * math.cos(st.pitch_rad), self._cos_floor)
-        e_h = st.h_m - ref.h.pos
-        v_h = self.altitude.update(
-            e_h, st.vh_m_s - ref.h.vel, ref.h.acc, dt,
-            -g, m.max_thrust_n * tilt_cos / mass - g,
-        )
+        tilt_cos = cr * cpitch
+        if self._cos_floor > tilt_cos:
+            tilt_cos = self._cos_floor
+        altitude = self.altitude
+        e_h = -st.z_m - h_pos  # h = -z (NED)
+        v_h = altitude.update(e_h, -st.vz_m_s - h_vel, h_acc, dt, -g, tmax * tilt_cos / mass - g)
         thrust_n = mass * (g + v_h) / tilt_cos
-        thrust_n = min(max(thrust_n, 0.0), m.max_thrust_n)
+        if 0.0 > thrust_n:
+            thrust_n = 0.0
+        if tmax < thrust_n:
+            thrust_n = tmax
 
         # Position (eq. 3 corrected, E3) -> desired horizontal acceleration -> tilt (eqs. 4-5, E4/E5),
         # limited so altitude keeps priority.
-        e_x = st.x_m - ref.x.pos
-        e_y = st.y_m - ref.y.pos
-        ax = self.pos_x.update(e_x, st.vx_m_s - ref.x.vel, ref.x.acc, dt)
-        ay = self.pos_y.update(e_y, st.vy_m_s - ref.y.vel, ref.y.acc, dt)
-        roll_r, pitch_r, _tilt_limited = tilt_from_acceleration(ax, ay, v_h, st.yaw_rad, g, self.gains.max_tilt_rad)
+        x_pos, x_vel, x_acc = ref.x
+        y_pos, y_vel, y_acc = ref.y
+        e_x = st.x_m - x_pos
+        e_y = st.y_m - y_pos
+        ax = self.pos_x.update(e_x, st.vx_m_s - x_vel, x_acc, dt)
+        ay = self.pos_y.update(e_y, st.vy_m_s - y_vel, y_acc, dt)
+        roll_r, pitch_r, _tilt_limited = tilt_from_acceleration_unchecked(
+            ax, ay, v_h, st.yaw_rad, g, self._tan_max_tilt)
 
-        # Yaw (§2.2): the law computes a yaw angular acceleration command.
-        e_yaw, e_yaw_dot, f1 = self._yaw_errors(st, ref)
-        sp = Setpoint(mode=self.mode)
-        if self.mode is SetpointMode.ATTITUDE:
+        # Yaw (§2.2): the law computes a yaw angular acceleration command (errors as _yaw_errors).
+        sr = math.sin(roll)
+        cp = 1e-3 if 1e-3 > cpitch else cpitch
+        e_yaw_dot = (st.q_rad_s * sr + st.r_rad_s * cr) / cp - yaw_vel  # psi' from body rates (E2)
+        d = st.yaw_rad - yaw_pos
+        e_yaw = math.atan2(math.sin(d), math.cos(d))
+        f1 = self._jxx_jyy * st.p_rad_s * st.q_rad_s / self._jzz  # phi_psi1 (§2.2)
+        yaw = self.yaw
+        mode = self.mode
+        if mode is _ATTITUDE:
             # Integrate the acceleration into the body yaw-rate command that the vehicle's fast
             # yaw-rate loop tracks (DESIGN.md): the fixed-time law, not an onboard yaw-angle loop,
             # closes the yaw loop. Clamp the rate and stop pushing the law further into the clamp.
-            r_max = self.gains.max_yaw_rate_rad_s
-            v_lo = 0.0 if self.yaw_rate_cmd <= -r_max else -math.inf
-            v_hi = 0.0 if self.yaw_rate_cmd >= r_max else math.inf
-            a_lim = m.yaw_torque_limit_nm / m.jzz_kg_m2
-            v_yaw = self.yaw.update(e_yaw, e_yaw_dot, ref.yaw.acc, dt, max(v_lo, -a_lim), min(v_hi, a_lim), f1)
-            self.yaw_rate_cmd = min(max(self.yaw_rate_cmd + v_yaw * dt, -r_max), r_max)
-            lead = v_yaw / self.gains.yaw_rate_loop_kp if self.gains.yaw_rate_loop_kp > 0.0 else 0.0
-            sp.yaw_rate_rad_s = min(max(self.yaw_rate_cmd + lead, -r_max), r_max)
-            sp.torque_yaw_nm = m.jzz_kg_m2 * v_yaw
+            r_max = self._r_max
+            a_lim = self._a_lim
+            r_cmd = self.yaw_rate_cmd
+            v_yaw = yaw.update(e_yaw, e_yaw_dot, yaw_acc, dt,
+                               0.0 if r_cmd <= -r_max else -a_lim, 0.0 if r_cmd >= r_max else a_lim, f1)
+            r_cmd = r_cmd + v_yaw * dt
+            if r_cmd < -r_max:
+                r_cmd = -r_max
+            if r_max < r_cmd:
+                r_cmd = r_max
+            self.yaw_rate_cmd = r_cmd
+            kr = self._kr
+            r_sp = r_cmd + (v_yaw / kr if kr > 0.0 else 0.0)
+            if r_sp < -r_max:
+                r_sp = -r_max
+            if r_max < r_sp:
+                r_sp = r_max
+            tau_z = self._jzz * v_yaw
+            sp = Setpoint(mode, thrust_n, thrust_n / tmax, roll_r, pitch_r, st.yaw_rad, r_sp,
+                          0.0, 0.0, tau_z, 0.0, 0.0, 0.0)
         else:
             # tau_psi = Jzz0 cos(theta)/cos(phi) v (§2.2, E9 without the stray k_psi1 bias).
-            gain = m.jzz_kg_m2 * max(math.cos(st.pitch_rad), 1e-3) / max(math.cos(st.roll_rad), 1e-3)
-            a_lim = m.yaw_torque_limit_nm / gain
-            v_yaw = self.yaw.update(e_yaw, e_yaw_dot, ref.yaw.acc, dt, -a_lim, a_lim, f1)
-            tau_x, tau_y, _ = self.attitude.update(
-                roll_r, pitch_r, 0.0, st, dt,
-                (m.max_torque_roll_nm, m.max_torque_pitch_nm, m.max_torque_yaw_nm),
-            )
+            gain = self._jzz * cp / (1e-3 if 1e-3 > cr else cr)
+            a_lim = self._yaw_tlim / gain
+            v_yaw = yaw.update(e_yaw, e_yaw_dot, yaw_acc, dt, -a_lim, a_lim, f1)
+            tau_x, tau_y, _ = self.attitude.update(roll_r, pitch_r, 0.0, st, dt, self._tq_lims)
             tau_z = gain * v_yaw
-            sp.torque_roll_nm, sp.torque_pitch_nm, sp.torque_yaw_nm = tau_x, tau_y, tau_z
-            sp.torque_roll_norm = tau_x / m.max_torque_roll_nm
-            sp.torque_pitch_norm = tau_y / m.max_torque_pitch_nm
-            sp.torque_yaw_norm = tau_z / m.max_torque_yaw_nm
-
-        sp.thrust_n = thrust_n
-        sp.thrust_norm = thrust_n / m.max_thrust_n
-        sp.roll_rad = roll_r
-        sp.pitch_rad = pitch_r
-        sp.yaw_rad = st.yaw_rad
+            sp = Setpoint(mode, thrust_n, thrust_n / tmax, roll_r, pitch_r, st.yaw_rad, 0.0,
+                          tau_x, tau_y, tau_z,
+                          tau_x / self._tq_roll, tau_y / self._tq_pitch, tau_z / self._tq_yaw)
         sp.e_h_m = e_h
         sp.e_yaw_rad = e_yaw
         sp.e_x_m = e_x
         sp.e_y_m = e_y
-        sp.s_h = self.altitude.s
-        sp.s_yaw = self.yaw.s
+        sp.s_h = altitude.s
+        sp.s_yaw = yaw.s
         sp.v_h_m_s2 = v_h
         sp.v_yaw_rad_s2 = v_yaw
-        sp.thrust_saturated = self.altitude.saturated
-        sp.yaw_saturated = self.yaw.saturated
+        sp.thrust_saturated = altitude.saturated
+        sp.yaw_saturated = yaw.saturated
         self._last = sp
         return sp

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import math
 
-__all__ = ["tilt_from_acceleration", "MIN_VERTICAL_FRACTION"]
+__all__ = ["tilt_from_acceleration", "tilt_from_acceleration_unchecked", "MIN_VERTICAL_FRACTION"]
 
 # Below this fraction of g of commanded vertical specific force the command is (near) free
 # fall: the thrust is ~0 and its direction is meaningless, so the attitude is levelled.
@@ -49,11 +49,26 @@ def tilt_from_acceleration(
         raise ValueError(f"max_tilt_rad must be in (0, pi/2), got {max_tilt_rad!r}")
     if not gravity > 0.0:
         raise ValueError(f"gravity must be > 0, got {gravity!r}")
+    return tilt_from_acceleration_unchecked(ax_n, ay_e, v_up, yaw, gravity, math.tan(max_tilt_rad))
+
+
+def tilt_from_acceleration_unchecked(
+    ax_n: float,
+    ay_e: float,
+    v_up: float,
+    yaw: float,
+    gravity: float,
+    tan_max_tilt: float,
+) -> tuple[float, float, bool]:
+    """``tilt_from_acceleration`` without its argument checks, given ``tan(max_tilt_rad)``.
+
+    For a caller that validated gravity and max_tilt_rad once (the cascade, at the control rate).
+    """
     az = gravity + v_up
     if not az >= MIN_VERTICAL_FRACTION * gravity:  # also catches NaN
         return 0.0, 0.0, True
     h2 = ax_n * ax_n + ay_e * ay_e
-    hmax = az * math.tan(max_tilt_rad)
+    hmax = az * tan_max_tilt
     limited = False
     if h2 > hmax * hmax:
         k = hmax / math.sqrt(h2)

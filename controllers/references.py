@@ -29,6 +29,9 @@ from typing import Any, Union
 from controllers.types import AxisRef, Reference
 
 _ZERO3 = (0.0, 0.0, 0.0)
+# AxisRef(p, v, a) runs the NamedTuple's Python-level __new__, which is tuple.__new__(AxisRef,
+# (p, v, a)); calling that directly builds the same object in half the time (200 Hz hot path).
+_tuple_new = tuple.__new__
 
 
 def _is_number(v: Any) -> bool:
@@ -100,6 +103,11 @@ class QuinticStep:
         _finite("QuinticStep.delta", self.delta)
 
     def eval(self, t: float) -> tuple[float, float, float]:
+        # the two constant ends without the call (_quintic returns the same there)
+        if t <= self.t0_s:
+            return _ZERO3
+        if t >= self.t1_s:
+            return (self.delta, 0.0, 0.0)
         return _quintic(t, self.t0_s, self.t1_s, self.delta)
 
     def final(self) -> float:
@@ -228,12 +236,29 @@ Segment = Union[Step, QuinticStep, Ramp, Sine, Waypoints]
 _SEGMENT_TYPES = (Step, QuinticStep, Ramp, Sine, Waypoints)
 
 
+def _window(seg: Segment) -> tuple[float, float]:
+    """(start, end) (s) of a segment: its eval is (0, 0, 0) for t < start and the constant
+    (final, 0, 0) for t > end."""
+    if isinstance(seg, Step):
+        return seg.t_s, seg.t_s
+    if isinstance(seg, Waypoints):
+        return seg._times[0], seg._times[-1]
+    return seg.t0_s, seg.t1_s
+
+
 @dataclass(frozen=True, slots=True)
 class AxisTrajectory:
     """One axis: ``initial`` plus the sum of ``segments`` (units of the axis)."""
 
     initial: float = 0.0
     segments: tuple[Segment, ...] = ()
+    # sample() cache (derived, not compared): outside [_start, _end] the reference is constant,
+    # so it returns the AxisRef the full sum gives there, computed once.
+    _start: float = field(init=False, repr=False, compare=False)
+    _end: float = field(init=False, repr=False, compare=False)
+    _before: AxisRef = field(init=False, repr=False, compare=False)
+    _after: AxisRef = field(init=False, repr=False, compare=False)
+    _evals: tuple = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         _finite("AxisTrajectory.initial", self.initial)
@@ -242,18 +267,31 @@ class AxisTrajectory:
             if not isinstance(s, _SEGMENT_TYPES):
                 raise ValueError(f"AxisTrajectory.segments[{i}] is not a segment: {s!r}")
         object.__setattr__(self, "segments", segs)
+        object.__setattr__(self, "_evals", tuple(s.eval for s in segs))
+        windows = [_window(s) for s in segs]
+        object.__setattr__(self, "_start", min((w[0] for w in windows), default=math.inf))
+        object.__setattr__(self, "_end", max((w[1] for w in windows), default=-math.inf))
+        object.__setattr__(self, "_before", self._sum(-math.inf))
+        object.__setattr__(self, "_after", self._sum(math.inf))
 
-    def sample(self, t: float) -> AxisRef:
-        """Reference at time ``t`` (s): (pos, vel, acc)."""
+    def _sum(self, t: float) -> AxisRef:
         p = self.initial
         v = 0.0
         a = 0.0
-        for seg in self.segments:
-            dp, dv, da = seg.eval(t)
+        for ev in self._evals:
+            dp, dv, da = ev(t)
             p += dp
             v += dv
             a += da
-        return AxisRef(p, v, a)
+        return _tuple_new(AxisRef, (p, v, a))
+
+    def sample(self, t: float) -> AxisRef:
+        """Reference at time ``t`` (s): (pos, vel, acc)."""
+        if t > self._end:
+            return self._after
+        if t < self._start:
+            return self._before
+        return self._sum(t)
 
     def final_value(self) -> float:
         """Level once every segment is over."""

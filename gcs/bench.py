@@ -105,21 +105,34 @@ def bench_sim(quick: bool) -> dict:
 
     from dataclasses import replace
 
+    def shortened(sc, duration_s: float):
+        # a scenario validates that its step events lie before its end: drop the later ones
+        return replace(sc, duration_s=duration_s,
+                       step_events=tuple(e for e in sc.step_events if e.t_s < duration_s))
+
     duration = 5.0 if quick else 25.0
-    scenario = replace(load_scenario("paper-30g"), duration_s=duration)
+    scenario = shortened(load_scenario("paper-30g"), duration)
+    # Warm-up, not timed: the first run also pays one-off costs (the bounds quadrature behind the
+    # report is computed once per gain set and cached; imports; caches), which are not the loop.
+    run_simulation(shortened(scenario, 4.0))
+
+    # The ceiling is the same vehicle as the one flown (the scenario's payload, whose yaw ripple
+    # the physics evaluates every step), hovering in flight with constant rotor commands.
+    params = VehicleParams.mambo()
+    payload_kg = scenario.payload_g_at(0.0) / 1000.0
+    body = RigidBody(params, payload_kg=payload_kg)
+    cmd = ((params.mass_kg + payload_kg) * params.gravity_m_s2 / 4.0,) * 4
+    body.reset(z_m=-100.0, rotor_thrusts_n=cmd)  # in flight: a body resting on the ground skips the RK4
+    n = 2000 if quick else 10000
+
+    # Closed-loop runs and ceiling runs alternate, so that both see the same load on a shared
+    # machine (their ratio is the figure that matters); the best of each is reported.
     runs = []
+    body_runs = []
     for _ in range(2 if quick else 3):
         t0 = time.perf_counter()
         run_simulation(scenario)
         runs.append(duration / (time.perf_counter() - t0))
-
-    params = VehicleParams.mambo()
-    body = RigidBody(params)
-    cmd = (params.mass_kg * params.gravity_m_s2 / 4.0,) * 4
-    body.reset(z_m=-100.0, rotor_thrusts_n=cmd)  # in flight: a body resting on the ground skips the RK4
-    n = 2000 if quick else 10000
-    body_runs = []
-    for _ in range(3):
         t0 = time.perf_counter()
         for _ in range(n):
             body.step(0.001, cmd)
@@ -130,7 +143,7 @@ def bench_sim(quick: bool) -> dict:
         "sim_rtf": sim_rtf,
         "sim_rtf_median": statistics.median(runs),
         "physics_rtf_ceiling": ceiling,
-        "physics_step_us": 1000.0 / ceiling * 1000.0,
+        "physics_step_us": 1e3 / ceiling,  # one 1 ms step takes 1 ms / ceiling: in us, 1e3 / ceiling
         "sim_over_ceiling_pct": 100.0 * sim_rtf / ceiling,
     }
 

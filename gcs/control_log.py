@@ -1,7 +1,7 @@
 """The control-loop log: one row per control period, kept in memory and optionally streamed to CSV.
 
 The same columns serve ``fxt simulate`` and ``fxt fly`` and feed ``gcs.flight_metrics``. The CSV
-is flushed at least once a second (and fsync'd), so a killed run loses at most about 1 s.
+is flushed to the OS at least once a second, so a killed run loses at most about 1 s.
 """
 
 from __future__ import annotations
@@ -53,9 +53,10 @@ class ControlLog:
         return len(self._rows)
 
     def append(self, t_s: float, ref: Reference, st: StateEstimate, sp: Setpoint, payload_g: float) -> None:
-        row = (
+        h = ref.h
+        row = (  # -z_m, -vz_m_s: st.h_m and st.vh_m_s without the property calls (hot path)
             t_s,
-            ref.h.pos, st.h_m, sp.e_h_m, ref.h.vel, st.vh_m_s,
+            h.pos, -st.z_m, sp.e_h_m, h.vel, -st.vz_m_s,
             ref.yaw.pos, st.yaw_rad, sp.e_yaw_rad,
             ref.x.pos, st.x_m, ref.y.pos, st.y_m, sp.e_x_m, sp.e_y_m,
             st.roll_rad, st.pitch_rad,
@@ -73,11 +74,9 @@ class ControlLog:
 
     def flush(self, now: float | None = None) -> None:
         if self._csv_file is not None:
+            # flush, no fsync: the page cache survives a killed process, and an fsync (4-12 ms
+            # measured on these VMs) would stall the 5 ms control period.
             self._csv_file.flush()
-            try:
-                os.fsync(self._csv_file.fileno())
-            except OSError:
-                pass
         self._last_flush = time.monotonic() if now is None else now
 
     def close(self) -> None:

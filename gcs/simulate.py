@@ -98,18 +98,21 @@ def run_simulation(
     schedule = list(scenario.payload_schedule)
     next_event = 1 if schedule and schedule[0][0] <= 0.0 else 0
     outcome = "ok"
+    # bound methods hoisted out of the loop (it runs at the control rate)
+    tick, measure, step, body = ctl.tick, vehicle.measure, vehicle.step, vehicle.body
+    n_events = len(schedule)
     try:
         for k in range(n_periods):
             t = k * dt
-            while next_event < len(schedule) and schedule[next_event][0] <= t + 1e-9:
+            while next_event < n_events and schedule[next_event][0] <= t + 1e-9:
                 grams = schedule[next_event][1]
                 vehicle.payload_kg = grams / 1000.0
                 ctl.payload_g = grams
                 next_event += 1
-            sp = ctl.tick(t, vehicle.measure())
+            sp = tick(t, measure())
             apply_setpoint(vehicle, sp)
-            vehicle.step(dt)
-            if vehicle.crashed:
+            step(dt)
+            if body.crashed:  # = vehicle.crashed
                 outcome = "crashed"
                 break
             if ctl.diverged:

@@ -61,7 +61,7 @@ class RigidBody:
         # derived constants
         "_mass", "_inv_mass", "_weight", "_jxx", "_jyy", "_jzz", "_ax", "_ay", "_az",
         "_bx", "_by", "_bz", "_drag", "_g", "_xy", "_cs", "_tmax", "_tau", "_lag_dt", "_lag_a",
-        "_lag_mean", "_ybias", "_yripple", "_yw",
+        "_lag_mean", "_ybias", "_yripple", "_yw", "_kd", "_step_k", "_dt_k",
     )
 
     def __init__(self, params: VehicleParams = VehicleParams.mambo(), payload_kg: float = 0.0,
@@ -80,6 +80,7 @@ class RigidBody:
         self._lag_dt = -1.0
         self._lag_a = 0.0
         self._lag_mean = 0.0
+        self._dt_k = (0.0,) * 6
         self.wind_n = self.wind_e = self.wind_d = 0.0
         self._payload = 0.0
         self._set_mass(0.0)
@@ -145,6 +146,11 @@ class RigidBody:
         self._bx, self._by, self._bz = (jyy - jzz) / jxx, (jzz - jxx) / jyy, (jxx - jyy) / jzz
         self._ybias = payload_kg * prm.payload_yaw_bias_nm_per_kg
         self._yripple = payload_kg * prm.payload_yaw_ripple_nm_per_kg
+        self._kd = self._drag * self._inv_mass  # drag per unit mass (1/s)
+        # step()'s mass-dependent constants in one tuple: one load and an unpack instead of ten
+        # attribute loads per step
+        self._step_k = (self._ax, self._ay, self._az, self._bx, self._by, self._bz,
+                        self._inv_mass, self._kd)
 
     @property
     def payload_kg(self) -> float:
@@ -192,6 +198,10 @@ class RigidBody:
             self._lag_dt = dt
             self._lag_a = a
             self._lag_mean = self._tau / dt * (1.0 - a)  # mean of exp(-t/tau) over [0, dt]
+            # RK4 stage sizes: half step (velocity, rates), quarter and half step (quaternion,
+            # whose derivative's 1/2 is folded in), dt/6 and the position and quaternion weights
+            s6 = dt / 6.0
+            self._dt_k = (0.5 * dt, 0.25 * dt, 0.5 * dt, s6, s6 * dt, 0.5 * s6)
         a = self._lag_a
         mf = self._lag_mean
         # exact first-order lag: T(t) = c + (T0 - c) exp(-t/tau)
@@ -224,10 +234,9 @@ class RigidBody:
             # control-spec §4: bias + ripple per payload, evaluated at mid-step
             tz += self._ybias + self._yripple * math.sin(self._yw * (t0 + 0.5 * dt))
 
-        ax, ay, az = self._ax * tx, self._ay * ty, self._az * tz
-        bx, by, bz = self._bx, self._by, self._bz
-        tm = thrust * self._inv_mass  # specific thrust (m/s^2)
-        kd = self._drag * self._inv_mass
+        jax, jay, jaz, bx, by, bz, inv_mass, kd = self._step_k
+        ax, ay, az = jax * tx, jay * ty, jaz * tz
+        tm = thrust * inv_mass  # specific thrust (m/s^2)
         # Translational derivative, thrust direction -R e3 = -(2(xz + wy), 2(yz - wx), 1 - 2(x^2 + y^2)):
         #   v' = n2 (xz + wy, yz - wx, 0) + tm2 (0, 0, x^2 + y^2) + g e3 + kd (wind - v)
         # with the constant parts folded once per step (this method is the simulator's hot spot).
@@ -236,12 +245,10 @@ class RigidBody:
         # x1 = x + dt v + dt^2/6 (k1 + k2 + k3).
         n2 = -2.0 * tm
         tm2 = 2.0 * tm
-        hdt = 0.5 * dt
+        # Quaternion derivative q' = 1/2 q (x) w: the 1/2 is folded into the stage step sizes qh, qf.
+        hdt, qh, qf, s, sx, sq = self._dt_k
         kdh = kd * hdt
         kdf = kd * dt
-        # Quaternion derivative q' = 1/2 q (x) w: the 1/2 is folded into the stage step sizes.
-        qh = 0.25 * dt
-        qf = 0.5 * dt
 
         vx, vy, vz = self._vx, self._vy, self._vz
         dx0 = kd * (self.wind_n - vx)
@@ -319,9 +326,6 @@ class RigidBody:
         k4q = ay + by * p4 * r4
         k4r = az + bz * p4 * q4
 
-        s = dt / 6.0
-        sx = s * dt
-        sq = 0.5 * s
         self._x += dt * vx + sx * (k1vx + k2vx + k3vx)
         self._y += dt * vy + sx * (k1vy + k2vy + k3vy)
         z = self._z + dt * vz + sx * (k1vz + k2vz + k3vz)

@@ -27,7 +27,7 @@ class Sensors:
     """Noise plus delay. ``seed`` is any int; the stream is named so that other streams seeded
     from the same int (wind) are independent of it."""
 
-    __slots__ = ("noise", "delay_samples", "_rng", "_line", "_seed", "_sp", "_sv", "_sa", "_sr")
+    __slots__ = ("noise", "delay_samples", "_rng", "_line", "_seed", "_sp", "_sv", "_sa", "_sr", "_noisy")
 
     def __init__(self, noise: NoiseConfig = NoiseConfig(), delay_samples: int = 1, seed: int = 0) -> None:
         if not isinstance(noise, NoiseConfig):
@@ -39,6 +39,7 @@ class Sensors:
         self._seed = seed
         self._sp, self._sv = noise.pos_std_m, noise.vel_std_m_s
         self._sa, self._sr = noise.att_std_rad, noise.rate_std_rad_s
+        self._noisy = bool(self._sp or self._sv or self._sa or self._sr)  # else sample() skips the noise
         self._line: deque[StateEstimate] = deque(maxlen=delay_samples + 1)
         self._rng = random.Random(f"fxt-sensors-{seed}")
 
@@ -58,6 +59,17 @@ class Sensors:
         ``owned=True`` says the caller hands it over (it is then noised in place and kept).
         """
         m = truth if owned else truth.copy()
+        if self._noisy:
+            self._add_noise(m)
+        line = self._line
+        line.append(m)
+        # maxlen = delay + 1: once full the left end is `delay` calls old and is evicted by the
+        # next append, so it is handed out once; before that the oldest is handed out repeatedly
+        if len(line) <= self.delay_samples:
+            return line[0].copy()
+        return line[0]
+
+    def _add_noise(self, m: StateEstimate) -> None:
         gauss = self._rng.gauss
         s = self._sp
         if s:
@@ -85,10 +97,3 @@ class Sensors:
             m.p_rad_s += gauss(0.0, s)
             m.q_rad_s += gauss(0.0, s)
             m.r_rad_s += gauss(0.0, s)
-        line = self._line
-        line.append(m)
-        # maxlen = delay + 1: once full the left end is `delay` calls old and is evicted by the
-        # next append, so it is handed out once; before that the oldest is handed out repeatedly
-        if len(line) <= self.delay_samples:
-            return line[0].copy()
-        return line[0]

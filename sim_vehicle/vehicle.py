@@ -57,6 +57,8 @@ _IDLE = CommandMode.IDLE
 _ATTITUDE = CommandMode.ATTITUDE
 _RATE = CommandMode.RATE
 _TORQUE = CommandMode.TORQUE
+_atan2 = math.atan2
+_asin = math.asin
 
 
 def _num(name: str, value: object) -> float:
@@ -89,9 +91,9 @@ class SimVehicle:
     __slots__ = (
         "params", "config", "body", "attitude", "mixer", "sensors", "_armed", "_mode",
         "_cmd", "_yaw_rate_cmd", "_rotor_cmd", "_steps", "_phys_dt", "_onboard_dt", "_ratio",
-        "_rate_hz", "_state", "_tlim", "_max_thrust", "_idle_cmd", "_zero_cmd",
+        "_rate_hz", "_tlim", "_max_thrust", "_idle_cmd", "_zero_cmd",
         "_rate_p", "_rate_q", "_rate_r", "_wind_rng", "_gust", "_gust_a", "_gust_b",
-        "_wind_mean", "_gusty", "_jnom",
+        "_wind_mean", "_gusty", "_jnom", "_step_dt", "_step_n",
     )
 
     def __init__(self, params: VehicleParams = VehicleParams.mambo(), config: SimConfig = SimConfig(),
@@ -123,7 +125,6 @@ class SimVehicle:
         self._jnom = (params.jxx_kg_m2, params.jyy_kg_m2, params.jzz_kg_m2)
         self._idle_cmd = (params.rotor_min_thrust_n,) * 4
         self._zero_cmd = (0.0, 0.0, 0.0, 0.0)
-        self._state = StateEstimate()
         # wind: mean + first-order Gauss-Markov gust per axis, exact discretisation at the
         # onboard rate: g <- a g + b N(0, 1), a = exp(-dt/tau), b = std sqrt(1 - a^2)
         w = config.wind
@@ -133,6 +134,8 @@ class SimVehicle:
         self._gust_a = a
         self._gust_b = w.gust_std_m_s * math.sqrt(1.0 - a * a)
         self._armed = False
+        self._step_dt = -1.0  # step()'s last validated dt_s and its number of physics steps
+        self._step_n = 0
         self.reset()
 
     # ---- set-up -------------------------------------------------------------------------
@@ -277,11 +280,20 @@ class SimVehicle:
         """Track roll/pitch (rad) and, if ``yaw_rate_rad_s`` is None, the yaw angle ``yaw_rad``,
         else the body yaw rate (rad/s, ``yaw_rad`` ignored); collective thrust ``thrust_norm``
         in [0, 1] of max_thrust_n (clamped). Non-finite input raises ValueError, nothing changes."""
-        r = _num("roll_rad", roll_rad)
-        p = _num("pitch_rad", pitch_rad)
-        y = _num("yaw_rad", yaw_rad)
-        t = _clamp(_num("thrust_norm", thrust_norm), 0.0, 1.0)
-        yr = None if yaw_rate_rad_s is None else _num("yaw_rate_rad_s", yaw_rate_rad_s)
+        if (type(roll_rad) is float and type(pitch_rad) is float and type(yaw_rad) is float
+                and type(thrust_norm) is float and type(yaw_rate_rad_s) is float
+                and (roll_rad - roll_rad) + (pitch_rad - pitch_rad) + (yaw_rad - yaw_rad)
+                + (thrust_norm - thrust_norm) + (yaw_rate_rad_s - yaw_rate_rad_s) == 0.0):
+            # fast path (called at the control rate): five finite floats (x - x is nan for inf
+            # and nan, and a nan makes the sum nan)
+            r, p, y, yr = roll_rad, pitch_rad, yaw_rad, yaw_rate_rad_s
+            t = 0.0 if thrust_norm < 0.0 else (1.0 if thrust_norm > 1.0 else thrust_norm)
+        else:
+            r = _num("roll_rad", roll_rad)
+            p = _num("pitch_rad", pitch_rad)
+            y = _num("yaw_rad", yaw_rad)
+            t = _clamp(_num("thrust_norm", thrust_norm), 0.0, 1.0)
+            yr = None if yaw_rate_rad_s is None else _num("yaw_rate_rad_s", yaw_rate_rad_s)
         if self._mode is not _ATTITUDE:
             self._reset_loops()
         self._cmd = (r, p, y, t)
@@ -323,11 +335,16 @@ class SimVehicle:
 
         The onboard loop runs every ``physics_rate_hz / onboard_rate_hz`` physics steps on the
         true state; wind gusts update at the same instants."""
-        n_f = _num("dt_s", dt_s) * self._rate_hz
-        n = round(n_f)
-        if n < 1 or abs(n_f - n) > 1e-6 * n:
-            raise ValueError(
-                f"dt_s must be a positive multiple of the physics step {self._phys_dt!r} s, got {dt_s!r}")
+        if dt_s == self._step_dt and type(dt_s) is float:
+            n = self._step_n  # the same period as last time (every call, at the control rate)
+        else:
+            n_f = _num("dt_s", dt_s) * self._rate_hz
+            n = round(n_f)
+            if n < 1 or abs(n_f - n) > 1e-6 * n:
+                raise ValueError(
+                    f"dt_s must be a positive multiple of the physics step {self._phys_dt!r} s, got {dt_s!r}")
+            self._step_dt = dt_s
+            self._step_n = n
         bstep = self.body.step
         onboard = self._onboard
         dt = self._phys_dt
@@ -362,26 +379,37 @@ class SimVehicle:
             self._rotor_cmd = self._idle_cmd
             return
         c0, c1, c2, thrust_norm = self._cmd
-        lx, ly, lz = self._tlim
         if mode is _TORQUE:
+            lx, ly, lz = self._tlim
             self._rotor_cmd = self.mixer.mix(thrust_norm * self._max_thrust, c0 * lx, c1 * ly, c2 * lz)
             return
         body = self.body
         if body._on_ground:
             self._reset_loops()  # no integrator wind-up against the ground
-        st = body.fill_state(self._state)
-        dt = self._onboard_dt
+        # The loops read the true state straight off the body (RigidBody.fill_state's formulas,
+        # only the angles they use): no StateEstimate to fill at 500 Hz.
         if mode is _ATTITUDE:
+            qw, qx, qy, qz = body._qw, body._qx, body._qy, body._qz
+            sp = 2.0 * (qw * qy - qz * qx)
+            if sp > 1.0:
+                sp = 1.0
+            elif sp < -1.0:
+                sp = -1.0
             att = self.attitude
             yr = self._yaw_rate_cmd
             if yr is None:
-                yr = att.yaw_rate_from_angle(c2, st.yaw_rad)
-            tx, ty, tz = att.update(c0, c1, yr, st, dt, self._tlim)
+                yaw = _atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+                yr = att.yaw_rate_from_angle(c2, yaw)
+            tx, ty, tz = att.update_values(
+                c0, c1, yr, _atan2(2.0 * (qw * qx + qy * qz), 1.0 - 2.0 * (qx * qx + qy * qy)),
+                _asin(sp), body._p, body._q, body._r, self._onboard_dt, self._tlim)
         else:  # rate mode, e = measured - reference
+            dt = self._onboard_dt
+            lx, ly, lz = self._tlim
             jxx, jyy, jzz = self._jnom
-            tx = jxx * self._rate_p.update(st.p_rad_s - c0, 0.0, 0.0, dt, -lx / jxx, lx / jxx)
-            ty = jyy * self._rate_q.update(st.q_rad_s - c1, 0.0, 0.0, dt, -ly / jyy, ly / jyy)
-            tz = jzz * self._rate_r.update(st.r_rad_s - c2, 0.0, 0.0, dt, -lz / jzz, lz / jzz)
+            tx = jxx * self._rate_p.update(body._p - c0, 0.0, 0.0, dt, -lx / jxx, lx / jxx)
+            ty = jyy * self._rate_q.update(body._q - c1, 0.0, 0.0, dt, -ly / jyy, ly / jyy)
+            tz = jzz * self._rate_r.update(body._r - c2, 0.0, 0.0, dt, -lz / jzz, lz / jzz)
         self._rotor_cmd = self.mixer.mix(thrust_norm * self._max_thrust, tx, ty, tz)
 
     # ---- measurements -------------------------------------------------------------------
