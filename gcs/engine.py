@@ -55,7 +55,24 @@ from gcs.control_log import ControlLog
 from gcs.offboard import DIVERGED_ALTITUDE_ERROR_M
 from gcs.scenarios import Scenario, load_scenario, scenario_from_dict
 from gcs.tlog import TlogWriter
-from link.session import ParamRejected, ParamTimeout, SessionClosed, VehicleSession, VehicleTimeout
+from link.profiles import (
+    PX4,
+    AutopilotProfile,
+    ThrustScale,
+    UnsupportedSetup,
+    YawCarriage,
+    YawTargetIntegrator,
+    thrust_scale,
+)
+from link.session import (
+    ArmingRefused,
+    ParamRejected,
+    ParamTimeout,
+    SavedParam,
+    SessionClosed,
+    VehicleSession,
+    VehicleTimeout,
+)
 from link.streamer import LockstepDriver, SetpointStreamer
 
 log = logging.getLogger(__name__)
@@ -65,9 +82,12 @@ __all__ = [
     "FlightCore", "FlightEngine", "VehicleLink", "open_vehicle_link", "takeoff_scenario", "sim_argv",
     "sim_argv_for_payload", "signing_config", "parse_payload_g", "nominal_model_from_vehicle",
     "send_setpoint", "send_idle", "fill_state", "max_payload_g", "PAYLOAD_PARAM", "HISTORY_KEYS",
+    "model_from_vehicle", "SIM_ARMING_DELAY_S", "VehicleSetup", "prepare_vehicle", "apply_flight_params",
+    "restore_flight_params",
 ]
 
-PRESTREAM_S = 1.2  # PX4 enables OFFBOARD only after > 1 s of setpoints
+PRESTREAM_S = 1.2  # PX4 enables OFFBOARD only after > 1 s of setpoints (link.profiles.PX4.prestream_s)
+SIM_ARMING_DELAY_S = 0.75  # the bundled ArduPilot personality's EKF start-up with --sim (SITL: 35-45 s)
 TAKEOFF_S = 3.0  # quintic climb (air-start scenarios, and the take-off action)
 TAKEOFF_SETTLE_S = 2.0  # hold after a scenario's climb before its t = 0
 HOVER_ALT_M = 1.0  # the take-off action's altitude
@@ -118,6 +138,9 @@ class FlightOptions:
     sim_extra_args: tuple[str, ...] = ()
     signing_key_file: str | None = None
     sim_in_process: bool = False
+    autopilot: str = "auto"  # link.profiles.select_profile: auto (from HEARTBEAT.autopilot), px4, ardupilot
+    max_thrust_n: float | None = None  # thrust scale override (N); None: from the vehicle's parameters
+    personality: str = "px4"  # with sim: the bundled emulator's personality (px4, ardupilot)
 
 
 class ActionResult(NamedTuple):
@@ -199,6 +222,8 @@ class EngineSnapshot:
     thrust_n: float = _NAN
     thrust_norm: float = _NAN
     max_thrust_n: float = _NAN
+    thrust_scale_source: str = ""  # where max_thrust_n came from (link.profiles.ThrustScale.source)
+    autopilot_profile: str = ""  # the link.profiles profile flown (PX4, ArduPilot Copter)
     roll_sp_rad: float = _NAN
     pitch_sp_rad: float = _NAN
     yaw_rate_sp_rad_s: float = _NAN
@@ -351,18 +376,34 @@ def fill_state(st: StateEstimate, s) -> StateEstimate:
     return st
 
 
-def send_setpoint(session: VehicleSession, mode: SetpointMode, sp: Setpoint) -> bool:
-    """SET_ATTITUDE_TARGET (attitude + body yaw rate) or SET_ACTUATOR_CONTROL_TARGET (torques)."""
+def send_setpoint(session: VehicleSession, mode: SetpointMode, sp: Setpoint, *,
+                  profile: AutopilotProfile | None = None, yaw_q_rad: float | None = None) -> bool:
+    """SET_ATTITUDE_TARGET (attitude + yaw-rate command) or SET_ACTUATOR_CONTROL_TARGET (torques).
+
+    Attitude: q carries ``yaw_q_rad`` (the integrated yaw-rate command, :class:`YawTargetIntegrator`;
+    default ``sp.yaw_rad``) and the rates and type_mask follow the profile's yaw carriage (PX4 and
+    the emulator: mask 3, body_yaw_rate; ArduPilot: mask 0, rates (0, 0, r) as feed-forward)."""
     if mode is SetpointMode.ATTITUDE:
-        return session.send_attitude_target(sp.roll_rad, sp.pitch_rad, sp.yaw_rad, sp.thrust_norm, sp.yaw_rate_rad_s)
+        yaw = sp.yaw_rad if yaw_q_rad is None else yaw_q_rad
+        carriage = profile.yaw_carriage if profile is not None else YawCarriage.BODY_YAW_RATE
+        if carriage is YawCarriage.BODY_YAW_RATE:
+            return session.send_attitude_target(sp.roll_rad, sp.pitch_rad, yaw, sp.thrust_norm, sp.yaw_rate_rad_s)
+        return session.send_attitude_target(sp.roll_rad, sp.pitch_rad, yaw, sp.thrust_norm,
+                                            type_mask=carriage.type_mask,
+                                            body_rates=carriage.body_rates(sp.yaw_rate_rad_s))
     return session.send_actuator_controls(sp.torque_roll_norm, sp.torque_pitch_norm, sp.torque_yaw_norm,
                                           sp.thrust_norm)
 
 
-def send_idle(session: VehicleSession, mode: SetpointMode, yaw_rad: float) -> bool:
+def send_idle(session: VehicleSession, mode: SetpointMode, yaw_rad: float, *,
+              profile: AutopilotProfile | None = None) -> bool:
     """Level, zero thrust: proof of life for the OFFBOARD switch; the motors stay at idle."""
     if mode is SetpointMode.ATTITUDE:
-        return session.send_attitude_target(0.0, 0.0, yaw_rad, 0.0, 0.0)
+        carriage = profile.yaw_carriage if profile is not None else YawCarriage.BODY_YAW_RATE
+        if carriage is YawCarriage.BODY_YAW_RATE:
+            return session.send_attitude_target(0.0, 0.0, yaw_rad, 0.0, 0.0)
+        return session.send_attitude_target(0.0, 0.0, yaw_rad, 0.0, type_mask=carriage.type_mask,
+                                            body_rates=carriage.body_rates(0.0))
     return session.send_actuator_controls(0.0, 0.0, 0.0, 0.0)
 
 
@@ -371,17 +412,105 @@ def statustext_text(msg) -> str:
     return text.rstrip("\x00")
 
 
-async def nominal_model_from_vehicle(session: VehicleSession) -> tuple[NominalModel, bool]:
-    """The controller's nominal model with the vehicle's thrust scale (SIM_THR_MAX_N) when it has
-    one; the flag says it did (the bundled emulator, with its SIM_* parameters)."""
+async def model_from_vehicle(session: VehicleSession, profile: AutopilotProfile | None = None, *,
+                             override_max_thrust_n: float | None = None) -> tuple[NominalModel, ThrustScale, bool]:
+    """The controller's nominal model with the vehicle's thrust scale (:func:`link.profiles.thrust_scale`:
+    the override, else the profile's max-thrust parameter (the emulator's SIM_THR_MAX_N), else its
+    hover-thrust parameter (PX4 MPC_THR_HOVER, ArduPilot MOT_THST_HOVER) with the nominal mass), the
+    scale, and whether the vehicle is the bundled emulator (it has SIM_THR_MAX_N). UnsupportedSetup
+    when no scale can be found (pass --max-thrust)."""
+    profile = profile if profile is not None else session.profile
     model = NominalModel()
+    params: dict[str, float] = {}
+    for name in dict.fromkeys((THRUST_PARAM, *profile.max_thrust_params, profile.hover_thrust_param)):
+        try:
+            params[name] = await session.param_get(name, timeout_s=0.5, retries=1)
+        except (ParamTimeout, ValueError):  # no such parameter on this vehicle
+            pass
+    scale = thrust_scale(profile, params, mass_kg=model.mass_kg, gravity_m_s2=model.gravity_m_s2,
+                         override_max_thrust_n=override_max_thrust_n)
+    return dataclasses.replace(model, max_thrust_n=scale.max_thrust_n), scale, THRUST_PARAM in params
+
+
+async def nominal_model_from_vehicle(session: VehicleSession) -> tuple[NominalModel, bool]:
+    """The controller's nominal model with the vehicle's thrust scale when it tells one (else the
+    nominal 1.31 N); the flag says it is the bundled emulator (with its SIM_* parameters)."""
     try:
-        thr_max = await session.param_get(THRUST_PARAM, timeout_s=0.5, retries=1)
-    except Exception:  # noqa: BLE001 - no such parameter: a vehicle other than the bundled one
-        return model, False
-    if math.isfinite(thr_max) and thr_max > model.mass_kg * model.gravity_m_s2:
-        model = dataclasses.replace(model, max_thrust_n=float(thr_max))
-    return model, True
+        model, _, is_emulator = await model_from_vehicle(session)
+    except ValueError:  # UnsupportedSetup: no usable thrust parameter
+        return NominalModel(), False
+    return model, is_emulator
+
+
+@dataclass
+class VehicleSetup:
+    """What :func:`prepare_vehicle` learnt: the profile (and why), the controller's nominal model
+    with the vehicle's thrust scale, and whether the vehicle is the bundled emulator."""
+
+    profile: AutopilotProfile
+    reason: str
+    model: NominalModel
+    scale: ThrustScale
+    is_emulator: bool
+
+
+async def prepare_vehicle(session: VehicleSession, opts: FlightOptions,
+                          say: Callable[[str], None] | None = None) -> VehicleSetup:
+    """After the first HEARTBEAT: choose the profile (``opts.autopilot``; sets ``session.profile``),
+    ask for the telemetry it needs (ArduPilot streams only on request), read the thrust scale
+    (``opts.max_thrust_n`` overrides). Raises UnsupportedAutopilot / UnsupportedSetup (ValueError),
+    TelemetryDenied, with messages for the user."""
+    say = say or (lambda text: None)
+    profile, reason = session.select_profile(opts.autopilot)
+    say(reason)
+    if SetpointMode(opts.setpoint) is SetpointMode.TORQUE and not profile.torque_setpoints:
+        raise UnsupportedSetup(f"{profile.title} does not fly torque setpoints (SET_ACTUATOR_CONTROL_TARGET): "
+                               f"use --setpoint attitude")
+    if profile.telemetry_requests:
+        n = len(profile.telemetry_requests)
+        await session.request_telemetry(opts.rate_hz)
+        say(f"requested {n} telemetry streams (SET_MESSAGE_INTERVAL; control rate {opts.rate_hz:g} Hz)")
+    model, scale, is_emulator = await model_from_vehicle(session, profile, override_max_thrust_n=opts.max_thrust_n)
+    say(f"thrust scale {scale.max_thrust_n:.4g} N: {scale.source}")
+    say(f"if setpoints stop: {profile.failsafe}")
+    return VehicleSetup(profile, reason, model, scale, is_emulator)
+
+
+async def apply_flight_params(session: VehicleSession, profile: AutopilotProfile,
+                              say: Callable[[str], None] | None = None) -> list[SavedParam]:
+    """Write the profile's flight parameters (ArduPilot: GUID_OPTIONS |= 8, ATC_ANGLE_BOOST = 0),
+    then require real thrust semantics; on any failure the ones written are restored and the
+    error (ParamRejected, ParamTimeout, UnsupportedSetup...) raised. Returns what to restore."""
+    say = say or (lambda text: None)
+    saved = await session.apply_flight_params(profile)
+    for p in saved:
+        if p.changed:
+            say(f"set {p.name} {p.previous:g} -> {p.flight:g} for the flight, restored afterwards ({p.why})")
+    opt = profile.thrust_option
+    if opt is not None:
+        try:
+            profile.require_real_thrust(session.state.params.get(opt.param))
+        except ValueError:
+            for problem in await session.restore_params(saved):
+                say(f"warning: {problem}")
+            raise
+    return saved
+
+
+async def restore_flight_params(session: VehicleSession, saved: list[SavedParam],
+                                say: Callable[[str], None] | None = None) -> bool:
+    """Restore what :func:`apply_flight_params` changed; True when all were restored (each problem
+    said, with the value to set by hand)."""
+    say = say or (lambda text: None)
+    changed = [p for p in saved if p.changed]
+    if not changed:
+        return True
+    problems = await session.restore_params(saved)
+    for problem in problems:
+        say(f"warning: {problem}")
+    if not problems:
+        say("restored " + ", ".join(f"{p.name} = {p.previous:g}" for p in changed))
+    return not problems
 
 
 def sim_argv_for_payload(payload_g: float, opts: FlightOptions, port: int) -> list[str]:
@@ -394,6 +523,8 @@ def sim_argv_for_payload(payload_g: float, opts: FlightOptions, port: int) -> li
         argv.append("--lockstep")
     if opts.signing_key_file:
         argv += ["--signing-key", opts.signing_key_file]
+    if opts.personality != "px4":
+        argv += ["--personality", opts.personality, "--arming-delay", f"{SIM_ARMING_DELAY_S:g}"]
     return argv + list(opts.sim_extra_args)
 
 
@@ -551,13 +682,15 @@ class FlightCore:
     command LAND when control stops on a failure while airborne (the dashboard; ``fxt fly`` lands
     in its own ``finally``). ``live_bounds``: keep T* / eq. 13 in the snapshot for the payload on
     board (computed off the control loop). ``say``: progress lines (``fxt fly``'s stderr).
+    The autopilot profile is the session's (``session.profile``, set by :func:`prepare_vehicle`):
+    start-up order, offboard mode, setpoint form; ``thrust_scale`` is shown in the snapshot.
     """
 
     def __init__(self, session: VehicleSession, opts: FlightOptions, model: NominalModel, *,
                  payload_via_param: bool, scenario_csv: str | None = None, restart_driver: bool = False,
                  land_on_failure: bool = False, live_bounds: bool = False, driver_stall_timeout_s: float | None = None,
                  say: Callable[[str], None] | None = None, board: "_Board | None" = None,
-                 max_payload_g_value: float | None = None) -> None:
+                 max_payload_g_value: float | None = None, thrust_scale: ThrustScale | None = None) -> None:
         self.session = session
         self.opts = opts
         self.model = model
@@ -574,6 +707,9 @@ class FlightCore:
         kind = ControllerKind(opts.controller)
         self.fxt_kind = kind if kind.is_fixed_time else ControllerKind.FXT  # what "switch" returns to
         self.cascade = Cascade(model, kind, self.mode)
+        self.profile: AutopilotProfile = getattr(session, "profile", PX4)
+        self.thrust_scale = thrust_scale  # where model.max_thrust_n came from (shown in the snapshot)
+        self._yaw_q = YawTargetIntegrator()  # q's yaw: the integral of the yaw law's rate command
         self.dt = 1.0 / opts.rate_hz
         self.lockstep = opts.lockstep
         self.phase = Phase.IDLE
@@ -626,6 +762,9 @@ class FlightCore:
             s = self.board.snap
             s.setpoint_mode = self.mode.value
             s.max_thrust_n = self.model.max_thrust_n
+            s.autopilot_profile = self.profile.title
+            if self.thrust_scale is not None:
+                s.thrust_scale_source = self.thrust_scale.source
             s.max_payload_g = self.max_payload_g
             s.lockstep = self.lockstep
 
@@ -705,11 +844,11 @@ class FlightCore:
             # The vehicle lands itself and ignores offboard setpoints outside OFFBOARD; in lockstep
             # these level zero-thrust ones only keep its clock running at lockstep speed.
             if self.lockstep:
-                send_idle(session, self.mode, sample.yaw if sample is not None else 0.0)
+                send_idle(session, self.mode, sample.yaw if sample is not None else 0.0, profile=self.profile)
             return True
         if ph is Phase.PRESTREAM or sample is None:
             if ph is Phase.PRESTREAM:
-                send_idle(session, self.mode, sample.yaw if sample is not None else 0.0)
+                send_idle(session, self.mode, sample.yaw if sample is not None else 0.0, profile=self.profile)
             return True
         if not self.lockstep and time.monotonic() - sample.rx_monotonic > STALE_SAMPLE_S:
             self._fail_control(f"no fresh telemetry for {STALE_SAMPLE_S:g} s: stopped sending setpoints")
@@ -756,7 +895,8 @@ class FlightCore:
         if ph is not Phase.SCENARIO:
             sp = cascade.step(st, ref, self.dt)
         self._ref = ref
-        send_setpoint(session, self.mode, sp)
+        send_setpoint(session, self.mode, sp, profile=self.profile,
+                      yaw_q_rad=self._yaw_q.step(st.yaw_rad, sp.yaw_rate_rad_s, self.dt))
         if self._switch_probe is not None:
             self._report_switch(sp)
         rec = self._rec_log
@@ -943,8 +1083,9 @@ class FlightCore:
         if self.phase in CONTROLLED:
             if not st.connected:
                 self._fail_control("vehicle link lost: stopped sending setpoints")
-            elif self.offboard_confirmed and st.mode_name != "OFFBOARD" and not self._landing_requested:
-                self._fail_control(f"vehicle left OFFBOARD (now {st.mode_name})")
+            elif (self.offboard_confirmed and st.mode_name != self.profile.offboard_mode
+                  and not self._landing_requested):
+                self._fail_control(f"vehicle left {self.profile.offboard_mode} (now {st.mode_name})")
         if self.phase is Phase.LANDING and not st.armed:
             self._set_phase(Phase.IDLE)
         if self.live_bounds:
@@ -988,15 +1129,23 @@ class FlightCore:
     async def _wait_prestream(self) -> None:
         t_start = self.t
         self._set_phase(Phase.PRESTREAM)
-        ok = await _wait_for(lambda: self.t - t_start >= PRESTREAM_S or not self.driver_running, 10.0)
+        prestream_s = self.profile.prestream_s
+        ok = await _wait_for(lambda: self.t - t_start >= prestream_s or not self.driver_running, 10.0)
         if not self.driver_running:
             raise FlightError(f"setpoint stream stopped: {self.driver.failed or self.driver.stop_reason}")
         if not ok:
             raise FlightError("could not stream setpoints before the mode switch")
 
     async def enter_offboard(self) -> None:
-        """Stream proof of life, arm, switch to OFFBOARD and see the vehicle report it (FlightError)."""
+        """Reach the profile's offboard mode armed, and see the vehicle report it (FlightError).
+
+        PX4: stream proof of life for ``prestream_s`` (> 1 s), arm, switch to OFFBOARD. ArduPilot
+        (``mode_before_arming``): switch to GUIDED while disarmed, then arm with the pre-arm retry
+        (its reasons shown as they come), then fly at once (it disarms itself 10 s after arming
+        without a take-off). Idle setpoints stream meanwhile (the lockstep clock keeps running)."""
         session = self.session
+        prof = self.profile
+        off = prof.offboard_mode
         if self.phase in CONTROLLED:
             raise FlightError("already flying under the controller")
         if not session.state.connected:
@@ -1004,29 +1153,60 @@ class FlightCore:
         self.failure = None
         self._landing_requested = False
         self.offboard_confirmed = False
+        self._yaw_q.reset()
         epoch = self._epoch
         try:
-            await self._wait_prestream()
-            self._check_epoch(epoch)
-            if not session.state.armed:
-                res = await session.arm()
+            if prof.mode_before_arming:
+                self._set_phase(Phase.PRESTREAM)
+                await self._switch_to_offboard(epoch)
+                if not session.state.armed:
+                    await self._arm_with_retry(epoch)
+            else:
+                await self._wait_prestream()
                 self._check_epoch(epoch)
-                if not res.accepted:
-                    why = session.state.last_flag_text or (self.statustexts[-1] if self.statustexts else "")
-                    raise FlightError(f"arm refused ({res.result_name}){': ' + why if why else ''}")
-                self._say("armed")
-            res = await session.start_offboard()
-            self._check_epoch(epoch)
-            if not res.accepted:
-                raise FlightError(f"OFFBOARD mode rejected ({res.result_name})")
-            if not await _wait_for(lambda: session.state.mode_name == "OFFBOARD", OFFBOARD_WAIT_S):
-                raise FlightError(f"vehicle did not report OFFBOARD (mode {session.state.mode_name})")
-            self._check_epoch(epoch)
+                if not session.state.armed:
+                    res = await session.arm()
+                    self._check_epoch(epoch)
+                    if not res.accepted:
+                        why = session.state.last_flag_text or (self.statustexts[-1] if self.statustexts else "")
+                        raise FlightError(f"arm refused ({res.result_name}){': ' + why if why else ''}")
+                    self._say("armed")
+                await self._switch_to_offboard(epoch)
         except BaseException:
             if self.phase is Phase.PRESTREAM and epoch == self._epoch:
                 self._set_phase(Phase.IDLE)
             raise
+        if session.state.mode_name != off:
+            raise FlightError(f"vehicle left {off} while arming (mode {session.state.mode_name})")
         self.offboard_confirmed = True
+
+    async def _switch_to_offboard(self, epoch: int) -> None:
+        session = self.session
+        off = self.profile.offboard_mode
+        if session.state.mode_name == off:
+            return
+        res = await session.start_offboard()
+        self._check_epoch(epoch)
+        if not res.accepted:
+            raise FlightError(f"{off} mode rejected ({res.result_name})")
+        if not await _wait_for(lambda: session.state.mode_name == off, OFFBOARD_WAIT_S):
+            raise FlightError(f"vehicle did not report {off} (mode {session.state.mode_name})")
+        self._check_epoch(epoch)
+        self._say(f"mode {off}")
+
+    async def _arm_with_retry(self, epoch: int) -> None:
+        policy = self.profile.prearm
+
+        def show(text: str) -> None:
+            self._say(f"arming refused: {text} (retrying for up to {policy.deadline_s:g} s)")
+            self._event("warning", f"arming refused: {text}")
+
+        try:
+            await self.session.arm_with_retry(policy, on_reason=show)
+        except ArmingRefused as exc:
+            raise FlightError(str(exc)) from None
+        self._check_epoch(epoch)
+        self._say("armed")
 
     def _on_ground_ready(self) -> str | None:
         """Why a flight cannot start from here (None: it can)."""
@@ -1649,26 +1829,36 @@ class FlightEngine:
                 await self._wait_vehicle(link)
                 if self._closing.is_set():
                     return
-                model, is_emulator = await nominal_model_from_vehicle(session)
-                core = FlightCore(session, opts, model, payload_via_param=is_emulator, restart_driver=True,
-                                  land_on_failure=True, live_bounds=True,
+                say = lambda text: self.board.event("info", text)  # noqa: E731
+                try:
+                    setup = await prepare_vehicle(session, opts, say)
+                    saved = await apply_flight_params(session, setup.profile, say)
+                except (ValueError, RuntimeError, ParamTimeout, ParamRejected) as exc:
+                    self._status("error", str(exc))
+                    return
+                core = FlightCore(session, opts, setup.model, payload_via_param=setup.is_emulator,
+                                  restart_driver=True, land_on_failure=True, live_bounds=True,
                                   driver_stall_timeout_s=ENGINE_STALL_TIMEOUT_S, board=self.board,
-                                  max_payload_g_value=self.max_payload_g)
-                await core.probe_payload()
-                core.start()
-                self.core = core
-                st = session.state
-                self._status("connected", f"vehicle {st.system_id} (autopilot {st.autopilot}, type "
-                                          f"{st.vehicle_type}) on {link.url}")
-                self.board.event("info", f"vehicle {st.system_id} found on {link.url} (mode {st.mode_name})")
-                watch = asyncio.ensure_future(self._watch_sim(link))
-                await self._closing.wait()
-                watch.cancel()
-                with contextlib.suppress(Exception):
-                    if self._close_land and (core.airborne or session.state.armed):
-                        self.board.event("warning", "closing: landing first")
-                        await core.land_and_disarm(airborne=core.airborne)
-                await core.stop()
+                                  max_payload_g_value=self.max_payload_g, thrust_scale=setup.scale)
+                try:
+                    await core.probe_payload()
+                    core.start()
+                    self.core = core
+                    st = session.state
+                    self._status("connected", f"vehicle {st.system_id} ({setup.profile.title}, type "
+                                              f"{st.vehicle_type}) on {link.url}")
+                    self.board.event("info", f"vehicle {st.system_id} found on {link.url} (mode {st.mode_name})")
+                    watch = asyncio.ensure_future(self._watch_sim(link))
+                    await self._closing.wait()
+                    watch.cancel()
+                    with contextlib.suppress(Exception):
+                        if self._close_land and (core.airborne or session.state.armed):
+                            self.board.event("warning", "closing: landing first")
+                            await core.land_and_disarm(airborne=core.airborne)
+                    await core.stop()
+                finally:
+                    with contextlib.suppress(Exception):
+                        await restore_flight_params(session, saved, say)
         except OSError as exc:
             self._status("error", f"cannot open {opts.connect_url}: {exc}")
         finally:

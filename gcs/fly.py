@@ -1,12 +1,15 @@
 """``fxt fly``: the headless offboard application over MAVLink.
 
-The flight: wait for the vehicle, stream setpoints before the mode switch (PX4 needs a stream for
-> 1 s), arm, switch to OFFBOARD, take off under the controller, fly the scenario, land, disarm.
-Ctrl-C at any point lands first. The flight itself is ``gcs.engine.FlightCore`` (the same phases,
-driver and cascade the dashboard flies, here on this process's main loop); its control period is
-the one ``fxt simulate`` runs (``Cascade.step`` on the scenario's references, logged by
-``ControlLog``). Pacing is ``link.streamer`` (absolute deadlines in real time, or one setpoint per
-telemetry sample in lockstep).
+The flight: wait for the vehicle, choose its autopilot profile (``--autopilot``, default from
+HEARTBEAT.autopilot: ``link.profiles``) and say why, ask for the telemetry it needs, read its thrust
+scale, set the parameters the flight needs (ArduPilot: GUID_OPTIONS bit 3, ATC_ANGLE_BOOST 0), reach
+the offboard mode armed (PX4: stream setpoints > 1 s, arm, OFFBOARD; ArduPilot: GUIDED, then arm with
+the pre-arm retry), take off under the controller, fly the scenario, land, disarm, restore the
+parameters. Ctrl-C at any point lands first (and still restores). The flight itself is
+``gcs.engine.FlightCore`` (the same phases, driver and cascade the dashboard flies, here on this
+process's main loop); its control period is the one ``fxt simulate`` runs (``Cascade.step`` on the
+scenario's references, logged by ``ControlLog``). Pacing is ``link.streamer`` (absolute deadlines in
+real time, or one setpoint per telemetry sample in lockstep).
 """
 
 from __future__ import annotations
@@ -24,6 +27,7 @@ import time
 from dataclasses import dataclass, field
 
 from controllers.model import NominalModel
+from controllers.types import SetpointMode
 from gcs.engine import (  # noqa: F401 - re-exported: the flight pieces fxt fly and the engine share
     LAND_TIMEOUT_S,
     PRESTREAM_S,
@@ -33,8 +37,11 @@ from gcs.engine import (  # noqa: F401 - re-exported: the flight pieces fxt fly 
     FlightCore,
     FlightError,
     FlightOptions,
+    apply_flight_params,
     nominal_model_from_vehicle,
     open_vehicle_link,
+    prepare_vehicle,
+    restore_flight_params,
     signing_config,
     sim_argv,
     takeoff_scenario,
@@ -43,10 +50,21 @@ from gcs.flight_metrics import compute_flight_metrics
 from gcs.report import bounds_summary, format_summary
 from gcs.scenarios import Scenario
 from gcs.simulate import SimulationResult
-from link.session import VehicleSession, VehicleTimeout
+from link.profiles import UnsupportedAutopilot, UnsupportedSetup
+from link.session import ParamRejected, ParamTimeout, SampleTimeout, TelemetryDenied, VehicleSession, VehicleTimeout
 from link.streamer import SetpointStreamer
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
+
+
+class SetupFailed(Exception):
+    """The flight could not be prepared (unsupported autopilot or setup, telemetry refused, no
+    position estimate, a flight parameter not written); ``exit_code`` 1, or 2 for a flag the vehicle
+    cannot fly (``--setpoint torque`` on ArduPilot)."""
+
+    def __init__(self, message: str, exit_code: int = 1) -> None:
+        super().__init__(message)
+        self.exit_code = exit_code
 
 
 @dataclass
@@ -67,10 +85,43 @@ async def _fly_with_session(session: VehicleSession, scenario: Scenario, opts: F
     state = await session.wait_vehicle(opts.vehicle_timeout_s)
     _say(opts, f"vehicle {state.system_id} found (autopilot {state.autopilot}, type {state.vehicle_type}, "
                f"mode {state.mode_name})")
-    model, is_emulator = await nominal_model_from_vehicle(session)
+    say = lambda text: _say(opts, text)  # noqa: E731
+    try:
+        setup = await prepare_vehicle(session, opts, say)
+    except UnsupportedSetup as exc:
+        # A flag the chosen autopilot cannot fly (--setpoint torque on ArduPilot) is bad usage.
+        bad_flag = opts.setpoint == SetpointMode.TORQUE.value and not session.profile.torque_setpoints
+        raise SetupFailed(str(exc), EXIT_USAGE if bad_flag else EXIT_FAILED) from None
+    except (UnsupportedAutopilot, TelemetryDenied) as exc:
+        raise SetupFailed(str(exc)) from None
+    profile = setup.profile
+    if session.sample_count == 0:
+        wait_s = profile.prearm.deadline_s
+        say(f"waiting up to {wait_s:g} s for the vehicle's position estimate (LOCAL_POSITION_NED)")
+        try:
+            await session.next_sample(wait_s, after=0)
+        except SampleTimeout as exc:
+            raise SetupFailed(f"{exc}: no position estimate (LOCAL_POSITION_NED with ATTITUDE)") from None
+    try:
+        saved = await apply_flight_params(session, profile, say)
+    except (UnsupportedSetup, ParamRejected, ParamTimeout) as exc:
+        raise SetupFailed(str(exc)) from None
+    try:
+        return await _fly_prepared(session, scenario, opts, setup, payload_via_param=payload_via_param)
+    finally:
+        # After the disarm (the flight's own finally), on success, failure or interrupt.
+        restored = await restore_flight_params(session, saved, say)
+        if saved and any(p.changed for p in saved) and not restored:
+            say("warning: some parameters were not restored (see above)")
+
+
+async def _fly_prepared(session: VehicleSession, scenario: Scenario, opts: FlightOptions, setup,
+                        *, payload_via_param: bool) -> FlightOutcome:
+    model = setup.model
+    profile = setup.profile
     csv_path = os.path.join(opts.log_dir, "control.csv") if opts.log_dir else None
-    core = FlightCore(session, opts, model, payload_via_param=payload_via_param and is_emulator,
-                      scenario_csv=csv_path, say=lambda text: _say(opts, text))
+    core = FlightCore(session, opts, model, payload_via_param=payload_via_param and setup.is_emulator,
+                      scenario_csv=csv_path, say=lambda text: _say(opts, text), thrust_scale=setup.scale)
     if core.payload_via_param:
         await core.probe_payload()
     # One driver for the whole flight: proof of life, take-off, the scenario, the hold before LAND.
@@ -80,7 +131,7 @@ async def _fly_with_session(session: VehicleSession, scenario: Scenario, opts: F
     exit_code = EXIT_OK
 
     def announce() -> None:
-        _say(opts, f"OFFBOARD: flying {scenario.name} for {scenario.duration_s:g} s "
+        _say(opts, f"{profile.offboard_mode}: flying {scenario.name} for {scenario.duration_s:g} s "
                    f"({opts.controller}, {opts.setpoint} setpoints, {'lockstep' if opts.lockstep else 'real time'})")
 
     try:
@@ -106,6 +157,11 @@ async def _fly_with_session(session: VehicleSession, scenario: Scenario, opts: F
     if core.crashed and exit_code == EXIT_OK:
         exit_code, reason = EXIT_FAILED, "vehicle reported a crash"
     result = _result(core, scenario, model, session, flight_wall_s, exit_code, reason)
+    result.extra["vehicle"] = {
+        "autopilot_profile": profile.name, "profile_reason": setup.reason,
+        "max_thrust_n": setup.scale.max_thrust_n, "thrust_scale_source": setup.scale.source,
+        "offboard_mode": profile.offboard_mode, "setpoint_timeout_param": profile.setpoint_timeout_param,
+    }
     return FlightOutcome(result, exit_code, reason, list(core.statustexts))
 
 
@@ -188,10 +244,12 @@ async def fly_async(scenario: Scenario, opts: FlightOptions) -> FlightOutcome:
 
 
 def fly_scenario(scenario: Scenario, *, controller: str = "fxt", setpoint: str = "attitude", seed: int = 0,
-                 lockstep: bool = True, noise: float = 0.0, log_dir: str | None = None) -> SimulationResult:
-    """Fly ``scenario`` against the bundled emulator over loopback MAVLink (for campaigns and tests)."""
+                 lockstep: bool = True, noise: float = 0.0, log_dir: str | None = None,
+                 personality: str = "px4") -> SimulationResult:
+    """Fly ``scenario`` against the bundled emulator over loopback MAVLink (for campaigns and tests),
+    as PX4 (default) or ArduPilot (``personality``)."""
     opts = FlightOptions(sim=True, lockstep=lockstep, controller=controller, setpoint=setpoint, seed=seed,
-                         noise=noise, log_dir=log_dir, verbose=False)
+                         noise=noise, log_dir=log_dir, verbose=False, personality=personality)
     return asyncio.run(fly_async(scenario, opts)).result
 
 
@@ -212,6 +270,14 @@ def add_fly_arguments(p: argparse.ArgumentParser) -> None:
                         "reject unsigned or badly signed telemetry; with --sim the emulator uses the same key")
     p.add_argument("--vehicle-timeout", type=positive_float, default=15.0, metavar="S",
                    help="how long to wait for the vehicle's heartbeat (default 15 s)")
+    p.add_argument("--autopilot", choices=("auto", "px4", "ardupilot"), default="auto",
+                   help="autopilot profile: auto (default: from HEARTBEAT.autopilot), px4, ardupilot (forcing one "
+                        "is refused if the vehicle reports the other)")
+    p.add_argument("--max-thrust", type=positive_float, default=None, metavar="N",
+                   help="the vehicle's collective thrust at full throttle, N (default: read from the vehicle: "
+                        "SIM_THR_MAX_N, else MPC_THR_HOVER / MOT_THST_HOVER with the nominal 69 g)")
+    p.add_argument("--personality", choices=("px4", "ardupilot"), default="px4",
+                   help="with --sim: the bundled emulator behaves like PX4 (default) or ArduPilot Copter")
 
 
 def run_fly(args: argparse.Namespace) -> int:
@@ -223,6 +289,10 @@ def run_fly(args: argparse.Namespace) -> int:
         raise UsageError("--lockstep needs --sim (a real vehicle runs in real time)")
     if args.payload_schedule and not args.sim:
         raise UsageError("--payload-schedule needs --sim (on a real vehicle the payload is physical)")
+    if args.personality != "px4" and not args.sim:
+        raise UsageError("--personality needs --sim (it chooses the bundled emulator's autopilot)")
+    if args.setpoint == "torque" and "ardupilot" in (args.autopilot, args.personality if args.sim else ""):
+        raise UsageError("--setpoint torque: ArduPilot does not fly SET_ACTUATOR_CONTROL_TARGET; use attitude")
     if not args.sim:
         try:
             parse_url(args.connect, args.baud)
@@ -238,7 +308,8 @@ def run_fly(args: argparse.Namespace) -> int:
     opts = FlightOptions(connect_url=args.connect, sim=args.sim, lockstep=args.lockstep,
                          controller=args.controller, setpoint=args.setpoint, rate_hz=args.rate, seed=args.seed,
                          noise=args.noise, log_dir=args.log, vehicle_timeout_s=args.vehicle_timeout, baud=args.baud,
-                         signing_key_file=args.signing_key_file)
+                         signing_key_file=args.signing_key_file, autopilot=args.autopilot,
+                         max_thrust_n=args.max_thrust, personality=args.personality)
     loop = asyncio.new_event_loop()
     task = loop.create_task(fly_async(scenario, opts))
     for sig in (signal.SIGINT, signal.SIGTERM):
@@ -249,6 +320,9 @@ def run_fly(args: argparse.Namespace) -> int:
     except VehicleTimeout as exc:
         print(f"fxt fly: error: {exc}", file=sys.stderr)
         return EXIT_FAILED
+    except SetupFailed as exc:
+        print(f"fxt fly: error: {exc}", file=sys.stderr)
+        return exc.exit_code
     except asyncio.CancelledError:
         print("fxt fly: interrupted before the flight started", file=sys.stderr)
         return EXIT_INTERRUPTED

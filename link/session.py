@@ -7,11 +7,15 @@ loses messages, a blocking receive stalls the loop). Commands, parameters and se
 without blocking; the request/response protocols (COMMAND_LONG/ACK, PARAM_*) wait on futures the
 reader resolves.
 
-Wire conventions (PX4): the vehicle is (target_system, 1); HEARTBEAT.custom_mode packs PX4 main/sub
-modes (:mod:`link.px4_modes`); integer parameters are encoded bytewise in PARAM_VALUE.param_value
-(PX4 ``PARAM_ENCODE_BYTEWISE``). Setpoints: SET_ATTITUDE_TARGET (q from ZYX Euler, normalised thrust
-0..1) or SET_ACTUATOR_CONTROL_TARGET group 0 (normalised torques -1..1, thrust 0..1). Our own ids
-default to 246/191 (MAV_COMP_ID_ONBOARD_COMPUTER); 255/190 is QGC's address, which MAVSDK drops.
+Wire conventions: the vehicle is (target_system, 1). What differs between autopilots comes from
+``session.profile`` (:class:`link.profiles.AutopilotProfile`; PX4 until the app sets another, e.g.
+from :meth:`VehicleSession.select_profile`): the mode names and DO_SET_MODE params, which mode flies
+offboard setpoints (OFFBOARD / GUIDED), the integer parameter encoding in PARAM_VALUE.param_value
+(PX4 bytewise, ArduPilot C cast), the telemetry to request, the pre-arm retry policy and the
+parameters a flight changes and restores. Setpoints: SET_ATTITUDE_TARGET (q from ZYX Euler,
+normalised thrust 0..1, optional body rates) or SET_ACTUATOR_CONTROL_TARGET group 0 (normalised
+torques -1..1, thrust 0..1; only where the profile flies them). Our own ids default to 246/191
+(MAV_COMP_ID_ONBOARD_COMPUTER); 255/190 is QGC's address, which MAVSDK drops.
 """
 
 from __future__ import annotations
@@ -25,12 +29,19 @@ import time
 from dataclasses import dataclass
 from typing import Any, Callable
 
+from link.profiles import (
+    PX4 as PX4_PROFILE,
+    AutopilotProfile,
+    FlightParam,
+    PrearmPolicy,
+    UnsupportedSetup,
+    decode_param_bytewise,
+    encode_param_bytewise,
+    select_profile as _select_profile,
+)
 from link.px4_modes import (
-    PX4_AUTO_LAND,
-    PX4_AUTO_LOITER,
     PX4_AUTO_TAKEOFF,
     PX4_MAIN_AUTO,
-    PX4_MAIN_OFFBOARD,
     decode_mode,
 )
 from link.state import TelemetryLimits, VehicleState, landed_state_name
@@ -40,7 +51,8 @@ log = logging.getLogger(__name__)
 
 __all__ = [
     "VehicleSession", "Sample", "CommandResult", "VehicleTimeout", "SampleTimeout", "ParamTimeout",
-    "ParamRejected", "SessionClosed", "RESULT_TIMEOUT", "decode_param_value", "encode_param_value",
+    "ParamRejected", "SessionClosed", "TelemetryDenied", "ArmingRefused", "SavedParam", "RESULT_TIMEOUT",
+    "decode_param_value", "encode_param_value",
 ]
 
 AUTOPILOT_COMPONENT = 1  # MAV_COMP_ID_AUTOPILOT1
@@ -48,6 +60,7 @@ MAV_AUTOPILOT_INVALID = 8
 MAV_TYPE_GCS = 6
 MAV_STATE_ACTIVE = 4
 MAV_RESULT_ACCEPTED = 0
+MAV_RESULT_UNSUPPORTED = 3
 MAV_RESULT_IN_PROGRESS = 5
 RESULT_TIMEOUT = -1  # CommandResult.result when no final COMMAND_ACK arrived
 MAV_PARAM_TYPE_REAL32 = 9
@@ -68,8 +81,6 @@ _RESULT_NAMES = {
 }
 _RESULT_NAMES[RESULT_TIMEOUT] = "TIMEOUT"
 
-# PX4 bytewise encoding: the integer's little-endian bytes sit in the float's 4 bytes.
-_INT_PARAM_FORMATS = {1: "<B", 2: "<b", 3: "<H", 4: "<h", 5: "<I", 6: "<i"}
 
 
 class VehicleTimeout(TimeoutError):
@@ -102,6 +113,44 @@ class ParamRejected(Exception):
 
 class SessionClosed(RuntimeError):
     """The session was closed while waiting."""
+
+
+class TelemetryDenied(RuntimeError):
+    """The vehicle refused (or never answered) a SET_MESSAGE_INTERVAL the profile needs."""
+
+    def __init__(self, msg_id: int, rate_hz: float, result: "CommandResult") -> None:
+        self.msg_id = msg_id
+        self.rate_hz = rate_hz
+        self.result = result
+        entry = mavlink.mavlink_map.get(msg_id)
+        name = entry.msgname if entry is not None else f"message {msg_id}"
+        super().__init__(f"the vehicle refused to stream {name} ({msg_id}) at {rate_hz:g} Hz: "
+                         f"SET_MESSAGE_INTERVAL {result.result_name} after {result.attempts} attempt(s)")
+
+
+class ArmingRefused(RuntimeError):
+    """Arming still refused when the pre-arm deadline passed. ``reasons``: the distinct STATUSTEXT
+    reasons seen, oldest first (``reason`` the newest, or None); ``last_result`` the last answer."""
+
+    def __init__(self, message: str, reasons: list[str], last_result: "CommandResult | None") -> None:
+        super().__init__(message)
+        self.reasons = reasons
+        self.reason = reasons[-1] if reasons else None
+        self.last_result = last_result
+
+
+@dataclass(frozen=True)
+class SavedParam:
+    """One parameter a flight changed (:meth:`VehicleSession.apply_flight_params`): the user's
+    ``previous`` value to restore, the ``flight`` value written, the MAV_PARAM_TYPE, and whether it
+    had to change at all (``changed`` False: already at the flight value, nothing to restore)."""
+
+    name: str
+    previous: float
+    flight: float
+    param_type: int
+    changed: bool
+    why: str = ""
 
 
 @dataclass(slots=True)
@@ -143,31 +192,17 @@ class CommandResult:
 
 
 def decode_param_value(value: float, param_type: int) -> float:
-    """PARAM_VALUE.param_value -> the parameter's numeric value (PX4 bytewise for integer types)."""
-    fmt = _INT_PARAM_FORMATS.get(param_type)
-    if fmt is None:
-        return value
-    raw = struct.pack("<f", value)
-    return float(struct.unpack_from(fmt, raw)[0])
+    """PARAM_VALUE.param_value -> the parameter's numeric value, PX4 bytewise for integer types
+    (the session itself decodes with ``session.profile``)."""
+    return decode_param_bytewise(value, param_type)
 
 
 def encode_param_value(value: float, param_type: int) -> float:
-    """The float to put on the wire for ``value`` of ``param_type`` (PX4 bytewise for integers).
+    """The float to put on the wire for ``value`` of ``param_type``, PX4 bytewise for integers.
 
     ValueError for a non-integral value of an integer type or one out of the type's range.
     """
-    fmt = _INT_PARAM_FORMATS.get(param_type)
-    if fmt is None:
-        if abs(value) > _FLOAT32_MAX:
-            raise ValueError(f"{value!r} does not fit a float32 parameter")
-        return float(value)
-    if value != int(value):
-        raise ValueError(f"{value!r} is not an integer (parameter type {param_type})")
-    try:
-        raw = struct.pack(fmt, int(value)).ljust(4, b"\0")
-    except struct.error:
-        raise ValueError(f"{value!r} is out of range for parameter type {param_type}") from None
-    return struct.unpack("<f", raw)[0]
+    return encode_param_bytewise(value, param_type)
 
 
 def _f32(value: float) -> float:
@@ -275,6 +310,11 @@ class VehicleSession:
         self.link_restored = asyncio.Event()
         self.offboard_lost = asyncio.Event()
         self._mode_requested = (-math.inf, -1)  # (monotonic, custom_mode) of our last DO_SET_MODE
+        self._profile: AutopilotProfile = PX4_PROFILE
+        self._profile_set = False  # False: decode modes by HEARTBEAT.autopilot; True: by the profile
+        self._offboard_mode = PX4_PROFILE.offboard_mode
+        self._torque_ok = PX4_PROFILE.torque_setpoints
+        self._statustext_count = 0  # STATUSTEXTs received (the deque keeps the newest 100)
         # Counters (plain ints, read them any time).
         self.refused_setpoints = 0
         self.sent_setpoints = 0
@@ -294,6 +334,7 @@ class VehicleSession:
         self._cmd_locks: dict[int, asyncio.Lock] = {}
         self._param_waiters: dict[str, list[asyncio.Future]] = {}
         self._param_types: dict[str, int] = {}
+        self._param_wire: dict[str, float] = {}  # PARAM_VALUE.param_value as received (re-decoded on a new profile)
         self._param_collectors: list[Callable[[str, _ParamReply], None]] = []
         self._nowait_expect: dict[str, float] = {}
         # Sample assembly (see _on_attitude / _on_local_position).
@@ -326,6 +367,38 @@ class VehicleSession:
     def target_system(self) -> int | None:
         """The vehicle's system id (None until its first HEARTBEAT unless given)."""
         return self._target
+
+    @property
+    def profile(self) -> AutopilotProfile:
+        """The autopilot profile the session speaks (PX4 until set)."""
+        return self._profile
+
+    @profile.setter
+    def profile(self, profile: AutopilotProfile) -> None:
+        """Speak ``profile`` from now on: mode names, parameter encoding (the parameters already read
+        are decoded again with it), the offboard mode ``offboard_lost`` watches, torque setpoints."""
+        if not isinstance(profile, AutopilotProfile):
+            raise TypeError(f"profile must be an AutopilotProfile, got {profile!r}")
+        self._profile = profile
+        self._profile_set = True
+        self._offboard_mode = profile.offboard_mode
+        self._torque_ok = profile.torque_setpoints
+        st = self.state
+        for name, wire in self._param_wire.items():
+            st.params[name] = profile.decode_param(wire, self._param_types[name])
+        if st.last_heartbeat_monotonic > 0.0:
+            st.mode_name = profile.decode_mode(st.base_mode, st.custom_mode)
+
+    def select_profile(self, requested: str = "auto") -> tuple[AutopilotProfile, str]:
+        """Pick the profile from the vehicle's HEARTBEAT (``auto``) or ``requested`` (px4, ardupilot),
+        set it, and return it with the reason to show. UnsupportedAutopilot (a ValueError with a clear
+        message) for an unsupported or mismatching autopilot or a non-multirotor; RuntimeError before
+        the first HEARTBEAT."""
+        self._require_target()
+        st = self.state
+        profile, reason = _select_profile(st.autopilot, requested, st.vehicle_type)
+        self.profile = profile
+        return profile, reason
 
     async def start(self) -> "VehicleSession":
         """Open the endpoint, attach the reader, start the heartbeat / link watchdog task."""
@@ -508,18 +581,22 @@ class VehicleSession:
         st.custom_mode = msg.custom_mode
         st.armed = bool(msg.base_mode & 128)
         prev_mode = st.mode_name
-        st.mode_name = decode_mode(msg.autopilot, msg.base_mode, msg.custom_mode)
+        if self._profile_set:
+            st.mode_name = self._profile.decode_mode(msg.base_mode, msg.custom_mode)
+        else:
+            st.mode_name = decode_mode(msg.autopilot, msg.base_mode, msg.custom_mode)
         if st.mode_name != prev_mode:
-            if st.mode_name == "OFFBOARD":
+            off = self._offboard_mode
+            if st.mode_name == off:
                 self.offboard_lost.clear()
-            elif prev_mode == "OFFBOARD":
+            elif prev_mode == off:
                 self.offboard_lost.set()
                 t_req, mode_req = self._mode_requested
                 if msg.custom_mode == mode_req and now - t_req < MODE_REQUEST_GRACE_S:
-                    log.info("vehicle %d on %s left OFFBOARD (now %s, as requested)", src, self.url, st.mode_name)
+                    log.info("vehicle %d on %s left %s (now %s, as requested)", src, self.url, off, st.mode_name)
                 else:  # its failsafe, a pilot, another GCS
-                    self._flag(f"vehicle left OFFBOARD (now {st.mode_name})", now)
-                    log.warning("vehicle %d on %s left OFFBOARD (now %s)", src, self.url, st.mode_name)
+                    self._flag(f"vehicle left {off} (now {st.mode_name})", now)
+                    log.warning("vehicle %d on %s left %s (now %s)", src, self.url, off, st.mode_name)
         if not st.connected:
             st.connected = True
             if self._ever_lost:
@@ -625,6 +702,7 @@ class VehicleSession:
         if isinstance(text, (bytes, bytearray)):
             text = bytes(text).split(b"\0", 1)[0].decode("utf-8", "replace")
         self.state.statustext.append((now, msg.severity, text))
+        self._statustext_count += 1
 
     def _on_command_ack(self, msg, now: float) -> None:
         # Accept an ACK addressed to us or broadcast (MAVSDK's rule); 0 = not filled in.
@@ -641,9 +719,11 @@ class VehicleSession:
         if isinstance(name, (bytes, bytearray)):
             name = bytes(name).split(b"\0", 1)[0].decode("ascii", "replace")
         ptype = msg.param_type
-        value = decode_param_value(msg.param_value, ptype)
+        wire = msg.param_value
+        value = self._profile.decode_param(wire, ptype)
         self.state.params[name] = value
         self._param_types[name] = ptype
+        self._param_wire[name] = wire
         reply = _ParamReply(value, ptype, msg.param_index, msg.param_count)
         futs = self._param_waiters.pop(name, None)
         if futs:
@@ -786,15 +866,28 @@ class VehicleSession:
         self._mode_requested = (time.monotonic(), (main << 16) | (sub << 24))
         return await self.command_long(MAV_CMD_DO_SET_MODE, (float(base), float(main), float(sub)))
 
+    async def set_mode(self, mode_name: str) -> CommandResult:
+        """MAV_CMD_DO_SET_MODE to a mode of the profile's table ("OFFBOARD", "HOLD", "GUIDED", ...;
+        case-insensitive), with the profile's params (PX4 ``[1 | 128 if armed, main, sub]``,
+        ArduPilot ``[1, number, 0]``). ValueError (nothing sent) for a mode the profile lacks."""
+        prof = self._profile
+        params = prof.set_mode_params(mode_name, self.state.armed)
+        self._require_target()
+        self._mode_requested = (time.monotonic(), prof.custom_mode(mode_name))
+        return await self.command_long(MAV_CMD_DO_SET_MODE, params)
+
     async def start_offboard(self) -> CommandResult:
-        """Switch to OFFBOARD. PX4 refuses (TEMPORARILY_REJECTED) unless setpoints already stream."""
-        return await self.set_mode_px4(PX4_MAIN_OFFBOARD)
+        """Switch to the profile's offboard mode (PX4 OFFBOARD: refused, TEMPORARILY_REJECTED, unless
+        setpoints already stream; ArduPilot GUIDED: switch while disarmed, then arm)."""
+        return await self.set_mode(self._profile.offboard_mode)
 
     async def hold(self) -> CommandResult:
-        return await self.set_mode_px4(PX4_MAIN_AUTO, PX4_AUTO_LOITER)
+        """The profile's position hold (PX4 HOLD, ArduPilot LOITER)."""
+        return await self.set_mode(self._profile.hold_mode)
 
     async def land(self) -> CommandResult:
-        return await self.set_mode_px4(PX4_MAIN_AUTO, PX4_AUTO_LAND)
+        """The profile's LAND mode."""
+        return await self.set_mode(self._profile.land_mode)
 
     async def takeoff(self, alt_m: float) -> CommandResult:
         """Take off to ``alt_m`` (m above home): MIS_TAKEOFF_ALT, then MAV_CMD_NAV_TAKEOFF (as MAVSDK).
@@ -817,6 +910,88 @@ class VehicleSession:
             raise ValueError(f"rate_hz must be finite, got {rate_hz!r}")
         interval = 1e6 / rate_hz if rate_hz > 0 else (0.0 if rate_hz == 0 else -1.0)
         return await self.command_long(MAV_CMD_SET_MESSAGE_INTERVAL, (float(msg_id), interval))
+
+    async def request_telemetry(self, rate_hz: float) -> dict[int, CommandResult]:
+        """Ask for the streams the profile needs (``profile.telemetry_intervals(rate_hz)``, ``rate_hz``
+        the control rate): one SET_MESSAGE_INTERVAL each, in order. Nothing for PX4 (it streams by
+        itself). TelemetryDenied at the first one refused or unanswered. Returns msg id -> result."""
+        results: dict[int, CommandResult] = {}
+        for msg_id, hz in self._profile.telemetry_intervals(rate_hz).items():
+            res = await self.set_message_interval(msg_id, hz)
+            results[msg_id] = res
+            if not res.accepted:
+                raise TelemetryDenied(msg_id, hz, res)
+        return results
+
+    async def arm_with_retry(self, policy: PrearmPolicy | None = None, *,
+                             on_reason: Callable[[str], Any] | None = None) -> CommandResult:
+        """Arm, retrying while the vehicle refuses (ArduPilot until its EKF is ready).
+
+        ``policy`` (default the profile's ``prearm``): an attempt every ``retry_interval_s`` until
+        ``deadline_s`` after the first. STATUSTEXTs for which ``policy.is_reason(text)`` are collected;
+        ``on_reason(text)`` is called once per new distinct reason, as it arrives (to show the user).
+        Returns the accepted CommandResult. ArmingRefused (with the reasons, the newest in its
+        message) when the deadline passes, or at once if the vehicle answers UNSUPPORTED.
+        """
+        policy = policy if policy is not None else self._profile.prearm
+        self._require_target()
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + policy.deadline_s
+        reasons: list[str] = []
+        seen = self._statustext_count
+
+        def collect() -> None:
+            nonlocal seen
+            new = self._statustext_count - seen
+            seen = self._statustext_count
+            if new <= 0:
+                return
+            st = self.state.statustext
+            for _, _, text in list(st)[-min(new, len(st)):]:
+                if not policy.is_reason(text):
+                    continue
+                if text in reasons:  # a repeat: keep it once, as the newest
+                    reasons.remove(text)
+                    reasons.append(text)
+                    continue
+                reasons.append(text)
+                if on_reason is not None:
+                    try:
+                        on_reason(text)
+                    except Exception:  # noqa: BLE001 - a display hook must not stop arming
+                        self._callback_failed("arm_with_retry on_reason hook")
+
+        attempts = 0
+        res: CommandResult | None = None
+        while True:
+            attempts += 1
+            t_attempt = loop.time()
+            res = await self.arm()
+            if res.accepted:
+                collect()
+                return res
+            # The reason comes just before the refusal, or just after it: look once more shortly.
+            await asyncio.sleep(min(0.05, policy.retry_interval_s))
+            collect()
+            if res.result == MAV_RESULT_UNSUPPORTED or loop.time() >= deadline:
+                break
+            end = min(t_attempt + policy.retry_interval_s, deadline)
+            while True:  # show reasons while waiting, not only at the next attempt
+                left = end - loop.time()
+                if left <= 0:
+                    break
+                await asyncio.sleep(min(0.1, left))
+                collect()
+            self._require_open()
+        why = f": {reasons[-1]}" if reasons else " (the vehicle gave no reason)"
+        if res.result == MAV_RESULT_UNSUPPORTED:
+            msg = f"the vehicle does not support arming by COMMAND_LONG ({res.result_name})"
+        else:
+            msg = (f"arming refused for {policy.deadline_s:g} s ({attempts} attempt(s), last answer "
+                   f"{res.result_name}){why}")
+            if policy.note:
+                msg += f" [{policy.note}]"
+        raise ArmingRefused(msg, reasons, res)
 
     # ------------------------------------------------------------------ parameters
 
@@ -874,8 +1049,9 @@ class VehicleSession:
         if ptype is None:
             await self.param_get(name, timeout_s, retries)
             ptype = self._param_types[name]
-        wire = encode_param_value(value, ptype)
-        asked = decode_param_value(wire, ptype)
+        prof = self._profile
+        wire = prof.encode_param(value, ptype)
+        asked = prof.decode_param(wire, ptype)
         sent_at = time.monotonic()
 
         def send() -> bool:
@@ -911,8 +1087,9 @@ class VehicleSession:
         value = _validate_param_value(name, value)
         target = self._require_target()
         ptype = self._param_types.get(name, MAV_PARAM_TYPE_REAL32)
-        wire = encode_param_value(value, ptype)
-        self._nowait_expect[name] = decode_param_value(wire, ptype)
+        prof = self._profile
+        wire = prof.encode_param(value, ptype)
+        self._nowait_expect[name] = prof.decode_param(wire, ptype)
         return self._ep.send(mavlink.MAVLink_param_set_message(target, self._target_comp, pid, wire, ptype))
 
     async def param_list(self, timeout_s: float = 10.0, *, idle_s: float = 0.5) -> dict[str, float]:
@@ -967,6 +1144,50 @@ class VehicleSession:
                                f"{len(by_index)}/{n if n else '?'} received", dict(got))
         return dict(got)
 
+    async def apply_flight_params(self, profile: AutopilotProfile | None = None, *,
+                                  params: tuple[FlightParam, ...] | None = None,
+                                  timeout_s: float = 1.0, retries: int = 3) -> list[SavedParam]:
+        """Write the parameters a flight needs (``profile.flight_params``, default the session's
+        profile; ArduPilot: GUID_OPTIONS |= 8, ATC_ANGLE_BOOST = 0), reading each one's value and type
+        first. Returns what to give :meth:`restore_params` afterwards (in the order applied). A
+        parameter already at its flight value is not written (``changed`` False). If one fails
+        (ParamTimeout, ParamRejected, ValueError), the ones already written are restored before the
+        error is raised."""
+        prof = profile if profile is not None else self._profile
+        todo = prof.flight_params if params is None else params
+        saved: list[SavedParam] = []
+        try:
+            for fp in todo:
+                previous = await self.param_get(fp.name, timeout_s, retries)
+                ptype = self._param_types[fp.name]
+                flight = fp.flight_value(previous)
+                changed = not self._param_matches(previous, flight)
+                if changed:
+                    await self.param_set(fp.name, flight, timeout_s, retries, param_type=ptype)
+                saved.append(SavedParam(fp.name, previous, flight, ptype, changed, fp.why))
+        except BaseException:
+            if saved:
+                problems = await self.restore_params(saved, timeout_s=timeout_s, retries=retries)
+                for p in problems:
+                    log.warning("while undoing flight parameters: %s", p)
+            raise
+        return saved
+
+    async def restore_params(self, saved: list[SavedParam], *, timeout_s: float = 1.0,
+                             retries: int = 3) -> list[str]:
+        """Write back the user's values of what :meth:`apply_flight_params` changed (last first).
+        Tries every one and never raises for a parameter: returns the problems (empty = all restored),
+        each a sentence naming the parameter and the value to set by hand."""
+        problems: list[str] = []
+        for sp in reversed(saved):
+            if not sp.changed:
+                continue
+            try:
+                await self.param_set(sp.name, sp.previous, timeout_s, retries, param_type=sp.param_type)
+            except (ParamTimeout, ParamRejected, ValueError, RuntimeError) as exc:
+                problems.append(f"{sp.name} not restored to {sp.previous:g} ({exc}): set it by hand")
+        return problems
+
     # ------------------------------------------------------------------ setpoints (hot path)
 
     def _refuse(self, what: str, values: tuple) -> bool:
@@ -978,19 +1199,40 @@ class VehicleSession:
         return False
 
     def send_attitude_target(self, roll: float, pitch: float, yaw: float, thrust_norm: float,
-                             body_yaw_rate: float | None = None, *, time_boot_ms: int | None = None) -> bool:
-        """SET_ATTITUDE_TARGET: q from ZYX Euler (rad), collective thrust 0..1, optional yaw rate (rad/s).
+                             body_yaw_rate: float | None = None, *, time_boot_ms: int | None = None,
+                             type_mask: int | None = None,
+                             body_rates: tuple[float, float, float] | None = None) -> bool:
+        """SET_ATTITUDE_TARGET: q from ZYX Euler (rad), collective thrust 0..1, optional body rates (rad/s, FRD).
 
-        ``body_yaw_rate`` given: type_mask 3 (roll/pitch rates ignored), the vehicle tracks roll/pitch
-        from q and yaw via ``body_yaw_rate``; None: type_mask 7, yaw tracked from q. NaN/Inf or thrust
-        outside [0, 1] is refused before encoding (returns False, ``refused_setpoints`` += 1).
-        ``time_boot_ms`` defaults to that of the latest state sample, the one this setpoint answers,
-        so the vehicle can drop a reordered, older setpoint. Returns True when the frame was written.
+        Rates: ``body_yaw_rate`` alone gives (0, 0, r) with type_mask 3 (roll/pitch rates ignored: the
+        bundled emulator tracks r); ``body_rates`` = (p, q, r) sends all three with type_mask 0 (ArduPilot:
+        q's attitude with the rates as feed-forward, all three or none); neither: type_mask 7, yaw
+        tracked from q. ``type_mask`` (0..255) overrides the default mask (ValueError if out of range,
+        or if both rate arguments are given). NaN/Inf or thrust outside [0, 1] is refused before encoding
+        (returns False, ``refused_setpoints`` += 1). ``time_boot_ms`` defaults to that of the latest state
+        sample, the one this setpoint answers, so the vehicle can drop a reordered, older setpoint.
+        Returns True when the frame was written.
         """
         m = math
-        if not (m.isfinite(roll) and m.isfinite(pitch) and m.isfinite(yaw) and 0.0 <= thrust_norm <= 1.0
-                and (body_yaw_rate is None or m.isfinite(body_yaw_rate))):
+        if body_rates is not None:
+            if body_yaw_rate is not None:
+                raise ValueError("give body_yaw_rate or body_rates, not both")
+            rr, pr, yr = body_rates
+            if not (m.isfinite(roll) and m.isfinite(pitch) and m.isfinite(yaw) and 0.0 <= thrust_norm <= 1.0
+                    and m.isfinite(rr) and m.isfinite(pr) and m.isfinite(yr)):
+                return self._refuse("attitude", (roll, pitch, yaw, thrust_norm, body_rates))
+            mask = 0
+        elif not (m.isfinite(roll) and m.isfinite(pitch) and m.isfinite(yaw) and 0.0 <= thrust_norm <= 1.0
+                  and (body_yaw_rate is None or m.isfinite(body_yaw_rate))):
             return self._refuse("attitude", (roll, pitch, yaw, thrust_norm, body_yaw_rate))
+        elif body_yaw_rate is None:
+            mask, rr, pr, yr = 7, 0.0, 0.0, 0.0
+        else:
+            mask, rr, pr, yr = 3, 0.0, 0.0, body_yaw_rate
+        if type_mask is not None:
+            if type_mask.__class__ is not int or not 0 <= type_mask <= 255:
+                raise ValueError(f"type_mask must be an integer 0..255, got {type_mask!r}")
+            mask = type_mask
         target = self._target
         if target is None or self._closed:
             return False
@@ -1000,15 +1242,11 @@ class VehicleSession:
         cy, sy = m.cos(hy), m.sin(hy)
         q = [cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
              cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy]
-        if body_yaw_rate is None:
-            mask, yaw_rate = 7, 0.0
-        else:
-            mask, yaw_rate = 3, body_yaw_rate
         if time_boot_ms is None:
             latest = self.latest_sample
             time_boot_ms = latest.time_boot_ms if latest is not None else 0
         msg = mavlink.MAVLink_set_attitude_target_message(
-            time_boot_ms, target, self._target_comp, mask, q, 0.0, 0.0, yaw_rate, thrust_norm)
+            time_boot_ms, target, self._target_comp, mask, q, rr, pr, yr, thrust_norm)
         if self._ep.send(msg):
             self.sent_setpoints += 1
             return True
@@ -1019,7 +1257,12 @@ class VehicleSession:
         """SET_ACTUATOR_CONTROL_TARGET group 0: controls[0..3] = roll, pitch, yaw torque (-1..1), thrust (0..1).
 
         Non-finite or out-of-range values are refused before encoding (False, ``refused_setpoints`` += 1).
+        UnsupportedSetup if the profile does not fly torque setpoints (ArduCopter ignores this message:
+        every setpoint would be lost and the vehicle left on its GUIDED timeout).
         """
+        if not self._torque_ok:
+            raise UnsupportedSetup(f"{self._profile.title} does not fly SET_ACTUATOR_CONTROL_TARGET "
+                                   f"(torque setpoints): use attitude setpoints")
         if not (-1.0 <= tau_roll <= 1.0 and -1.0 <= tau_pitch <= 1.0 and -1.0 <= tau_yaw <= 1.0
                 and 0.0 <= thrust <= 1.0):
             return self._refuse("actuator", (tau_roll, tau_pitch, tau_yaw, thrust))

@@ -128,7 +128,7 @@ def add_sim_arguments(parser: argparse.ArgumentParser) -> None:
     t.add_argument("--speed", type=_positive, default=1.0,
                    help="real-time factor of the paced clock (default 1.0)")
     t.add_argument("--lockstep", action="store_true",
-                   help="advance one control period per received setpoint (free-runs after 0.2 s without)")
+                   help="advance one control period per received setpoint (free-runs after 0.5 s without)")
     t.add_argument("--rate", type=_rate, default=200, help="control (telemetry) rate, Hz (default 200)")
     t.add_argument("--duration", type=_positive, default=None, metavar="S",
                    help="stop after S seconds of simulated time (default: run until Ctrl-C)")

@@ -257,7 +257,9 @@ class SimServerConfig:
     payload_kg: float = 0.0
     speed: float = 1.0
     lockstep: bool = False
-    lockstep_idle_s: float = 0.2
+    # long enough that a loaded machine's stall of the app (GC, CPU contention) does not make the
+    # emulator free-run mid-flight and break lockstep's determinism; short enough for failsafes
+    lockstep_idle_s: float = 0.5
     duration_s: float | None = None
     system_id: int = 1
     component_id: int = 1

@@ -7,8 +7,6 @@ import json
 import pickle
 import re
 import struct
-import sys
-import types
 from dataclasses import replace
 
 import pytest
@@ -182,13 +180,6 @@ def test_robustness_with_mavlink_is_refused(tmp_path, capsys):
     assert "--mavlink flies the nominal emulator" in capsys.readouterr().err
 
 
-def test_mavlink_without_fly_scenario_exits_2(tmp_path, capsys, monkeypatch):
-    monkeypatch.setitem(sys.modules, "gcs.fly", types.ModuleType("gcs.fly"))
-    assert run_campaign(_args("--preset", "smoke", "--mavlink", "--out", str(tmp_path), "--workers", "1")) == 2
-    assert "gcs.fly.fly_scenario" in capsys.readouterr().err
-    assert not (tmp_path / "metrics.csv").exists()
-
-
 def test_mavlink_flag_flies_every_flight_through_fly_scenario(tmp_path, monkeypatch, capsys):
     from gcs.simulate import run_simulation
 
@@ -199,9 +190,7 @@ def test_mavlink_flag_flies_every_flight_through_fly_scenario(tmp_path, monkeypa
         return run_simulation(replace(scenario, duration_s=min(scenario.duration_s, 6.0)), controller=controller,
                               setpoint=setpoint)
 
-    fake = types.ModuleType("gcs.fly")
-    fake.fly_scenario = fly_scenario
-    monkeypatch.setitem(sys.modules, "gcs.fly", fake)
+    monkeypatch.setattr("gcs.fly.fly_scenario", fly_scenario)
     code = run_campaign(_args("--preset", "smoke", "--mavlink", "--out", str(tmp_path), "--workers", "1",
                               "--no-figures", "--progress"))
     assert code == 0

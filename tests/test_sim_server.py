@@ -466,7 +466,7 @@ async def test_offboard_loss_lands_and_disarms_within_px4_timing():
         await asyncio.sleep(0.05)
         t_last = server.commander.last_setpoint_t_s
         assert server.vehicle.truth().h_m > 0.3
-        # Setpoints stop: after 0.2 s of wall time the server free-runs (at 20x here).
+        # Setpoints stop: after lockstep_idle_s of wall time the server free-runs (at 20x here).
         for _ in range(400):
             if not server.commander.armed:
                 break

@@ -87,16 +87,10 @@ def add_campaign_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def load_fly_scenario():
-    """``gcs.fly.fly_scenario``, or CampaignUsageError if it does not exist (--mavlink)."""
-    try:
-        import gcs.fly as fly
-    except ImportError as exc:
-        raise CampaignUsageError(f"--mavlink needs gcs.fly.fly_scenario, but gcs.fly cannot be imported: {exc}") from None
-    fn = getattr(fly, "fly_scenario", None)
-    if not callable(fn):
-        raise CampaignUsageError("--mavlink needs gcs.fly.fly_scenario(scenario, *, controller, setpoint, seed, "
-                                 "lockstep=True), which this installation's gcs.fly does not provide")
-    return fn
+    """``gcs.fly.fly_scenario``: the MAVLink path (lockstep through the bundled emulator) for --mavlink."""
+    from gcs.fly import fly_scenario
+
+    return fly_scenario
 
 
 def _prepare_out(path: str | None, preset: str) -> Path:
@@ -208,8 +202,6 @@ def run_campaign(args: argparse.Namespace) -> int:
     try:
         preset = build_preset(args.preset, monte_carlo=args.monte_carlo, seed=args.seed, mavlink=args.mavlink,
                               setpoint=args.setpoint)
-        if args.mavlink:
-            load_fly_scenario()
         out = _prepare_out(args.out, args.preset)
         workers = args.workers
         executor = make_executor(workers, args.scheduler, args.scheduler_timeout)
