@@ -66,12 +66,19 @@ class CascadeGains:
     # lead term: sending r_int + v/k_r makes the rate-loop error decay on its own, so the yaw law
     # sees psi'' = v instead of v filtered by the rate loop (which limit-cycles). 0 disables it.
     yaw_rate_loop_kp: float = 15.0
+    # Tracking anti-windup of the integrated yaw-rate command (rad/s): it stays within this band of
+    # the measured body rate. When the mixer has no yaw authority (thrust saturated) the rate loop
+    # cannot follow, and an unbounded integral would wind up to a large yaw rate (-118 deg/s seen
+    # with 2 deg of yaw error); 1 rad/s is where the emulator's rate loop saturates its yaw torque.
+    yaw_rate_track_band_rad_s: float = 1.0
 
     def __post_init__(self) -> None:
         if not (0.0 < self.max_tilt_rad < math.radians(60.0)):
             raise ValueError(f"max_tilt_rad must be in (0, 60 deg), got {self.max_tilt_rad!r}")
         if not (math.isfinite(self.max_yaw_rate_rad_s) and self.max_yaw_rate_rad_s > 0.0):
             raise ValueError(f"max_yaw_rate_rad_s must be > 0, got {self.max_yaw_rate_rad_s!r}")
+        if not (math.isfinite(self.yaw_rate_track_band_rad_s) and self.yaw_rate_track_band_rad_s > 0.0):
+            raise ValueError(f"yaw_rate_track_band_rad_s must be > 0, got {self.yaw_rate_track_band_rad_s!r}")
         if not (math.isfinite(self.yaw_rate_loop_kp) and self.yaw_rate_loop_kp >= 0.0):
             raise ValueError(f"yaw_rate_loop_kp must be >= 0, got {self.yaw_rate_loop_kp!r}")
 
@@ -100,7 +107,7 @@ class Cascade:
         "model", "gains", "kind", "mode", "altitude", "yaw", "pos_x", "pos_y", "attitude",
         "yaw_rate_cmd", "_cos_floor", "_last",
         # constants of step(), read from model and gains once (attribute chains cost on the hot path)
-        "_g", "_mass", "_tmax", "_jzz", "_jxx_jyy", "_tan_max_tilt", "_r_max", "_a_lim",
+        "_g", "_mass", "_tmax", "_jzz", "_jxx_jyy", "_tan_max_tilt", "_r_max", "_r_band", "_a_lim",
         "_yaw_tlim", "_kr", "_tq_lims", "_tq_roll", "_tq_pitch", "_tq_yaw",
     )
 
@@ -130,6 +137,7 @@ class Cascade:
         self._jxx_jyy = m.jxx_kg_m2 - m.jyy_kg_m2
         self._tan_max_tilt = math.tan(self.gains.max_tilt_rad)
         self._r_max = self.gains.max_yaw_rate_rad_s
+        self._r_band = self.gains.yaw_rate_track_band_rad_s
         self._yaw_tlim = m.yaw_torque_limit_nm
         self._a_lim = m.yaw_torque_limit_nm / m.jzz_kg_m2  # attitude mode's yaw-acceleration bound
         self._kr = self.gains.yaw_rate_loop_kp
@@ -234,13 +242,20 @@ class Cascade:
             r_max = self._r_max
             a_lim = self._a_lim
             r_cmd = self.yaw_rate_cmd
+            band = self._r_band
+            lo = st.r_rad_s - band
+            hi = st.r_rad_s + band
+            if lo < -r_max:
+                lo = -r_max
+            if r_max < hi:
+                hi = r_max
             v_yaw = yaw.update(e_yaw, e_yaw_dot, yaw_acc, dt,
-                               0.0 if r_cmd <= -r_max else -a_lim, 0.0 if r_cmd >= r_max else a_lim, f1)
+                               0.0 if r_cmd <= lo else -a_lim, 0.0 if r_cmd >= hi else a_lim, f1)
             r_cmd = r_cmd + v_yaw * dt
-            if r_cmd < -r_max:
-                r_cmd = -r_max
-            if r_max < r_cmd:
-                r_cmd = r_max
+            if r_cmd < lo:
+                r_cmd = lo
+            if hi < r_cmd:
+                r_cmd = hi
             self.yaw_rate_cmd = r_cmd
             kr = self._kr
             r_sp = r_cmd + (v_yaw / kr if kr > 0.0 else 0.0)

@@ -140,11 +140,13 @@ class Ramp:
 
 @dataclass(frozen=True, slots=True)
 class Sine:
-    """``amplitude * sin(2 pi freq_hz (t - t0_s) + phase_rad)`` on [t0_s, t1_s].
+    """``amplitude * w(t) * sin(2 pi freq_hz (t - t0_s) + phase_rad)`` on [t0_s, t1_s].
 
-    Zero before t0_s. After t1_s it holds its value at t1_s (velocity and acceleration 0), so the
-    position stays continuous; velocity jumps at t0_s and t1_s (and position jumps at t0_s when
-    sin(phase_rad) != 0). Choose t1_s - t0_s a whole number of half periods to end at zero.
+    Zero before t0_s. With ``taper_s = 0`` (w = 1) it holds its value at t1_s afterwards, so the
+    position stays continuous but the velocity jumps at t0_s and t1_s (and the position at t0_s
+    when sin(phase_rad) != 0). With ``taper_s > 0`` the envelope w rises 0 -> 1 over the first
+    taper_s and falls back to 0 over the last (quintic 10-15-6 profiles): the reference is C^2
+    throughout, as the control law's proof assumes (bounded r', r''), and it ends where it began.
     """
 
     t0_s: float
@@ -152,6 +154,7 @@ class Sine:
     amplitude: float
     freq_hz: float
     phase_rad: float = 0.0
+    taper_s: float = 0.0
     _omega: float = field(init=False, repr=False, compare=False)
     _hold: float = field(init=False, repr=False, compare=False)
 
@@ -161,22 +164,46 @@ class Sine:
         _finite("Sine.phase_rad", self.phase_rad)
         if not (_is_number(self.freq_hz) and math.isfinite(self.freq_hz) and self.freq_hz > 0):
             raise ValueError(f"Sine.freq_hz must be a finite number > 0, got {self.freq_hz!r}")
+        if not (_is_number(self.taper_s) and math.isfinite(self.taper_s)
+                and 0.0 <= self.taper_s <= 0.5 * (self.t1_s - self.t0_s)):
+            raise ValueError(f"Sine.taper_s must be in [0, (t1_s - t0_s)/2], got {self.taper_s!r}")
         omega = 2.0 * math.pi * self.freq_hz
         object.__setattr__(self, "_omega", omega)
-        object.__setattr__(
-            self, "_hold", self.amplitude * math.sin(omega * (self.t1_s - self.t0_s) + self.phase_rad)
-        )
+        hold = 0.0 if self.taper_s > 0.0 else self.amplitude * math.sin(
+            omega * (self.t1_s - self.t0_s) + self.phase_rad)
+        object.__setattr__(self, "_hold", hold)
+
+    def _envelope(self, t: float) -> tuple[float, float, float]:
+        """w, w', w'' of the taper (1, 0, 0 in the middle)."""
+        T = self.taper_s
+        if T <= 0.0:
+            return 1.0, 0.0, 0.0
+        if t < self.t0_s + T:
+            u, sign = (t - self.t0_s) / T, 1.0
+        elif t > self.t1_s - T:
+            u, sign = (self.t1_s - t) / T, -1.0
+        else:
+            return 1.0, 0.0, 0.0
+        u2 = u * u
+        w = u2 * u * (10.0 - 15.0 * u + 6.0 * u2)
+        dw = 30.0 * u2 * (1.0 - u) * (1.0 - u) / T * sign
+        ddw = 60.0 * u * (1.0 - u) * (1.0 - 2.0 * u) / (T * T)
+        return w, dw, ddw
 
     def eval(self, t: float) -> tuple[float, float, float]:
         if t < self.t0_s:
             return _ZERO3
         if t > self.t1_s:
             return (self._hold, 0.0, 0.0)
-        w = self._omega
-        arg = w * (t - self.t0_s) + self.phase_rad
+        om = self._omega
+        arg = om * (t - self.t0_s) + self.phase_rad
         s = math.sin(arg)
+        c = math.cos(arg)
         a = self.amplitude
-        return (a * s, a * w * math.cos(arg), -a * w * w * s)
+        if self.taper_s <= 0.0:
+            return (a * s, a * om * c, -a * om * om * s)
+        w, dw, ddw = self._envelope(t)
+        return (a * w * s, a * (dw * s + w * om * c), a * (ddw * s + 2.0 * dw * om * c - w * om * om * s))
 
     def final(self) -> float:
         return self._hold
@@ -353,7 +380,7 @@ _SEG_KEYS = {
     "sine": ({"t0", "t1", "amplitude", "freq_hz"}, set()),
     "waypoints": ({"points"}, set()),
 }
-_SEG_OPTIONAL = {"sine": {"phase_rad"}}
+_SEG_OPTIONAL = {"sine": {"phase_rad", "taper_s"}}
 
 
 def _num(d: dict, key: str, where: str, scale: float = 1.0) -> float:
@@ -450,7 +477,8 @@ def _segment_from_spec(spec: Any, w: str, level: float, deg_default: bool) -> Se
         if freq <= 0:
             raise ValueError(f"{w}.freq_hz: must be > 0, got {freq!r}")
         phase = _num(spec, "phase_rad", w) if "phase_rad" in spec else 0.0
-        return Sine(times["t0"], times["t1"], _num(spec, "amplitude", w, scale), freq, phase)
+        taper = _num(spec, "taper_s", w) if "taper_s" in spec else 0.0
+        return Sine(times["t0"], times["t1"], _num(spec, "amplitude", w, scale), freq, phase, taper)
     # waypoints
     pts = spec["points"]
     if not isinstance(pts, (list, tuple)) or len(pts) < 2:

@@ -121,3 +121,18 @@ def test_segment_validation():
         Sine(0.0, 1.0, 1.0, -1.0)
     with pytest.raises(ValueError, match="at least 2"):
         Waypoints(((0.0, 1.0),))
+
+
+def test_tapered_sine_is_c2_and_ends_where_it_began():
+    from controllers.references import Sine
+
+    s = Sine(8.0, 20.0, 0.2, 0.1, 0.0, taper_s=1.0)
+    h = 1e-6
+    for t in (8.0, 8.5, 9.0, 14.0, 19.0, 19.5, 20.0):
+        p, v, a = s.eval(t)
+        # derivatives agree with finite differences, also across the taper's joints
+        assert v == pytest.approx((s.eval(t + h)[0] - s.eval(t - h)[0]) / (2 * h), abs=1e-5)
+        assert a == pytest.approx((s.eval(t + h)[1] - s.eval(t - h)[1]) / (2 * h), abs=1e-3)
+    assert s.eval(8.0) == (0.0, 0.0, 0.0) and s.eval(20.5) == (0.0, 0.0, 0.0)
+    with pytest.raises(ValueError, match="taper_s"):
+        Sine(0.0, 1.0, 0.1, 1.0, 0.0, taper_s=0.6)

@@ -33,7 +33,9 @@ def test_paper_scenarios(g):
     assert ref.sample(1.5).h.pos == pytest.approx(0.5)
     assert ref.sample(3.0).h.pos == pytest.approx(1.0)
     assert ref.sample(10.5).h.pos == pytest.approx(1.2)  # 1 + 0.2 sin(2 pi 0.1 * 2.5)
-    assert ref.sample(22.0).h.pos == pytest.approx(1.0 + 0.2 * math.sin(2 * math.pi * 0.1 * 12))
+    # the 1 s C2 taper at each end of the sine: back to 1.0 m, at rest, from 20 s
+    assert ref.sample(22.0).h == pytest.approx((1.0, 0.0, 0.0))
+    assert ref.sample(8.0).h == pytest.approx((1.0, 0.0, 0.0))
     assert ref.sample(6.0).yaw.pos == pytest.approx(math.radians(22.5))
     assert ref.sample(10.0).yaw.pos == pytest.approx(math.radians(45))
     assert ref.sample(17.0).yaw.pos == pytest.approx(0.0, abs=1e-12)

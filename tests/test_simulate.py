@@ -146,3 +146,13 @@ def test_cli_bad_values_exit_2_with_a_clear_message(argv, needle):
     assert proc.returncode == 2, proc.stderr
     assert needle in proc.stderr
     assert proc.stdout == ""
+
+
+def test_yaw_rate_command_does_not_wind_up_while_thrust_saturates():
+    """A raw 0.5 m step with 30 g saturates thrust, so the mixer has no yaw authority for a while; the
+    integrated yaw-rate command stays within a band of the measured rate (tracking anti-windup) instead
+    of winding up to > 120 deg/s and throwing the heading 8 deg off."""
+    scenario = replace(load_scenario("step"), payload_schedule=((0.0, 30.0),))
+    cols = run_simulation(scenario).columns
+    assert np.max(cols["thrust_saturated"]) == 1.0  # the case this test is about
+    assert np.degrees(np.max(np.abs(cols["e_yaw_rad"]))) < 4.0
