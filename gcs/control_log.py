@@ -1,4 +1,7 @@
-"""The control-loop log: one row per control period, kept in memory and optionally streamed to CSV.
+"""The control-loop log: one row per control period, kept in memory and/or streamed to CSV.
+
+``keep_rows=False`` keeps nothing in memory (the rows go to the CSV, a temporary one if no path is
+given, and ``columns()`` reads them back), so a long flight's memory stays flat.
 
 The same columns serve ``fxt simulate`` and ``fxt fly`` and feed ``gcs.flight_metrics``. The CSV
 is flushed to the OS at least once a second, so a killed run loses at most about 1 s.
@@ -10,6 +13,7 @@ import csv
 import io
 import math
 import os
+import tempfile
 import time
 from pathlib import Path
 
@@ -33,24 +37,40 @@ COLUMNS: tuple[str, ...] = (
 class ControlLog:
     """Append-only rows of floats; ``columns()`` gives numpy arrays keyed by column name."""
 
-    __slots__ = ("_rows", "_csv_file", "_csv", "_last_flush", "flush_interval_s")
+    __slots__ = ("_rows", "_csv_file", "_csv", "_last_flush", "flush_interval_s", "_path", "_temp", "_count")
 
-    def __init__(self, csv_path: str | os.PathLike | None = None, flush_interval_s: float = 0.5) -> None:
-        self._rows: list[tuple[float, ...]] = []
+    def __init__(self, csv_path: str | os.PathLike | None = None, flush_interval_s: float = 0.5, *,
+                 keep_rows: bool = True) -> None:
+        self._rows: list[tuple[float, ...]] | None = [] if keep_rows else None
         self._csv_file: io.TextIOWrapper | None = None
         self._csv = None
         self._last_flush = time.monotonic()
         self.flush_interval_s = flush_interval_s
+        self._count = 0
+        self._temp = False
+        self._path: str | None = None
+        if csv_path is None and not keep_rows:
+            fd, csv_path = tempfile.mkstemp(prefix="fxt-control-", suffix=".csv")
+            os.close(fd)
+            self._temp = True
         if csv_path is not None:
             path = Path(csv_path)
             if path.parent and not path.parent.exists():
                 path.parent.mkdir(parents=True, exist_ok=True)
+            self._path = os.fspath(path)
             self._csv_file = open(path, "w", newline="", buffering=1 << 16)
             self._csv = csv.writer(self._csv_file)
             self._csv.writerow(COLUMNS)
 
     def __len__(self) -> int:
-        return len(self._rows)
+        return self._count
+
+    def __del__(self) -> None:
+        if getattr(self, "_temp", False) and self._path:
+            try:
+                os.unlink(self._path)
+            except OSError:
+                pass
 
     def append(self, t_s: float, ref: Reference, st: StateEstimate, sp: Setpoint, payload_g: float) -> None:
         h = ref.h
@@ -65,7 +85,9 @@ class ControlLog:
             sp.torque_roll_nm, sp.torque_pitch_nm, sp.torque_yaw_nm,
             1.0 if sp.thrust_saturated else 0.0, 1.0 if sp.yaw_saturated else 0.0, payload_g,
         )
-        self._rows.append(row)
+        self._count += 1
+        if self._rows is not None:
+            self._rows.append(row)
         if self._csv is not None:
             self._csv.writerow(row)
             now = time.monotonic()
@@ -87,6 +109,9 @@ class ControlLog:
             self._csv = None
 
     def columns(self) -> dict[str, np.ndarray]:
+        if self._rows is None and self._path is not None:  # spilled to disk: read it back
+            self.flush()
+            return read_csv(self._path) if self._count else {name: np.zeros(0) for name in COLUMNS}
         if not self._rows:
             return {name: np.zeros(0) for name in COLUMNS}
         data = np.asarray(self._rows, dtype=float)

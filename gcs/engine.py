@@ -930,7 +930,8 @@ class FlightCore:
     def _begin_scenario(self, scenario: Scenario, offset_s: float, t0: float | None = None) -> None:
         if self.run is not None:
             self.run.log.close()
-        self.run = _Run(scenario, ControlLog(self.scenario_csv), offset_s, t0)
+        # rows spill to disk (the CSV, or a temporary one): a long flight's memory stays flat
+        self.run = _Run(scenario, ControlLog(self.scenario_csv, keep_rows=False), offset_s, t0)
         self.board.payload_g = self.run.payload_g
         self.board.scenario(scenario, offset_s)
         self._set_phase(Phase.SCENARIO)
@@ -1010,9 +1011,10 @@ class FlightCore:
     def _make_driver(self, produce: Callable[[float], bool]):
         if self.lockstep:
             return LockstepDriver(self.session, produce, timeout_s=2.0)
-        if self.driver_stall_timeout_s is None:
-            return SetpointStreamer(produce, rate_hz=self.opts.rate_hz)
-        return SetpointStreamer(produce, rate_hz=self.opts.rate_hz, stall_timeout_s=self.driver_stall_timeout_s)
+        # A stall longer than this stops the stream (the vehicle's 1 s failsafe then acts); two periods,
+        # the streamer's own default, aborted flights on a loaded VM's ordinary 10-30 ms hiccups.
+        stall = self.driver_stall_timeout_s if self.driver_stall_timeout_s is not None else ENGINE_STALL_TIMEOUT_S
+        return SetpointStreamer(produce, rate_hz=self.opts.rate_hz, stall_timeout_s=stall)
 
     async def _drive(self) -> None:
         """The one driver of the session; restarted after a failure when ``restart_driver``."""
@@ -1489,7 +1491,7 @@ class FlightCore:
         try:
             os.makedirs(path)
             tlog = TlogWriter(os.path.join(path, "flight.tlog"))
-            rec = ControlLog(os.path.join(path, "control.csv"))
+            rec = ControlLog(os.path.join(path, "control.csv"), keep_rows=False)
         except OSError as exc:
             return ActionResult(False, f"cannot record in {path}: {exc}")
         self._rec_tlog, self._rec_log, self.recording_dir = tlog, rec, path
@@ -1507,15 +1509,6 @@ class FlightCore:
             self._rec_log.close()
         self._rec_tlog = self._rec_log = None
         self.board.recording(False, self.recording_dir)
-
-    def trim_recording(self) -> None:
-        """The recording CSV is on disk: drop the rows ControlLog also keeps in memory."""
-        rec = self._rec_log
-        if rec is not None and len(rec) > 4000:
-            rows = getattr(rec, "_rows", None)
-            if isinstance(rows, list):
-                rec.flush()
-                rows.clear()
 
     async def wait_scenario_end(self) -> None:
         """Until the scenario in flight ends (return) or the flight fails (FlightError)."""
@@ -1668,7 +1661,6 @@ class _Board:
             rates = ((ls.rx_msgs - rx0) / dt, (ls.tx_msgs - tx0) / dt, (session.sample_count - n0) / dt)
             core._rate_mark = (now, ls.rx_msgs, ls.tx_msgs, session.sample_count)
         driver = core.driver
-        core.trim_recording()
         with self.lock:
             s = self.snap
             s.phase = core.phase.value

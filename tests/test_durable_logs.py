@@ -182,11 +182,6 @@ def test_csv_cut_inside_a_line_still_reads(killed_flight, tmp_path):
 
 
 @pytest.mark.timeout(60)
-@pytest.mark.xfail(strict=False, reason=(
-    "fxt fly's real-time SetpointStreamer keeps the default stall_timeout_s (2 periods = 10 ms) and "
-    "ControlLog/TlogWriter fsync inside the control period: one 15 ms fsync aborts the flight. Fix: pass "
-    "stall_timeout_s (as the TUI engine's 0.1 s) in FlightCore for fxt fly, and flush without fsync in the loop "
-    "(the page cache survives kill -9; fsync, if wanted, off the loop)"))
 async def test_a_slow_disk_does_not_abort_a_logged_flight(tmp_path, monkeypatch):
     from gcs.fly import FlightOptions, fly_async
     from gcs.scenarios import scenario_from_dict
