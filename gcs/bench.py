@@ -20,7 +20,8 @@ def add_bench_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quick", action="store_true", help="shorter runs (about 20 s in all)")
     p.add_argument("--json", action="store_true", help="print one JSON object with every figure")
     p.add_argument("--only", default=None,
-                   help="comma-separated subset: cascade,sim,codec,loop,lockstep,memory")
+                   help="comma-separated subset of cascade,sim,codec,loop,lockstep,memory,tui "
+                        "(default: all but tui, which adds a headless dashboard run)")
 
 
 def _percentile(values: list[float], q: float) -> float:
@@ -148,10 +149,46 @@ def bench_sim(quick: bool) -> dict:
     }
 
 
+def _bench_codec(quick: bool) -> dict:
+    from gcs.bench_link import bench_codec
+
+    return bench_codec(quick)
+
+
+def _bench_loop(quick: bool) -> dict:
+    from gcs.bench_link import bench_loop
+
+    return bench_loop(quick)
+
+
+def _bench_lockstep(quick: bool) -> dict:
+    from gcs.bench_link import bench_lockstep
+
+    return bench_lockstep(quick)
+
+
+def _bench_memory(quick: bool) -> dict:
+    from gcs.bench_link import bench_memory
+
+    return bench_memory(quick)
+
+
+def _bench_tui(quick: bool) -> dict:
+    from gcs.tui.bench import bench_tui_loop
+
+    return bench_tui_loop(quick)
+
+
 BENCHES: dict[str, Callable[[bool], dict]] = {
     "cascade": bench_cascade,
     "sim": bench_sim,
+    "codec": _bench_codec,
+    "loop": _bench_loop,
+    "lockstep": _bench_lockstep,
+    "memory": _bench_memory,
+    "tui": _bench_tui,
 }
+DEFAULT_BENCHES = ("cascade", "sim", "codec", "loop", "lockstep", "memory")  # tui: on request (--only tui)
 
 
 def _format_table(results: dict) -> str:
@@ -165,7 +202,7 @@ def _format_table(results: dict) -> str:
 
 
 def run_bench(args: argparse.Namespace) -> int:
-    selected = list(BENCHES)
+    selected = list(DEFAULT_BENCHES)
     if args.only:
         selected = [s.strip() for s in args.only.split(",") if s.strip()]
         unknown = [s for s in selected if s not in BENCHES]
