@@ -135,7 +135,8 @@ async def _hover_loop(duration_s: float, *, naive: bool) -> dict:
             await run_naive()
             missed = None
         else:
-            streamer = SetpointStreamer(produce, 200.0)
+            streamer = SetpointStreamer(produce, 200.0, phase_ref=lambda: (
+                session.latest_sample.rx_monotonic if session.latest_sample is not None else None))
             await streamer.run(duration_s)
             missed = streamer.missed
         ctl.log.close()

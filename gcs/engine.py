@@ -1014,7 +1014,13 @@ class FlightCore:
         # A stall longer than this stops the stream (the vehicle's 1 s failsafe then acts); two periods,
         # the streamer's own default, aborted flights on a loaded VM's ordinary 10-30 ms hiccups.
         stall = self.driver_stall_timeout_s if self.driver_stall_timeout_s is not None else ENGINE_STALL_TIMEOUT_S
-        return SetpointStreamer(produce, rate_hz=self.opts.rate_hz, stall_timeout_s=stall)
+        session = self.session
+
+        def last_arrival() -> float | None:  # phase-lock the deadlines to the telemetry's arrivals
+            latest = session.latest_sample
+            return latest.rx_monotonic if latest is not None else None
+
+        return SetpointStreamer(produce, rate_hz=self.opts.rate_hz, stall_timeout_s=stall, phase_ref=last_arrival)
 
     async def _drive(self) -> None:
         """The one driver of the session; restarted after a failure when ``restart_driver``."""

@@ -98,6 +98,8 @@ class SetpointStreamer:
         sleep: Callable[[float], Awaitable[None]] | None = None,
         spin_s: float = 0.0005,
         history: int = 4096,
+        phase_ref: Callable[[], float | None] | None = None,
+        phase_lead_s: float = 0.0005,
     ) -> None:
         if not (isinstance(rate_hz, (int, float)) and math.isfinite(rate_hz) and rate_hz > 0):
             raise ValueError(f"rate_hz must be a finite positive number, got {rate_hz!r}")
@@ -108,6 +110,14 @@ class SetpointStreamer:
             raise ValueError(f"stall_timeout_s must be finite and > 0, got {stall_timeout_s!r}")
         if not (math.isfinite(spin_s) and spin_s >= 0):
             raise ValueError(f"spin_s must be finite and >= 0, got {spin_s!r}")
+        if not (math.isfinite(phase_lead_s) and 0.0 <= phase_lead_s < self.period_s):
+            raise ValueError(f"phase_lead_s must be in [0, period), got {phase_lead_s!r}")
+        # Phase lock (optional): ``phase_ref()`` returns the clock time at which the latest state
+        # sample arrived. The deadline grid slides, by at most PHASE_STEP_S per period, until each
+        # deadline falls ``phase_lead_s`` after a sample's arrival, so a setpoint answers a sample
+        # ~0.5 ms old instead of up to a period old. The grid stays absolute (no sleep(dt) drift).
+        self._phase_ref = phase_ref
+        self.phase_lead_s = float(phase_lead_s)
         self.rate_hz = float(rate_hz)
         self.stall_timeout_s = float(stall_timeout_s)
         self.spin_s = min(float(spin_s), self.period_s)
@@ -219,9 +229,28 @@ class SetpointStreamer:
                     self.stop_reason = f"produce returned {ok!r}"
                     break
                 k += 1
+                if self._phase_ref is not None:
+                    t0 += self._phase_correction(t0 + k * period, period)
         finally:
             self.running = False
         return self.stats()
+
+    PHASE_GAIN = 0.1
+    PHASE_STEP_S = 5e-5  # at most 0.05 ms of period change per period from the phase lock
+
+    def _phase_correction(self, next_deadline: float, period: float) -> float:
+        """How far to slide the grid so the next deadline moves towards (arrival + lead)."""
+        try:
+            arrival = self._phase_ref()
+        except Exception:  # noqa: BLE001 - a broken reference only disables the lock
+            return 0.0
+        if arrival is None or not math.isfinite(arrival):
+            return 0.0
+        err = arrival + self.phase_lead_s - next_deadline
+        err -= period * round(err / period)  # wrap into [-period/2, period/2]
+        step = self.PHASE_GAIN * err
+        cap = self.PHASE_STEP_S
+        return cap if step > cap else (-cap if step < -cap else step)
 
 
 class _SampleSource(Protocol):

@@ -246,3 +246,34 @@ async def test_lockstep_producer_exception_stops():
     src.push(1)
     st = await asyncio.wait_for(task, 1.0)
     assert st.periods == 0 and "RuntimeError" in st.failed
+
+
+async def test_phase_lock_slides_deadlines_to_just_after_the_sample_arrivals():
+    """With a phase reference (the latest sample's arrival time) the grid moves, by at most 0.05 ms per
+    period, until each deadline falls phase_lead_s after an arrival; without one, nothing moves."""
+    clock = {"t": 100.0}
+
+    async def sleep(dt):
+        clock["t"] += max(dt, 0.0) if dt > 0 else 1e-6
+
+    period = 0.005
+    arrival_offset = 0.0031  # samples arrive 3.1 ms into each of our periods
+
+    def last_arrival():
+        t = clock["t"]
+        k = (t - 100.0 - arrival_offset) // period
+        return 100.0 + arrival_offset + k * period
+
+    calls = []
+
+    def produce(t):
+        calls.append(clock["t"])
+        return True
+
+    s = SetpointStreamer(produce, 200.0, clock=lambda: clock["t"], sleep=sleep, spin_s=0.0,
+                         phase_ref=last_arrival, phase_lead_s=0.0005)
+    await s.run(duration_s=3.0)
+    phase = [((c - 100.0 - arrival_offset) % period) for c in calls[-50:]]
+    assert all(abs(p - 0.0005) < 0.0002 for p in phase), phase[:5]
+    gaps = [b - a for a, b in zip(calls, calls[1:])]
+    assert max(abs(g - period) for g in gaps) <= 5e-5 + 2e-6  # the lock never jerks the period
