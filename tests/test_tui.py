@@ -1,19 +1,28 @@
-"""The dashboard driven by Pilot (App.run_test) over a real FlightEngine flying the bundled emulator
-in lockstep (in process, or as a subprocess for --sim), plus a snapshot of a fixed screen."""
+"""The dashboard driven by Pilot (App.run_test) over a real flight engine flying the bundled emulator
+in lockstep: the default ProcessFlightEngine (a child process; the emulator in it, or as its
+subprocess for --sim), and the thread FlightEngine where a test needs the in-process emulator
+(``engine.link.server``); plus a snapshot of a fixed screen."""
 
 import asyncio
 import concurrent.futures
 import math
+import operator
+import os
+import signal
 import time
 
 import pytest
 from textual import events
 
 from gcs.engine import ActionResult, EngineSnapshot, FlightEngine, FlightOptions
+from gcs.engine_process import ProcessFlightEngine
 from gcs.tui.app import ConfirmScreen, FxtApp, HelpScreen, QuitScreen, ScenarioScreen
 from gcs.tui.widgets import ChangeStatic, TrackingTable, render_plot
 
+pytestmark = pytest.mark.timeout(120)
+
 PARAM_SET_ID = 23
+PAYLOAD_KG = operator.attrgetter("link.server.vehicle.payload_kg")  # read in the engine's child
 
 
 async def wait_for(predicate, timeout_s: float = 30.0, pilot=None) -> bool:
@@ -33,7 +42,7 @@ _CHARS = {"question_mark": "?", "space": " "}
 
 
 async def press(pilot, *keys: str) -> None:
-    """Pilot.press without its wait for an idle CPU: in lockstep the engine thread keeps this process
+    """Pilot.press without its wait for an idle CPU: in lockstep a thread engine keeps this process
     busy, so that wait would time out (1 s) twice per key. Same events, same dispatch."""
     app = pilot.app
     for key in keys:
@@ -53,10 +62,32 @@ def shown(app, selector: str) -> str:
     return app.screen.query_one(selector, ChangeStatic)._shown or ""
 
 
+def gone(pid: int) -> bool:
+    """The process has exited (a zombie nobody reaped counts as exited)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return True
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] in ("Z", "X")
+    except OSError:
+        return True
+
+
 @pytest.fixture(scope="module")
 def flying():
-    """One FlightEngine on the in-process emulator (lockstep) for the module's tests, in order:
-    each test brings the vehicle to the state it needs."""
+    """One ProcessFlightEngine (the default of `fxt tui`) on the emulator in its child process
+    (lockstep) for the module's tests, in order: each test brings the vehicle to the state it needs."""
+    eng = ProcessFlightEngine(FlightOptions(sim_in_process=True, lockstep=True, verbose=False)).start()
+    assert eng.wait_until(lambda s: s.status == "connected", 20)
+    yield eng
+    eng.close()
+
+
+@pytest.fixture
+def flying_thread():
+    """A thread FlightEngine on the in-process emulator: its frames can be tapped here."""
     eng = FlightEngine(FlightOptions(sim_in_process=True, lockstep=True, verbose=False), capture_logging=True).start()
     assert eng.wait_until(lambda s: s.status == "connected", 15)
     yield eng
@@ -102,7 +133,7 @@ async def choose_scenario(app, pilot, name: str) -> None:
 
 
 async def test_quitting_while_airborne_lands_first_and_does_not_leave_it_flying():
-    eng = FlightEngine(FlightOptions(sim=True, lockstep=True, verbose=False), capture_logging=True).start()
+    eng = ProcessFlightEngine(FlightOptions(sim=True, lockstep=True, verbose=False)).start()
     try:
         assert await asyncio.to_thread(eng.wait_until, lambda s: s.status == "connected", 20)
         app = FxtApp(eng)
@@ -124,7 +155,8 @@ async def test_quitting_while_airborne_lands_first_and_does_not_leave_it_flying(
         assert s.h_m < 0.05
     finally:
         await eng.aclose()
-    assert eng.link.proc.poll() is not None  # the emulator subprocess was stopped
+    assert eng.exitcode == 0 and eng.error is None
+    assert eng.sim_pid is not None and gone(eng.sim_pid)  # the emulator subprocess was stopped
 
 
 def test_plot_renders_within_its_box_and_shows_guides():
@@ -265,31 +297,20 @@ async def test_payload_20g_through_the_input_changes_the_emulator_mass(flying):
         await pilot.pause(0.3)  # let the focus's select-all land before typing
         await press(pilot, "2", "0", "enter")
         assert await wait_for(lambda: "20 g" in shown(app, "#payload-value"), 10, pilot)
-        assert eng.link.server.vehicle.payload_kg == pytest.approx(0.020)  # read back from the emulator
+        assert eng.call_engine(PAYLOAD_KG).result(5) == pytest.approx(0.020)  # read back from the emulator
         assert "confirmed" in shown(app, "#payload-message") and "✓" in shown(app, "#payload-value")
         await press(pilot, "escape")
         app.screen.query_one("#preset-drop").press()
         assert await wait_for(lambda: "on board 0 g" in shown(app, "#payload-value").replace("[b]", "").replace("[/]", ""),
                               10, pilot)
-        assert eng.link.server.vehicle.payload_kg == 0.0
+        assert await wait_for(lambda: eng.call_engine(PAYLOAD_KG).result(5) == 0.0, 5, pilot)
 
 
 BAD_PAYLOADS = [("abc", "not a number"), ("nan", "NaN"), ("-5", "negative"), ("75", "limit of 60 g"),
                 ("", "enter a payload")]
 
 
-async def test_bad_payload_input_shows_the_message_and_sends_no_param_set(flying):
-    eng = flying
-    frames = []
-
-    def tap(is_tx: bool, frame: bytes) -> None:  # what the emulator receives
-        if not is_tx and frame[:1] == b"\xfd" and frame[7] | (frame[8] << 8) | (frame[9] << 16) == PARAM_SET_ID:
-            frames.append(frame)
-
-    for link in eng.link.server.links:
-        link.ep.tap = tap
-    await on_the_ground(eng)
-    before = eng.link.server.vehicle.payload_kg
+async def _bad_payloads_on_screen(eng) -> None:
     app = FxtApp(eng)
     async with app.run_test(size=(80, 24)) as pilot:
         await pilot.pause(0.1)
@@ -302,11 +323,35 @@ async def test_bad_payload_input_shows_the_message_and_sends_no_param_set(flying
             assert needle in shown(app, "#payload-message"), text
             assert "[$text-error]" in shown(app, "#payload-message")
             await press(pilot, "escape")
-        await asyncio.wrap_future(eng.call(lambda core: None))
+
+
+async def test_bad_payload_input_shows_the_message_and_sends_no_param_set(flying_thread):
+    eng = flying_thread
+    frames = []
+
+    def tap(is_tx: bool, frame: bytes) -> None:  # what the emulator receives
+        if not is_tx and frame[:1] == b"\xfd" and frame[7] | (frame[8] << 8) | (frame[9] << 16) == PARAM_SET_ID:
+            frames.append(frame)
+
+    for link in eng.link.server.links:
+        link.ep.tap = tap
+    await on_the_ground(eng)
+    before = eng.link.server.vehicle.payload_kg
+    await _bad_payloads_on_screen(eng)
+    await asyncio.wrap_future(eng.call(lambda core: None))
     for link in eng.link.server.links:
         link.ep.tap = None
     assert frames == []
     assert eng.link.server.vehicle.payload_kg == before
+
+
+async def test_bad_payload_input_sends_nothing_to_the_process_engine(flying):
+    eng = flying
+    await on_the_ground(eng)
+    before, sent = eng.call_engine(PAYLOAD_KG).result(5), eng.commands_sent
+    await _bad_payloads_on_screen(eng)
+    assert eng.commands_sent == sent  # refused in the parent: nothing crossed the pipe
+    assert eng.call_engine(PAYLOAD_KG).result(5) == before
 
 
 async def test_emergency_disarm_asks_first(flying):
@@ -344,3 +389,24 @@ async def test_help_and_scenario_picker_open_and_close(flying):
         await pilot.pause(0.2)
         assert not isinstance(app.screen, (HelpScreen, ScenarioScreen))
         assert flying.snapshot().phase == "idle"
+
+
+async def test_a_dead_engine_shows_on_screen_and_quitting_needs_no_landing(tmp_path):
+    eng = ProcessFlightEngine(FlightOptions(sim_in_process=True, lockstep=True, verbose=False),
+                              child_log_path=str(tmp_path / "engine.log")).start()
+    try:
+        assert await asyncio.to_thread(eng.wait_until, lambda s: s.status == "connected", 20)
+        app = FxtApp(eng)
+        async with app.run_test(size=(80, 24)) as pilot:
+            await take_off(app, pilot, eng)
+            os.kill(eng.pid, signal.SIGKILL)
+            assert await wait_for(lambda: "error" in shown(app, "#status"), 10, pilot)
+            assert "died" in shown(app, "#status")
+            assert await wait_for(lambda: any("died" in line for line in app.screen.query_one("#events").lines),
+                                  5, pilot)
+            assert eng.snapshot().airborne  # the last word of the child; nothing can land it now
+            await press(pilot, "q")
+            assert await wait_for(lambda: not app.is_running, 5, pilot)  # no landing dialog
+    finally:
+        await eng.aclose(land=True)
+    assert eng.closed and "died" in eng.error

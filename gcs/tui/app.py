@@ -1,11 +1,14 @@
 """The dashboard App: panels, key bindings (shown in the footer), help, confirmations.
 
-The App never touches the vehicle: every action is a command queued to the
-:class:`~gcs.engine.FlightEngine` (its own thread and loop) and awaited with
+The App never touches the vehicle: every action is a command queued to the flight engine
+(:class:`~gcs.engine_process.ProcessFlightEngine`, a child process, by default; or
+:class:`~gcs.engine.FlightEngine`, a thread of this process) and awaited with
 ``asyncio.wrap_future`` in a worker, so the UI stays live while the vehicle answers. The screen
 polls ``engine.snapshot()`` at ``poll_hz`` (10 Hz) and redraws the plots from
-``engine.history()`` at ``plot_hz`` (2 Hz): every frame Textual renders holds the GIL the control
-thread needs, so the UI redraws no more than reads well (gcs.tui.bench measures the cost).
+``engine.history()`` at ``plot_hz`` (2 Hz). With the thread engine every frame Textual renders
+holds the GIL the control thread needs; the process engine has no such coupling (gcs.tui.bench
+measures both). An engine that died (its process killed, an error) shows in the status bar and
+the events, with a notification; quitting then needs no landing (there is nothing left to land with).
 """
 
 from __future__ import annotations
@@ -156,8 +159,8 @@ class HelpScreen(ModalScreen[None]):
 
 
 class FxtApp(App[int]):
-    """The operator's screen during a flight. ``engine``: a started FlightEngine (or anything with
-    its snapshot/history/drain_events and command methods)."""
+    """The operator's screen during a flight. ``engine``: a started ProcessFlightEngine or
+    FlightEngine (or anything with their snapshot/history/drain_events and command methods)."""
 
     CSS_PATH = "styles.tcss"
     TITLE = "fxt"
@@ -253,6 +256,8 @@ class FxtApp(App[int]):
 
     def _poll_once(self) -> None:
         s = self.engine.snapshot()
+        if s.status == "error" and self.last_snapshot.status != "error":
+            self.notify(s.detail or "the flight engine failed", title="engine", severity="error", timeout=10)
         self.last_snapshot = s
         self.polls += 1
         q = self._main.query_one if getattr(self, "_main", None) is not None else self.query_one
@@ -405,10 +410,14 @@ class FxtApp(App[int]):
     async def action_quit(self) -> None:
         if self.quitting:
             return
-        if self.engine.snapshot().airborne:
+        if self.engine.snapshot().airborne and not self._engine_gone():
             self.push_screen(QuitScreen(), self._quit_choice)
         else:
             self.exit(0)
+
+    def _engine_gone(self) -> bool:
+        """The engine stopped (failed, or its process died): no command can land the vehicle."""
+        return getattr(self.engine, "closed", False) is True
 
     def _quit_choice(self, choice: str | None) -> None:
         if choice == "land":
@@ -423,7 +432,7 @@ class FxtApp(App[int]):
         self._log("landing: quitting once the vehicle is on the ground and disarmed", "warning")
         deadline = time.monotonic() + self.land_timeout_s
         while time.monotonic() < deadline:
-            if not self.engine.snapshot().airborne:
+            if not self.engine.snapshot().airborne or self._engine_gone():
                 self.exit(0)
                 return
             await asyncio.sleep(0.1)

@@ -5,6 +5,9 @@ from __future__ import annotations
 import argparse
 import sys
 
+ENGINES = ("process", "thread")
+ENGINE_PRIORITIES = ("auto", "fifo", "nice", "normal")  # gcs.engine_process.PRIORITIES
+
 
 def add_tui_arguments(p: argparse.ArgumentParser) -> None:
     from gcs.cli import CONTROLLERS, SETPOINT_MODES, nonnegative_float, nonnegative_int, positive_float
@@ -30,6 +33,13 @@ def add_tui_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=nonnegative_int, default=0, help="with --sim: noise and gust seed (default 0)")
     p.add_argument("--noise", type=nonnegative_float, default=0.0,
                    help="with --sim: sensor noise scale (1.0 = 3 mm / 0.03 m/s / 0.2 deg / 0.5 deg/s std)")
+    p.add_argument("--engine", choices=ENGINES, default="process",
+                   help="process: the flight engine runs in a child process, so rendering never shares the "
+                        "GIL with the 200 Hz loop (default); thread: in a thread of the dashboard's process")
+    p.add_argument("--engine-priority", choices=ENGINE_PRIORITIES, default="auto",
+                   help="CPU priority of the engine process: fifo (SCHED_FIFO 10), nice (-10), auto (the first "
+                        "the OS permits; default), normal. Unprivileged users need an rtprio or nice limit "
+                        "(limits.conf); the event log says what was obtained")
 
 
 def options_from_args(args: argparse.Namespace):
@@ -57,27 +67,44 @@ def options_from_args(args: argparse.Namespace):
                          log_dir=args.log, baud=args.baud, verbose=False, signing_key_file=args.signing_key_file)
 
 
+def make_engine(opts, kind: str = "process", priority: str = "auto"):
+    """A started flight engine of ``kind``: "process" (gcs.engine_process.ProcessFlightEngine, a
+    child process at CPU ``priority``) or "thread" (gcs.engine.FlightEngine, a thread of this
+    process; ``priority`` does not apply)."""
+    if kind == "process":
+        from gcs.engine_process import ProcessFlightEngine
+
+        return ProcessFlightEngine(opts, priority=priority).start()
+    if kind == "thread":
+        from gcs.engine import FlightEngine
+
+        return FlightEngine(opts, capture_logging=True).start()
+    raise ValueError(f"engine must be one of {', '.join(ENGINES)}, got {kind!r}")
+
+
 def run_tui(args: argparse.Namespace) -> int:
     """Run the dashboard until the operator quits; the engine lands the vehicle first if it is
-    still airborne (e.g. the App crashed). Exit status 0, or 1 when the engine failed."""
-    from gcs.engine import FlightEngine
+    still airborne (e.g. the App crashed, or Ctrl-C before the screen was up: with the process
+    engine the child ignores SIGINT and lands before it stops). Exit status 0, or 1 when the
+    engine failed."""
     from gcs.tui.app import FxtApp, tune_gc_for_ui
 
     opts = options_from_args(args)
-    engine = FlightEngine(opts, capture_logging=True).start()
+    engine = make_engine(opts, getattr(args, "engine", "process"), getattr(args, "engine_priority", "auto"))
     tune_gc_for_ui()
     try:
         FxtApp(engine).run()
+    except KeyboardInterrupt:  # before Textual owns the terminal (it reads Ctrl-C as a key)
+        pass
     finally:
         snap = engine.snapshot()
-        if snap.airborne or snap.armed:
+        if (snap.airborne or snap.armed) and not engine.closed:
             print("fxt tui: landing before exit…", file=sys.stderr, flush=True)
         engine.close(land=True)
-    snap = engine.snapshot()
-    if snap.airborne:
-        print("fxt tui: error: the vehicle did not land", file=sys.stderr)
-        return 1
     if engine.error:
         print(f"fxt tui: error: {engine.error}", file=sys.stderr)
+        return 1
+    if engine.snapshot().airborne:
+        print("fxt tui: error: the vehicle did not land", file=sys.stderr)
         return 1
     return 0
