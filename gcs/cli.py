@@ -18,42 +18,11 @@ CONTROLLERS = ("fxt", "fxt-sgn", "fxt-sigmoid", "pid", "pid-matched")
 SETPOINT_MODES = ("attitude", "torque")
 
 
+from sim_vehicle.cli import finite_float, nonnegative_float, nonnegative_int, positive_float  # noqa: E402,F401
+
+
 class UsageError(Exception):
     """A flag value that is well-formed for argparse but wrong for the job (exit 2)."""
-
-
-def finite_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not math.isfinite(value):
-        raise argparse.ArgumentTypeError(f"must be finite, got {text!r}")
-    return value
-
-
-def positive_float(text: str) -> float:
-    value = finite_float(text)
-    if value <= 0:
-        raise argparse.ArgumentTypeError(f"must be > 0, got {text!r}")
-    return value
-
-
-def nonnegative_float(text: str) -> float:
-    value = finite_float(text)
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {text!r}")
-    return value
-
-
-def nonnegative_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {text!r}")
-    return value
 
 
 def add_flight_arguments(p: argparse.ArgumentParser) -> None:

@@ -26,7 +26,8 @@ EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
 NOISE_UNIT = (0.003, 0.03, math.radians(0.2), math.radians(0.5))
 
 
-def _float(text: str) -> float:
+def finite_float(text: str) -> float:
+    """argparse type: a finite float (the project's CLIs share these value types)."""
     try:
         value = float(text)
     except ValueError:
@@ -36,25 +37,39 @@ def _float(text: str) -> float:
     return value
 
 
-def _positive(text: str) -> float:
-    value = _float(text)
+def positive_float(text: str) -> float:
+    value = finite_float(text)
     if value <= 0:
         raise argparse.ArgumentTypeError(f"must be > 0, got {text!r}")
     return value
 
 
-def _nonnegative(text: str) -> float:
-    value = _float(text)
+def nonnegative_float(text: str) -> float:
+    value = finite_float(text)
     if value < 0:
         raise argparse.ArgumentTypeError(f"must be >= 0, got {text!r}")
     return value
 
 
-def _int(text: str) -> int:
+def integer(text: str) -> int:
     try:
         return int(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+
+
+def nonnegative_int(text: str) -> int:
+    value = integer(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {text!r}")
+    return value
+
+
+def positive_int(text: str) -> int:
+    value = integer(text)
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"must be an integer > 0, got {text!r}")
+    return value
 
 
 def _rate(text: str) -> int:
@@ -73,7 +88,7 @@ def parse_wind(text: str) -> tuple[float, float, float]:
     parts = [p.strip() for p in str(text).split(",")]
     if len(parts) not in (2, 3):
         raise argparse.ArgumentTypeError(f"expected 'N,E' or 'N,E,D' in m/s, got {text!r}")
-    values = [_float(p) for p in parts]
+    values = [finite_float(p) for p in parts]
     if any(abs(v) > 10.0 for v in values[:2]) or (len(values) == 3 and abs(values[2]) > 5.0):
         raise argparse.ArgumentTypeError(f"wind must be within 10 m/s (N, E) and 5 m/s (D), got {text!r}")
     return (values[0], values[1], values[2] if len(values) == 3 else 0.0)
@@ -84,10 +99,10 @@ def parse_noise(text: str) -> tuple[float, float, float, float]:
     'pos,vel,att,rate' in m, m/s, rad, rad/s."""
     parts = [p.strip() for p in str(text).split(",")]
     if len(parts) == 1:
-        k = _nonnegative(parts[0])
+        k = nonnegative_float(parts[0])
         return tuple(k * u for u in NOISE_UNIT)  # type: ignore[return-value]
     if len(parts) == 4:
-        values = tuple(_nonnegative(p) for p in parts)
+        values = tuple(nonnegative_float(p) for p in parts)
         return values  # type: ignore[return-value]
     raise argparse.ArgumentTypeError(f"expected a scale or 'pos,vel,att,rate' standard deviations, got {text!r}")
 
@@ -110,27 +125,27 @@ def add_sim_arguments(parser: argparse.ArgumentParser) -> None:
                         "streams unprompted, bytewise parameters) or ArduPilot Copter (autopilot 3, GUIDED, "
                         "telemetry only on SET_MESSAGE_INTERVAL, GUID_OPTIONS thrust semantics, C-cast parameters, "
                         "arming refused until the EKF is ready)")
-    a.add_argument("--arming-delay", type=_nonnegative, default=None, metavar="S",
+    a.add_argument("--arming-delay", type=nonnegative_float, default=None, metavar="S",
                    help="with --personality ardupilot: seconds of simulated time after boot until the EKF has a "
                         "position and arming is allowed (default 3; ArduPilot's SITL needs 35-45)")
     v = parser.add_argument_group("vehicle and world")
-    v.add_argument("--payload-g", type=_nonnegative, default=0.0,
+    v.add_argument("--payload-g", type=nonnegative_float, default=0.0,
                    help="payload on board at start, grams (default 0; the SIM_PAYLOAD_G parameter changes it in flight)")
-    v.add_argument("--seed", type=_int, default=0, help="seed of the noise and gust streams (default 0)")
+    v.add_argument("--seed", type=integer, default=0, help="seed of the noise and gust streams (default 0)")
     v.add_argument("--wind", type=parse_wind, default=(0.0, 0.0, 0.0), metavar="N,E[,D]",
                    help="mean wind in m/s, NED (default calm)")
-    v.add_argument("--gust-std", type=_nonnegative, default=0.0, metavar="M_S",
+    v.add_argument("--gust-std", type=nonnegative_float, default=0.0, metavar="M_S",
                    help="gust standard deviation per axis, m/s (default 0)")
     v.add_argument("--noise", type=parse_noise, default=(0.0, 0.0, 0.0, 0.0), metavar="SCALE|P,V,A,R",
                    help="sensor noise: a scale (1.0 = 3 mm, 0.03 m/s, 0.2 deg, 0.5 deg/s std) or four stds "
                         "in m, m/s, rad, rad/s (default 0)")
     t = parser.add_argument_group("time")
-    t.add_argument("--speed", type=_positive, default=1.0,
+    t.add_argument("--speed", type=positive_float, default=1.0,
                    help="real-time factor of the paced clock (default 1.0)")
     t.add_argument("--lockstep", action="store_true",
                    help="advance one control period per received setpoint (free-runs after 0.5 s without)")
     t.add_argument("--rate", type=_rate, default=200, help="control (telemetry) rate, Hz (default 200)")
-    t.add_argument("--duration", type=_positive, default=None, metavar="S",
+    t.add_argument("--duration", type=positive_float, default=None, metavar="S",
                    help="stop after S seconds of simulated time (default: run until Ctrl-C)")
     parser.add_argument("--quiet", action="store_true", help="print nothing but errors")
 

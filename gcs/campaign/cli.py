@@ -25,34 +25,7 @@ class CampaignUsageError(ValueError):
     """Bad usage found before any work (exit status 2)."""
 
 
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
-    if value <= 0:
-        raise argparse.ArgumentTypeError(f"must be an integer > 0, got {text!r}")
-    return value
-
-
-def _nonnegative_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {text!r}")
-    return value
-
-
-def _positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not value > 0 or value == float("inf"):
-        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text!r}")
-    return value
+from sim_vehicle.cli import nonnegative_int, positive_float, positive_int  # noqa: E402  (shared value types)
 
 
 def add_campaign_arguments(p: argparse.ArgumentParser) -> None:
@@ -64,16 +37,16 @@ def add_campaign_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default=None, metavar="DIR",
                    help="output directory for report.md, metrics.csv, metrics.json and the PNG figures "
                         "(default: ./campaign-PRESET)")
-    p.add_argument("--monte-carlo", type=_positive_int, default=None, metavar="N",
+    p.add_argument("--monte-carlo", type=positive_int, default=None, metavar="N",
                    help="add N joint random samples of the robustness ranges (mean +- std and failure rates)")
-    p.add_argument("--workers", type=_positive_int, default=None, metavar="N",
+    p.add_argument("--workers", type=positive_int, default=None, metavar="N",
                    help="local worker processes (default: the CPUs available; 1 = in this process)")
     p.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
                    help="send the tasks to this Dask distributed scheduler instead (pip install 'fxt[cluster]'; "
                         "the workers need fxt installed); results equal local runs for the same seeds")
-    p.add_argument("--scheduler-timeout", type=_positive_float, default=10.0, metavar="S",
+    p.add_argument("--scheduler-timeout", type=positive_float, default=10.0, metavar="S",
                    help="seconds to wait for the Dask scheduler before giving up (default 10)")
-    p.add_argument("--seed", type=_nonnegative_int, default=0,
+    p.add_argument("--seed", type=nonnegative_int, default=0,
                    help="base seed of the noisy runs and the Monte Carlo draws (default 0)")
     p.add_argument("--setpoint", choices=("attitude", "torque"), default="attitude",
                    help="setpoint mode of every flight (default attitude)")
