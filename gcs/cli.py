@@ -141,6 +141,29 @@ def scenario_from_args(args: argparse.Namespace):
         raise UsageError(str(exc)) from None
 
 
+def check_link_args(args: argparse.Namespace) -> None:
+    """The link flags shared by ``fly`` and ``tui`` (UsageError on a bad value or combination):
+    --lockstep needs --sim, --connect must parse, --rate must divide the physics rate, the signing
+    key file must be readable and valid."""
+    from gcs.engine import signing_config
+    from link.transport import parse_url
+
+    if args.lockstep and not args.sim:
+        raise UsageError("--lockstep needs --sim (a real vehicle runs in real time)")
+    if not args.sim:
+        try:
+            parse_url(args.connect, args.baud)
+        except ValueError as exc:
+            raise UsageError(f"--connect: {exc}") from None
+    if not float(args.rate).is_integer() or 1000 % int(args.rate) != 0:
+        raise UsageError(f"--rate must divide 1000 Hz (e.g. 100, 200, 250, 500), got {args.rate:g}")
+    if args.signing_key_file:
+        try:
+            signing_config(args.signing_key_file)
+        except (OSError, ValueError) as exc:
+            raise UsageError(f"--signing-key-file: {exc}") from None
+
+
 def sim_config_from_args(args: argparse.Namespace, rate_hz: float = 200.0):
     from sim_vehicle.params import NoiseConfig, SimConfig
 

@@ -281,30 +281,16 @@ def add_fly_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run_fly(args: argparse.Namespace) -> int:
-    from gcs.cli import UsageError, scenario_from_args
-    from link.transport import parse_url
+    from gcs.cli import UsageError, check_link_args, scenario_from_args
 
     scenario = scenario_from_args(args)
-    if args.lockstep and not args.sim:
-        raise UsageError("--lockstep needs --sim (a real vehicle runs in real time)")
+    check_link_args(args)
     if args.payload_schedule and not args.sim:
         raise UsageError("--payload-schedule needs --sim (on a real vehicle the payload is physical)")
     if args.personality != "px4" and not args.sim:
         raise UsageError("--personality needs --sim (it chooses the bundled emulator's autopilot)")
     if args.setpoint == "torque" and "ardupilot" in (args.autopilot, args.personality if args.sim else ""):
         raise UsageError("--setpoint torque: ArduPilot does not fly SET_ACTUATOR_CONTROL_TARGET; use attitude")
-    if not args.sim:
-        try:
-            parse_url(args.connect, args.baud)
-        except ValueError as exc:
-            raise UsageError(f"--connect: {exc}") from None
-    if not float(args.rate).is_integer() or 1000 % int(args.rate) != 0:
-        raise UsageError(f"--rate must divide 1000 Hz (e.g. 100, 200, 250, 500), got {args.rate:g}")
-    if args.signing_key_file:
-        try:
-            signing_config(args.signing_key_file)
-        except (OSError, ValueError) as exc:
-            raise UsageError(f"--signing-key-file: {exc}") from None
     opts = FlightOptions(connect_url=args.connect, sim=args.sim, lockstep=args.lockstep,
                          controller=args.controller, setpoint=args.setpoint, rate_hz=args.rate, seed=args.seed,
                          noise=args.noise, log_dir=args.log, vehicle_timeout_s=args.vehicle_timeout, baud=args.baud,

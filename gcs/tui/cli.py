@@ -44,24 +44,10 @@ def add_tui_arguments(p: argparse.ArgumentParser) -> None:
 
 def options_from_args(args: argparse.Namespace):
     """FlightOptions from the flags; UsageError (exit 2) on a bad combination."""
-    from gcs.cli import UsageError
-    from gcs.engine import FlightOptions, signing_config
-    from link.transport import parse_url
+    from gcs.cli import check_link_args
+    from gcs.engine import FlightOptions
 
-    if args.lockstep and not args.sim:
-        raise UsageError("--lockstep needs --sim (a real vehicle runs in real time)")
-    if not args.sim:
-        try:
-            parse_url(args.connect, args.baud)
-        except ValueError as exc:
-            raise UsageError(f"--connect: {exc}") from None
-    if not float(args.rate).is_integer() or 1000 % int(args.rate) != 0:
-        raise UsageError(f"--rate must divide 1000 Hz (e.g. 100, 200, 250, 500), got {args.rate:g}")
-    if args.signing_key_file:
-        try:
-            signing_config(args.signing_key_file)
-        except (OSError, ValueError) as exc:
-            raise UsageError(f"--signing-key-file: {exc}") from None
+    check_link_args(args)
     return FlightOptions(connect_url=args.connect, sim=args.sim, lockstep=args.lockstep, controller=args.controller,
                          setpoint=args.setpoint, rate_hz=args.rate, seed=args.seed, noise=args.noise,
                          log_dir=args.log, baud=args.baud, verbose=False, signing_key_file=args.signing_key_file)
