@@ -256,3 +256,27 @@ def effort_l2(t, u) -> float:
     mean = _trapz(t, u) / (t[-1] - t[0])
     d = u - mean
     return _trapz(t, d * d)
+
+
+def dominant_oscillation(t, u, f_min_hz: float, f_max_hz: float = math.inf) -> tuple[float, float]:
+    """The strongest sustained oscillation of u between ``f_min_hz`` and ``f_max_hz`` (Hz).
+
+    Returns (frequency in Hz, amplitude in units of u): the Hann-windowed spectral peak, its
+    amplitude estimated from the power of the peak bin and its two neighbours (a sine of
+    amplitude A gives ~A whatever its phase). A transient (a step, a decaying overshoot) spreads
+    its power over many bins and reads far smaller than its size: that is the point, a limit
+    cycle keeps its power in one line. (nan, nan) when the log is too short or has no bins there.
+    """
+    spec = _spectrum(t, u)
+    if spec is None:
+        return NAN, NAN
+    f, p = spec
+    idx = np.flatnonzero((f >= f_min_hz) & (f <= f_max_hz))
+    if idx.size == 0:
+        return NAN, NAN
+    k = int(idx[np.argmax(p[idx])])
+    lo, hi = max(k - 1, 1), min(k + 2, p.size)
+    # the Hann window spreads a line over ~3 bins; sum(P) over them is the sine's mean square A^2/2
+    # (times the window's energy share 1/1.5 of its 3 central bins ~ 0.94: close enough for a flag)
+    mean_square = float(np.sum(p[lo:hi]))
+    return float(f[k]), math.sqrt(2.0 * mean_square)
