@@ -40,6 +40,15 @@ class ControllerKind(str, enum.Enum):
         return self in (ControllerKind.FXT, ControllerKind.FXT_SGN, ControllerKind.FXT_SIGMOID)
 
 
+class YawQ(str, enum.Enum):
+    """What the attitude setpoint's q carries as yaw (CascadeGains.yaw_q)."""
+
+    MEASURED = "measured"
+    INTEGRATED = "integrated"
+
+
+_INTEGRATED = YawQ.INTEGRATED
+
 # module-level alias: looking an Enum member up on its class costs ~0.15 us on the hot path
 _ATTITUDE = SetpointMode.ATTITUDE
 
@@ -71,8 +80,24 @@ class CascadeGains:
     # cannot follow, and an unbounded integral would wind up to a large yaw rate (-118 deg/s seen
     # with 2 deg of yaw error); 1 rad/s is where the emulator's rate loop saturates its yaw torque.
     yaw_rate_track_band_rad_s: float = 1.0
+    # The yaw-acceleration bound of the attitude mode (rad/s^2); None: the nominal model's yaw
+    # torque limit over Jzz. An autopilot that shapes the yaw itself needs its own (ArduPilot's
+    # ATC_ACCEL_Y_MAX): a law that asks for more than the vehicle follows winds up and cycles.
+    yaw_accel_limit_rad_s2: float | None = None
+    # What q's yaw carries (YawQ): the measured yaw (the vehicle's yaw P loop then sees no error and
+    # the body yaw rate alone turns it: PX4, whose q tracking is P + feed-forward), or the integral
+    # of the yaw-rate command (ArduPilot, which advances q by the feed-forward rate between
+    # setpoints and shapes towards it), kept within yaw_q_band_rad of the measured yaw.
+    yaw_q: YawQ = YawQ.MEASURED
+    yaw_q_band_rad: float = 0.1
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "yaw_q", YawQ(self.yaw_q))  # accepts the value's text too
+        if self.yaw_accel_limit_rad_s2 is not None and not (
+                math.isfinite(self.yaw_accel_limit_rad_s2) and self.yaw_accel_limit_rad_s2 > 0.0):
+            raise ValueError(f"yaw_accel_limit_rad_s2 must be > 0 or None, got {self.yaw_accel_limit_rad_s2!r}")
+        if not (math.isfinite(self.yaw_q_band_rad) and self.yaw_q_band_rad > 0.0):
+            raise ValueError(f"yaw_q_band_rad must be > 0, got {self.yaw_q_band_rad!r}")
         if not (0.0 < self.max_tilt_rad < math.radians(60.0)):
             raise ValueError(f"max_tilt_rad must be in (0, 60 deg), got {self.max_tilt_rad!r}")
         if not (math.isfinite(self.max_yaw_rate_rad_s) and self.max_yaw_rate_rad_s > 0.0):
@@ -109,6 +134,7 @@ class Cascade:
         # constants of step(), read from model and gains once (attribute chains cost on the hot path)
         "_g", "_mass", "_tmax", "_jzz", "_jxx_jyy", "_tan_max_tilt", "_r_max", "_r_band", "_a_lim",
         "_yaw_tlim", "_kr", "_tq_lims", "_tq_roll", "_tq_pitch", "_tq_yaw",
+        "_yaw_q_integrated", "_yaw_q_band", "yaw_int",
     )
 
     def __init__(
@@ -139,7 +165,11 @@ class Cascade:
         self._r_max = self.gains.max_yaw_rate_rad_s
         self._r_band = self.gains.yaw_rate_track_band_rad_s
         self._yaw_tlim = m.yaw_torque_limit_nm
-        self._a_lim = m.yaw_torque_limit_nm / m.jzz_kg_m2  # attitude mode's yaw-acceleration bound
+        a_lim = self.gains.yaw_accel_limit_rad_s2
+        self._a_lim = m.yaw_torque_limit_nm / m.jzz_kg_m2 if a_lim is None else a_lim  # attitude mode's bound
+        self._yaw_q_integrated = self.gains.yaw_q is _INTEGRATED
+        self._yaw_q_band = self.gains.yaw_q_band_rad
+        self.yaw_int: float | None = None  # the integrated yaw-rate command carried in q (rad)
         self._kr = self.gains.yaw_rate_loop_kp
         self._tq_roll = m.max_torque_roll_nm
         self._tq_pitch = m.max_torque_pitch_nm
@@ -154,6 +184,7 @@ class Cascade:
             law.reset()
         self.attitude.reset()
         self.yaw_rate_cmd = yaw_rate_rad_s
+        self.yaw_int = None
         self._last = None
 
     @property
@@ -183,6 +214,25 @@ class Cascade:
         m = self.model
         f1 = (m.jxx_kg_m2 - m.jyy_kg_m2) * st.p_rad_s * st.q_rad_s / m.jzz_kg_m2  # phi_psi1 (§2.2)
         return e, yaw_rate - ref.yaw.vel, f1
+
+    def _integrate_yaw_q(self, yaw: float, r_cmd: float, dt: float) -> float:
+        """q's yaw for YawQ.INTEGRATED: the integral of the yaw-rate command from the measured yaw,
+        kept within the band of the measured yaw (wrapped, rad)."""
+        yi = self.yaw_int
+        yi = yaw if yi is None else yi + r_cmd * dt
+        d = yi - yaw
+        if d > math.pi or d <= -math.pi:
+            d = math.atan2(math.sin(d), math.cos(d))
+        band = self._yaw_q_band
+        if d > band:
+            d = band
+        elif d < -band:
+            d = -band
+        yi = yaw + d
+        if yi > math.pi or yi <= -math.pi:
+            yi = math.atan2(math.sin(yi), math.cos(yi))
+        self.yaw_int = yi
+        return yi
 
     def step(self, st: StateEstimate, ref: Reference, dt: float) -> Setpoint:
         """One control period: state estimate, references, dt (s) -> the setpoint (a new object).
@@ -264,7 +314,10 @@ class Cascade:
             if r_max < r_sp:
                 r_sp = r_max
             tau_z = self._jzz * v_yaw
-            sp = Setpoint(mode, thrust_n, thrust_n / tmax, roll_r, pitch_r, st.yaw_rad, r_sp,
+            yaw_q = st.yaw_rad
+            if self._yaw_q_integrated:
+                yaw_q = self._integrate_yaw_q(st.yaw_rad, r_cmd, dt)
+            sp = Setpoint(mode, thrust_n, thrust_n / tmax, roll_r, pitch_r, yaw_q, r_sp,
                           0.0, 0.0, tau_z, 0.0, 0.0, 0.0)
         else:
             # tau_psi = Jzz0 cos(theta)/cos(phi) v (§2.2, E9 without the stray k_psi1 bias).

@@ -39,6 +39,7 @@ from sim_vehicle.mixer import Mixer
 from sim_vehicle.params import SimConfig, VehicleParams
 from sim_vehicle.physics import RigidBody
 from sim_vehicle.sensors import Sensors
+from sim_vehicle.yaw_tracking import BodyRateYaw
 
 __all__ = ["SimVehicle", "CommandMode"]
 
@@ -93,7 +94,7 @@ class SimVehicle:
         "_cmd", "_yaw_rate_cmd", "_rotor_cmd", "_steps", "_phys_dt", "_onboard_dt", "_ratio",
         "_rate_hz", "_tlim", "_max_thrust", "_idle_cmd", "_zero_cmd",
         "_rate_p", "_rate_q", "_rate_r", "_wind_rng", "_gust", "_gust_a", "_gust_b",
-        "_wind_mean", "_gusty", "_jnom", "_step_dt", "_step_n",
+        "_wind_mean", "_gusty", "_jnom", "_step_dt", "_step_n", "_yaw_tracking",
     )
 
     def __init__(self, params: VehicleParams = VehicleParams.mambo(), config: SimConfig = SimConfig(),
@@ -109,6 +110,9 @@ class SimVehicle:
         gains = AttitudeGains.default()
         # the flight controller knows the nominal vehicle only (no payload)
         self.attitude = AttitudeController(gains, params.jxx_kg_m2, params.jyy_kg_m2, params.jzz_kg_m2)
+        # how the attitude setpoint's yaw and yaw rate become the rate loop's reference: the
+        # emulator's own convention unless a personality sets its autopilot's (yaw_tracking.py)
+        self._yaw_tracking = BodyRateYaw(gains.yaw_angle_kp, gains.max_yaw_rate_rad_s)
         # body-rate loops of the rate mode: the attitude PID's damping gain as the rate P gain
         # (the cascade form of kp e + kd e_dot), a small integral to trim torque biases
         self._rate_p = PidAxis(PidGains(kp=gains.roll.kd, ki=gains.roll.kd, kd=0.0))
@@ -192,6 +196,7 @@ class SimVehicle:
 
     def _reset_loops(self) -> None:
         self.attitude.reset()
+        self._yaw_tracking.reset(self.body.euler_rad[2])
         self._rate_p.reset()
         self._rate_q.reset()
         self._rate_r.reset()
@@ -274,6 +279,20 @@ class SimVehicle:
         b = self.body
         return (b.wind_n, b.wind_e, b.wind_d)
 
+    @property
+    def yaw_tracking(self):
+        """The autopilot's yaw-setpoint model (sim_vehicle.yaw_tracking): BodyRateYaw (default),
+        Px4Yaw or ArduPilotYaw. Setting it resets it to the current heading."""
+        return self._yaw_tracking
+
+    @yaw_tracking.setter
+    def yaw_tracking(self, model) -> None:
+        for name in ("reset", "new_setpoint", "update"):
+            if not callable(getattr(model, name, None)):
+                raise TypeError(f"yaw_tracking needs reset/new_setpoint/update, got {type(model).__name__}")
+        model.reset(self.body.euler_rad[2])
+        self._yaw_tracking = model
+
     # ---- commands (latched until replaced) ----------------------------------------------
     def set_attitude_target(self, roll_rad: float, pitch_rad: float, yaw_rad: float, thrust_norm: float,
                             yaw_rate_rad_s: float | None = None) -> None:
@@ -299,6 +318,7 @@ class SimVehicle:
         self._cmd = (r, p, y, t)
         self._yaw_rate_cmd = yr
         self._mode = _ATTITUDE
+        self._yaw_tracking.new_setpoint(y)
 
     def set_rate_target(self, p_rad_s: float, q_rad_s: float, r_rad_s: float, thrust_norm: float) -> None:
         """Track body rates (rad/s, FRD) with collective thrust ``thrust_norm`` in [0, 1]
@@ -396,10 +416,8 @@ class SimVehicle:
             elif sp < -1.0:
                 sp = -1.0
             att = self.attitude
-            yr = self._yaw_rate_cmd
-            if yr is None:
-                yaw = _atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
-                yr = att.yaw_rate_from_angle(c2, yaw)
+            yaw = _atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+            yr = self._yaw_tracking.update(c2, self._yaw_rate_cmd, yaw, self._onboard_dt)
             tx, ty, tz = att.update_values(
                 c0, c1, yr, _atan2(2.0 * (qw * qx + qy * qz), 1.0 - 2.0 * (qx * qx + qy * qy)),
                 _asin(sp), body._p, body._q, body._r, self._onboard_dt, self._tlim)
