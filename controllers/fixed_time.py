@@ -107,6 +107,21 @@ class FixedTimeGains:
         """
         return replace(base, k1=0.0, k2=0.0, k3=0.0, k4=base.k1 / base.epsilon + base.k4)
 
+    def time_scaled(self, factor: float) -> "FixedTimeGains":
+        """The same law made ``factor`` times slower (factor > 1) or faster (< 1).
+
+        For a vehicle whose channel responds slower than the nominal model (PX4's yaw-rate loop on
+        a SIH quad: ~0.35 s lag and 0.1 s delay against the Mambo's 0.07 s): with t' = factor t,
+        e(t') follows the nominal e(t) when s scales as 1/factor and v as 1/factor^2, i.e.
+        kp/f, ki/f^2, k1/f^2, k2 f^(alpha-2), k3 f^(gamma-2), k4/f, epsilon/f.
+        """
+        f = float(factor)
+        if not (math.isfinite(f) and f > 0.0):
+            raise ValueError(f"time-scale factor must be a finite number > 0, got {factor!r}")
+        return replace(self, kp=self.kp / f, ki=self.ki / f ** 2, k1=self.k1 / f ** 2,
+                       k2=self.k2 * f ** (self.alpha - 2.0), k3=self.k3 * f ** (self.gamma - 2.0),
+                       k4=self.k4 / f, epsilon=self.epsilon / f)
+
     def with_switching(self, switching: SwitchingFunction | str) -> "FixedTimeGains":
         return replace(self, switching=SwitchingFunction(switching))
 

@@ -19,7 +19,7 @@ unclamped output further past the clamp (clamped high and ``e < 0``, or clamped 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 __all__ = ["PidGains", "PidAxis"]
 
@@ -109,6 +109,16 @@ class PidGains:
             kd=kp_surface + k_linear,
             **limits,
         )
+
+    def time_scaled(self, factor: float) -> "PidGains":
+        """The same loop ``factor`` times slower (see FixedTimeGains.time_scaled): kp/f^2, kd/f,
+        ki/f^3, the integral bound times f, the output clamps over f^2."""
+        f = float(factor)
+        if not (math.isfinite(f) and f > 0.0):
+            raise ValueError(f"time-scale factor must be a finite number > 0, got {factor!r}")
+        return replace(self, kp=self.kp / f ** 2, kd=self.kd / f, ki=self.ki / f ** 3,
+                       integral_limit=self.integral_limit * f, output_min=self.output_min / f ** 2,
+                       output_max=self.output_max / f ** 2)
 
     @classmethod
     def altitude_tuned(cls) -> "PidGains":

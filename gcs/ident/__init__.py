@@ -1,0 +1,1 @@
+"""Identification of an autopilot's attitude/thrust response: a fixed input script, runners, analysis."""
