@@ -64,7 +64,6 @@ from __future__ import annotations
 import asyncio
 import logging
 import math
-import struct
 import time
 from typing import Any, Callable
 
@@ -77,9 +76,8 @@ from link.session import (
     SampleTimeout,
     SessionClosed,
     VehicleTimeout,
-    _validate_param_name,
-    _validate_param_value,
 )
+from link.session.params import to_float32, validate_param_name, validate_param_value
 from link.state import TelemetryLimits, VehicleState
 from link.transport import LinkStats, parse_url
 
@@ -526,7 +524,7 @@ class MavsdkSession:
 
     async def param_get(self, name: str, timeout_s: float = 1.0, retries: int = 3) -> float:
         """MAVSDK Param get. MAVSDK's own timeout and retries apply (0.5 s x 5), not ours."""
-        _validate_param_name(name)
+        validate_param_name(name)
         self._require_system()
         value, _ = await self._get_typed(name)
         self.state.params[name] = value
@@ -535,8 +533,8 @@ class MavsdkSession:
     async def param_set(self, name: str, value: float, timeout_s: float = 1.0, retries: int = 3, *,
                         param_type: int | None = None) -> float:
         """Validate (ValueError, nothing sent), set through MAVSDK, read back, compare (ParamRejected)."""
-        _validate_param_name(name)
-        value = _validate_param_value(name, value)
+        validate_param_name(name)
+        value = validate_param_value(name, value)
         self._require_system()
         from mavsdk.asyncio.plugins.param import ParamError
 
@@ -555,7 +553,7 @@ class MavsdkSession:
             raise ParamRejected(name, value, current, f"MAVSDK: {e.result.name}") from e
         got, _ = await self._get_typed(name)
         self.state.params[name] = got
-        f32 = struct.unpack("<f", struct.pack("<f", value))[0]
+        f32 = to_float32(value)
         if not (got == f32 or math.isclose(got, f32, rel_tol=2e-7, abs_tol=1e-30)):
             self.param_rejections += 1
             reason = self.state.statustext[-1][2] if self.state.statustext else None
@@ -572,8 +570,8 @@ class MavsdkSession:
 
     def send_param_set_nowait(self, name: str, value: float) -> bool:
         """Validated, then a background MAVSDK set (float); failures are flagged in state.last_flag_text."""
-        _validate_param_name(name)
-        value = _validate_param_value(name, value)
+        validate_param_name(name)
+        value = validate_param_value(name, value)
         self._require_system()
 
         async def job():

@@ -19,15 +19,12 @@ from link.profiles import (
     UnsupportedSetup,
     YawCarriage,
     YawTargetIntegrator,
-    decode_param_bytewise,
-    decode_param_c_cast,
-    encode_param_bytewise,
-    encode_param_c_cast,
     select_profile,
     thrust_scale,
 )
-from link.px4_modes import decode_mode
 from link.transport import mavlink
+from link.wire.modes import decode_mode
+from link.wire.params import decode_param_bytewise, decode_param_c_cast, encode_param_bytewise, encode_param_c_cast
 
 INT8, INT16, INT32, UINT32, REAL32 = 2, 4, 6, 5, 9
 

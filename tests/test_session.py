@@ -13,7 +13,7 @@ import time
 
 import pytest
 
-from link.px4_modes import px4_custom_mode
+from link.wire.modes import px4_custom_mode
 from link.session import (
     RESULT_TIMEOUT,
     ParamRejected,
@@ -21,10 +21,10 @@ from link.session import (
     SampleTimeout,
     VehicleSession,
     VehicleTimeout,
-    decode_param_value,
-    encode_param_value,
 )
 from link.transport import MavEndpoint, mavlink
+from link.wire.params import decode_param_bytewise as decode_param_value
+from link.wire.params import encode_param_bytewise as encode_param_value
 
 INT32 = mavlink.MAV_PARAM_TYPE_INT32
 REAL32 = mavlink.MAV_PARAM_TYPE_REAL32

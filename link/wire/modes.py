@@ -9,10 +9,14 @@ ArduPilot Copter (mavlink-notes part 3): ``custom_mode`` is the plain mode numbe
 boot, 4 GUIDED, 5 LOITER, 6 RTL, 9 LAND, ...), DO_SET_MODE param1 = 1 (custom mode enabled; ArduPilot
 ignores the armed bit, so none is sent), param2 = the number. It is the second :class:`ModeProfile`
 instance below. The rest of what differs between the autopilots is in :mod:`link.profiles`.
+
+Both ends use this module: the GCS session decodes HEARTBEATs and builds DO_SET_MODE with the
+profiles, the emulator's personalities pack their own HEARTBEAT.custom_mode with the same packing.
 """
 
 from __future__ import annotations
 
+import enum
 from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import Callable, Mapping
@@ -22,26 +26,67 @@ MAV_MODE_FLAG_SAFETY_ARMED = 128
 MAV_AUTOPILOT_ARDUPILOTMEGA = 3
 MAV_AUTOPILOT_PX4 = 12
 
-# PX4 main modes (px4_custom_mode.h).
-PX4_MAIN_MANUAL = 1
-PX4_MAIN_ALTCTL = 2
-PX4_MAIN_POSCTL = 3
-PX4_MAIN_AUTO = 4
-PX4_MAIN_ACRO = 5
-PX4_MAIN_OFFBOARD = 6
-PX4_MAIN_STABILIZED = 7
-PX4_MAIN_RATTITUDE = 8
 
-# PX4 AUTO sub-modes.
-PX4_AUTO_READY = 1
-PX4_AUTO_TAKEOFF = 2
-PX4_AUTO_LOITER = 3  # shown as "HOLD" (PX4 / QGC / MAVSDK name)
-PX4_AUTO_MISSION = 4
-PX4_AUTO_RTL = 5
-PX4_AUTO_LAND = 6
-PX4_AUTO_RTGS = 7
-PX4_AUTO_FOLLOW_TARGET = 8
-PX4_AUTO_PRECLAND = 9
+class Px4MainMode(enum.IntEnum):
+    """PX4 main modes (px4_custom_mode.h)."""
+
+    MANUAL = 1
+    ALTCTL = 2
+    POSCTL = 3
+    AUTO = 4
+    ACRO = 5
+    OFFBOARD = 6
+    STABILIZED = 7
+    RATTITUDE = 8
+
+
+class Px4AutoSubMode(enum.IntEnum):
+    """PX4 AUTO sub-modes (LOITER is shown as "HOLD" by PX4, QGC and MAVSDK)."""
+
+    NONE = 0
+    READY = 1
+    TAKEOFF = 2
+    LOITER = 3
+    MISSION = 4
+    RTL = 5
+    LAND = 6
+    RTGS = 7
+    FOLLOW_TARGET = 8
+    PRECLAND = 9
+
+
+class CopterMode(enum.IntEnum):
+    """The ArduCopter mode numbers the emulator flies or refuses by name (ArduCopter/mode.h);
+    :data:`ARDUCOPTER_MODES` lists them all."""
+
+    STABILIZE = 0
+    ACRO = 1
+    ALT_HOLD = 2
+    AUTO = 3
+    GUIDED = 4
+    LOITER = 5
+    RTL = 6
+    CIRCLE = 7
+    LAND = 9
+
+
+PX4_MAIN_MANUAL = int(Px4MainMode.MANUAL)
+PX4_MAIN_ALTCTL = int(Px4MainMode.ALTCTL)
+PX4_MAIN_POSCTL = int(Px4MainMode.POSCTL)
+PX4_MAIN_AUTO = int(Px4MainMode.AUTO)
+PX4_MAIN_ACRO = int(Px4MainMode.ACRO)
+PX4_MAIN_OFFBOARD = int(Px4MainMode.OFFBOARD)
+PX4_MAIN_STABILIZED = int(Px4MainMode.STABILIZED)
+PX4_MAIN_RATTITUDE = int(Px4MainMode.RATTITUDE)
+PX4_AUTO_READY = int(Px4AutoSubMode.READY)
+PX4_AUTO_TAKEOFF = int(Px4AutoSubMode.TAKEOFF)
+PX4_AUTO_LOITER = int(Px4AutoSubMode.LOITER)
+PX4_AUTO_MISSION = int(Px4AutoSubMode.MISSION)
+PX4_AUTO_RTL = int(Px4AutoSubMode.RTL)
+PX4_AUTO_LAND = int(Px4AutoSubMode.LAND)
+PX4_AUTO_RTGS = int(Px4AutoSubMode.RTGS)
+PX4_AUTO_FOLLOW_TARGET = int(Px4AutoSubMode.FOLLOW_TARGET)
+PX4_AUTO_PRECLAND = int(Px4AutoSubMode.PRECLAND)
 
 # Name -> (main, sub). Names follow PX4's user-facing ones (QGC / MAVSDK FlightMode), upper case.
 PX4_MODES: Mapping[str, tuple[int, int]] = MappingProxyType({
@@ -69,7 +114,7 @@ def px4_custom_mode(main: int, sub: int = 0) -> int:
     """Pack a PX4 (main, sub) mode into HEARTBEAT.custom_mode (uint32)."""
     if not (0 <= main <= 255 and 0 <= sub <= 255):
         raise ValueError(f"PX4 main/sub mode must be 0..255, got main={main!r} sub={sub!r}")
-    return (main << 16) | (sub << 24)
+    return (int(main) << 16) | (int(sub) << 24)
 
 
 def px4_split(custom_mode: int) -> tuple[int, int]:
@@ -191,7 +236,3 @@ def decode_mode(autopilot: int, base_mode: int, custom_mode: int) -> str:
     """Display name of a HEARTBEAT's mode for that autopilot."""
     return profile_for(autopilot).decode(base_mode, custom_mode)
 
-
-def encode_px4_mode(mode_name: str) -> int:
-    """HEARTBEAT.custom_mode of a PX4 mode name (e.g. "OFFBOARD" -> 393216)."""
-    return PX4.encode(mode_name)
