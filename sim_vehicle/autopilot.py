@@ -33,7 +33,7 @@ from controllers.model import require_positive
 from controllers.outer_loop import tilt_from_acceleration
 from controllers.pid import PidAxis, PidGains
 from controllers.types import StateEstimate
-from sim_vehicle.commander import FlightMode
+from sim_vehicle.personality.common import FlightMode
 
 __all__ = ["AutopilotConfig", "AutopilotOutput", "Autopilot"]
 

@@ -14,8 +14,9 @@ from link.profiles import ARDUPILOT, PX4, thrust_scale
 from link.session import VehicleSession
 from link.transport import MavEndpoint, mavlink
 from sim_vehicle.cli import add_sim_arguments, config_from_args
-from sim_vehicle.commander import CopterMode
-from sim_vehicle.mavlink_server import SimServer, SimServerConfig, euler_to_quaternion
+from link.wire.frames import euler_to_quaternion
+from link.wire.modes import CopterMode
+from sim_vehicle.mavlink_server import SimServer, SimServerConfig
 
 NAN = math.nan
 DT = 0.005
@@ -299,11 +300,11 @@ async def test_parameters_are_c_cast_and_typed_like_arducopter():
         # Write GUID_OPTIONS = 8 the ArduPilot way: echoed as 8.0 and applied.
         pv = await client.param("GUID_OPTIONS", 8, mavlink.MAV_PARAM_TYPE_INT32)
         assert pv.param_value == 8.0 and ARDUPILOT.decode_param(pv.param_value, pv.param_type) == 8
-        assert server._guid_options == 8
+        assert server.personality.guid_options == 8
         # PX4's bytewise 8 is a denormal float: ArduPilot reads 0 (the pitfall the profile avoids).
         wire = PX4.encode_param(8, mavlink.MAV_PARAM_TYPE_INT32)
         pv = await client.param("GUID_OPTIONS", wire=wire, ptype=mavlink.MAV_PARAM_TYPE_INT32)
-        assert pv.param_value == 0.0 and server._guid_options == 0
+        assert pv.param_value == 0.0 and server.personality.guid_options == 0
         # ArduPilot decodes by the parameter's own type, whatever param_type the PARAM_SET says.
         pv = await client.param("GUID_OPTIONS", wire=8.0, ptype=mavlink.MAV_PARAM_TYPE_REAL32)
         assert (pv.param_type, pv.param_value) == (mavlink.MAV_PARAM_TYPE_INT32, 8.0)

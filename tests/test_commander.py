@@ -4,17 +4,10 @@ import math
 
 import pytest
 
-from sim_vehicle.commander import (
-    Commander,
-    CommanderConfig,
-    CommandResult,
-    FlightMode,
-    LandedState,
-    MavState,
-    Severity,
-    pack_custom_mode,
-    unpack_custom_mode,
-)
+from link.wire.modes import px4_custom_mode as pack_custom_mode
+from link.wire.modes import px4_split as unpack_custom_mode
+from sim_vehicle.personality.common import CommandResult, FlightMode, LandedState, MavState, Severity
+from sim_vehicle.personality.px4_commander import Commander, CommanderConfig
 
 DT = 0.005
 HOVER = 0.53

@@ -27,7 +27,7 @@ from gcs.scenarios import scenario_from_dict
 from link.faults import TO_CLIENT, TO_TARGET, FaultProxy, FaultSpec, parse_address
 from link.session import VehicleSession
 from link.transport import MavEndpoint, mavlink
-from sim_vehicle.commander import FlightMode
+from sim_vehicle.personality.common import FlightMode
 from sim_vehicle.mavlink_server import SimServer, SimServerConfig
 
 # A ground-start hover: quintic climb to 1.0 m over 0-2 s (no separate take-off phase), metrics after 3 s.

@@ -13,7 +13,7 @@ import pytest
 from link.profiles import ARDUPILOT, PX4, FlightParam, PrearmPolicy, UnsupportedAutopilot, UnsupportedSetup
 from link.session import ArmingRefused, ParamRejected, SavedParam, TelemetryDenied, VehicleSession
 from link.transport import MavEndpoint, mavlink
-from sim_vehicle.commander import CopterMode
+from link.wire.modes import CopterMode
 from sim_vehicle.mavlink_server import SimServer, SimServerConfig
 
 INT32 = mavlink.MAV_PARAM_TYPE_INT32

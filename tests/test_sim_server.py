@@ -9,9 +9,12 @@ import pytest
 
 from link.transport import MavEndpoint, SigningConfig, mavlink
 from sim_vehicle.cli import add_sim_arguments, config_from_args, parse_noise, run_sim, start_sim_subprocess
-from sim_vehicle.commander import FlightMode, LandedState
-from sim_vehicle.mavlink_server import SimServer, SimServerConfig, euler_to_quaternion, quaternion_to_euler
-from sim_vehicle.parameters import ParamType, decode_wire, encode_wire
+from link.wire.frames import euler_to_quaternion, quaternion_to_euler
+from link.wire.params import decode_param_bytewise as decode_wire
+from link.wire.params import encode_param_bytewise as encode_wire
+from sim_vehicle.mavlink_server import SimServer, SimServerConfig
+from sim_vehicle.param_table import ParamType
+from sim_vehicle.personality.common import FlightMode, LandedState
 
 NAN = math.nan
 HOLD = 50593792

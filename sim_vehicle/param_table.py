@@ -6,7 +6,8 @@ line and how it applies. The PX4 personality uses PX4 names where PX4 has the pa
 (COM_OF_LOSS_T, MPC_THR_HOVER, ...), the ArduPilot one ArduCopter's (GUID_OPTIONS, GUID_TIMEOUT,
 MOT_THST_HOVER, ...), both ``SIM_*`` for the emulator's own.
 
-Integer values travel in the float field in one of two encodings (mavlink-notes part 1 §3):
+Integer values travel in the float field in one of two encodings (mavlink-notes part 1 §3;
+:mod:`link.wire.params` implements both, for both ends):
 
 - ``bytewise`` (PX4, ``PARAM_ENCODE_BYTEWISE``): the integer's bytes are reinterpreted as a float32,
   which MAVSDK and MAVProxy decode for a vehicle whose HEARTBEAT.autopilot is PX4;
@@ -23,19 +24,16 @@ from __future__ import annotations
 
 import enum
 import math
-import struct
 from dataclasses import dataclass
 from typing import Callable, Iterable, NamedTuple
 
+from link.wire.params import INTEGER_PARAM_TYPES, PARAM_ID_MAX_LEN, ParamEncoding
+
 __all__ = [
-    "ParamType", "Apply", "ParamSpec", "SetResult", "ParameterTable", "encode_wire", "decode_wire",
+    "ParamType", "Apply", "ParamSpec", "SetResult", "ParameterTable",
     "sim_parameter_specs", "ardupilot_parameter_specs", "PARAM_ID_MAX_LEN", "BYTEWISE", "C_CAST",
 ]
 
-PARAM_ID_MAX_LEN = 16
-_STRUCT_I = struct.Struct("<i")
-_STRUCT_F = struct.Struct("<f")
-_STRUCT_U = struct.Struct("<I")
 
 
 class ParamType(enum.IntEnum):
@@ -47,14 +45,9 @@ class ParamType(enum.IntEnum):
     REAL32 = 9
 
 
-BYTEWISE = "bytewise"
-C_CAST = "c_cast"
+BYTEWISE = ParamEncoding.BYTEWISE.value  # "bytewise": PX4
+C_CAST = ParamEncoding.C_CAST.value  # "c_cast": ArduPilot
 _ENCODINGS = (BYTEWISE, C_CAST)
-
-# Integer MAV_PARAM_TYPEs a client may put in PARAM_SET (UINT8..INT32) and their byte layouts.
-_INT_FORMATS = {1: struct.Struct("<B"), 2: struct.Struct("<b"), 3: struct.Struct("<H"),
-                4: struct.Struct("<h"), 5: struct.Struct("<I"), 6: struct.Struct("<i")}
-_INT_WIRE_TYPES = frozenset(_INT_FORMATS)
 _INT_BOUNDS = {ParamType.INT8: (-2**7, 2**7 - 1), ParamType.INT16: (-2**15, 2**15 - 1),
                ParamType.INT32: (-2**31, 2**31 - 1)}
 
@@ -64,36 +57,6 @@ class Apply(str, enum.Enum):
 
     NOW = "at once, also in flight"
     READ_ONLY = "read-only"
-
-
-def encode_wire(value: float, ptype: ParamType, encoding: str = BYTEWISE) -> float:
-    """The PARAM_VALUE.param_value float for a value: REAL32 as is; an integer type bytewise (its
-    bytes, zero-padded to four, read as a float32) or, with ``encoding="c_cast"``, as its float."""
-    if ptype == ParamType.REAL32:
-        return float(value)
-    if encoding == C_CAST:
-        return float(int(value))
-    if ptype == ParamType.INT32:
-        return _STRUCT_F.unpack(_STRUCT_I.pack(int(value)))[0]
-    return _STRUCT_F.unpack(_INT_FORMATS[int(ptype)].pack(int(value)).ljust(4, b"\0"))[0]
-
-
-def decode_wire(wire: float, wire_type: int, encoding: str = BYTEWISE) -> float:
-    """The value a PARAM_SET carries: integer types bytewise (or C-cast, see the module docstring;
-    NaN/inf then raise ValueError), REAL32 (or unknown) as the float."""
-    if wire_type in _INT_WIRE_TYPES:
-        if not isinstance(wire, float):
-            wire = float(wire)
-        if encoding == C_CAST:
-            if not math.isfinite(wire):
-                raise ValueError(f"not a finite number: {wire!r}")
-            return float(int(wire + (0.01 if wire >= 0 else -0.01)))
-        # Negative ints are NaN bit patterns: struct keeps a quiet NaN's payload through the
-        # float64 round trip, so the bytes survive (signalling-NaN patterns, |v| > 2**30 only,
-        # may be quieted by the platform).
-        raw = _STRUCT_U.pack(_STRUCT_U.unpack(_STRUCT_F.pack(wire))[0])
-        return float(_INT_FORMATS[wire_type].unpack_from(raw)[0])
-    return float(wire)
 
 
 @dataclass(frozen=True, slots=True)
@@ -178,12 +141,13 @@ class ParameterTable:
     travel, ``"bytewise"`` (PX4) or ``"c_cast"`` (ArduPilot).
     """
 
-    __slots__ = ("_specs", "_index", "_values", "_appliers", "encoding")
+    __slots__ = ("_specs", "_index", "_values", "_appliers", "encoding", "_encoding")
 
     def __init__(self, specs: Iterable[ParamSpec], *, encoding: str = BYTEWISE) -> None:
         if encoding not in _ENCODINGS:
             raise ValueError(f"encoding must be one of {', '.join(_ENCODINGS)}, got {encoding!r}")
         self.encoding = encoding
+        self._encoding = ParamEncoding(encoding)
         self._specs: list[ParamSpec] = list(specs)
         self._index: dict[str, int] = {}
         for i, spec in enumerate(self._specs):
@@ -225,8 +189,8 @@ class ParameterTable:
         """(param_id, param_value as sent, param_type, param_count, param_index) for PARAM_VALUE."""
         i = self._index[key] if isinstance(key, str) else key
         spec = self.spec(i)
-        return (spec.name, encode_wire(self._values[i], spec.ptype, self.encoding), int(spec.ptype),
-                len(self._specs), i)
+        wire = self._encoding.encode_value(self._values[i], int(spec.ptype), exact=False)
+        return spec.name, wire, int(spec.ptype), len(self._specs), i
 
     def bind(self, name: str, applier: Applier) -> None:
         if name not in self._index:
@@ -260,7 +224,11 @@ class ParameterTable:
                 i = self._index.get(name)
                 if i is not None:
                     wire_type = int(self._specs[i].ptype)
-            value = decode_wire(wire_value, wire_type, self.encoding)
+            if not isinstance(wire_value, float):
+                wire_value = float(wire_value)
+            if self.encoding == C_CAST and wire_type in INTEGER_PARAM_TYPES and not math.isfinite(wire_value):
+                raise ValueError(f"not a finite number: {wire_value!r}")
+            value = self._encoding.decode_value(wire_value, wire_type)
         except ValueError as exc:
             i = self._index.get(name)
             return SetResult(False, self._values[i] if i is not None else math.nan, str(exc))

@@ -1,0 +1,391 @@
+"""The ArduPilot Copter personality (``fxt sim --personality ardupilot``): ArduCopter 4.x as
+observed on its SITL (mavlink-notes part 3), so the app's ArduPilot profile is tested end to end
+without ArduPilot.
+
+- HEARTBEAT autopilot 3 (ARDUPILOTMEGA), base_mode 0x59 (+0x80 armed), custom_mode the plain mode
+  number (0 STABILIZE at boot, 4 GUIDED, 5 LOITER, 6 RTL (lands in place), 9 LAND); DO_SET_MODE
+  param1 = 1 (custom mode), param2 = the number; unknown modes FAILED (:class:`CopterCommander`).
+- Arming refused (FAILED) with "PreArm: Need Position Estimate" until ``arming_delay_s`` of sim time
+  after boot (the EKF; ArduPilot SITL needs 35-45 s); auto-disarm DISARM_DELAY (10 s) after arming
+  without take-off; LAND descends at LAND_SPEED and disarms ~2 s after touchdown.
+- Telemetry only on request: SET_MESSAGE_INTERVAL (or REQUEST_DATA_STREAM) starts each stream;
+  LOCAL_POSITION_NED and HOME_POSITION only once the EKF is ready.
+- SET_ATTITUDE_TARGET only in GUIDED (ignored otherwise, still a lockstep period). Rejected, and
+  GUIDED falls back to holding position: THROTTLE_IGNORE set, a non-unit q (|q| off by > 1e-3)
+  unless ATTITUDE_IGNORE, body rates only partly given. Yaw from q with the body rates as
+  feed-forward (q zero / ATTITUDE_IGNORE: body rates). Thrust: with GUID_OPTIONS bit 3 (8) real
+  normalised thrust, times ArduPilot's angle boost 1/cos(tilt) unless ATC_ANGLE_BOOST = 0; else a
+  climb-rate demand (0.5 holds, 1.0 climbs at WPNAV_SPEED_UP, 0 descends at WPNAV_SPEED_DN) flown
+  by the emulator's own altitude loop. On the ground only a positive thrust / climb takes off.
+- GUID_TIMEOUT (3 s) without a target: level, keep yaw, zero climb rate (hold altitude), stay
+  GUIDED and armed (a NOTICE STATUSTEXT says so; ArduPilot itself is silent). No GCS-loss failsafe
+  (FS_GCS_ENABLE = 0). The roll/pitch body-rate feed-forward is not modelled (only yaw's).
+- Parameters C-cast (GUID_OPTIONS INT32, DISARM_DELAY / ATC_ANGLE_BOOST INT8, LAND_SPEED INT16, ...);
+  SET_ACTUATOR_CONTROL_TARGET is not flown (ArduCopter does not accept it); NAV_TAKEOFF UNSUPPORTED.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING, Any, Callable
+
+from controllers.pid import PidAxis
+from link.transport import mavlink
+from link.wire.frames import euler_to_quaternion, quaternion_to_euler
+from link.wire.modes import CopterMode
+from sim_vehicle.autopilot import AutopilotConfig
+from sim_vehicle.param_table import C_CAST, ParameterTable, ParamSpec, ardupilot_parameter_specs
+from sim_vehicle.personality.ardupilot_commander import CopterCommander, CopterConfig
+from sim_vehicle.personality.base import (
+    IGN_ALL_RATES,
+    IGN_ATTITUDE,
+    IGN_THRUST,
+    Personality,
+    SetpointVerdict,
+)
+from sim_vehicle.personality.common import CommandResult, FlightMode, Severity, as_int, clamp01, finite
+
+if TYPE_CHECKING:
+    from controllers.types import StateEstimate
+    from sim_vehicle.server_config import SimServerConfig
+    from sim_vehicle.vehicle import SimVehicle
+
+__all__ = ["ArduPilotPersonality", "ClimbRateLoop"]
+
+_CAPABILITIES = (
+    mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
+    | mavlink.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+    | mavlink.MAV_PROTOCOL_CAPABILITY_FLIGHT_TERMINATION
+)
+_FLIGHT_SW_VERSION = (4 << 24) | (7 << 16) | (0 << 8) | 0  # "ArduCopter 4.7.0-dev"
+_BASE_MODE = 0x59  # CUSTOM_MODE_ENABLED | GUIDED_ENABLED | STABILIZE_ENABLED | MANUAL_INPUT_ENABLED
+_Q_UNIT_TOL = 1e-3  # ArduPilot's Quaternion::is_unit_length
+_ID_LPOS = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
+_ID_HOME = mavlink.MAVLINK_MSG_ID_HOME_POSITION
+_NEEDS_EKF = frozenset({_ID_LPOS, _ID_HOME})  # no local position (nor home) until the EKF origin is set
+# REQUEST_DATA_STREAM ids (MAV_DATA_STREAM) -> the streams they start here (ArduPilot's SRn groups).
+_DATA_STREAMS = {
+    2: (mavlink.MAVLINK_MSG_ID_SYS_STATUS, mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE),  # EXTENDED_STATUS
+    6: (_ID_LPOS, mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT),  # POSITION
+    10: (mavlink.MAVLINK_MSG_ID_ATTITUDE, mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION),  # EXTRA1
+    11: (mavlink.MAVLINK_MSG_ID_ATTITUDE_TARGET,),  # EXTRA2
+    12: (_ID_HOME,),  # EXTRA3
+}
+
+_G_HOLD, _G_ANGLE, _G_TIMEOUT = 0, 1, 2  # GUIDED sub-states
+
+
+class GuidedTarget:
+    """GUIDED: the latest accepted SET_ATTITUDE_TARGET and what GUIDED flies now.
+
+    state: _G_HOLD (position hold: on entry and after a rejected target), _G_ANGLE (the target),
+    _G_TIMEOUT (GUID_TIMEOUT passed: level, ``hold_yaw``, zero climb rate). Angles rad; ``ff`` the
+    body-rate feed-forward (p, q, r) rad/s or None; ``rate_mode``: q ignored, fly the body rates.
+    ``use_thrust``: ``value`` is thrust 0..1, else a climb rate (m/s, up).
+    """
+
+    __slots__ = ("state", "roll", "pitch", "yaw", "ff", "rate_mode", "use_thrust", "value", "hold_yaw",
+                 "type_mask")
+
+    def __init__(self) -> None:
+        self.state = _G_HOLD
+        self.roll = self.pitch = self.yaw = self.value = self.hold_yaw = 0.0
+        self.ff: tuple[float, float, float] | None = None
+        self.rate_mode = False
+        self.use_thrust = False
+        self.type_mask = 0
+
+
+class ClimbRateLoop:
+    """The altitude loop for climb-rate thrust semantics (ArduPilot's
+    ``set_pos_target_z_from_climb_rate`` + z controller): the altitude reference integrates the
+    demanded climb rate, its rate ramping at ``accel_m_s2`` (WPNAV_ACCEL_Z 1 m/s^2) and kept within
+    ``lead_m`` of the vehicle; the emulator's altitude PID (``AutopilotConfig.z_gains``) turns the
+    error into thrust = m (g + a) / (cos(phi) cos(theta)) / T_max, with the mass the caller passes
+    (the true mass: ArduPilot's learnt hover thrust)."""
+
+    __slots__ = ("_pid", "h_ref", "vh_ref", "accel_m_s2", "lead_m", "g", "max_thrust_n", "_cos_floor")
+
+    def __init__(self, max_thrust_n: float, gravity_m_s2: float, accel_m_s2: float = 1.0, lead_m: float = 1.0) -> None:
+        cfg = AutopilotConfig()
+        self._pid = PidAxis(cfg.z_gains)
+        self._cos_floor = math.cos(cfg.tilt_floor_rad)
+        self.max_thrust_n = max_thrust_n
+        self.g = gravity_m_s2
+        self.accel_m_s2 = accel_m_s2
+        self.lead_m = lead_m
+        self.h_ref = self.vh_ref = 0.0
+
+    def reset(self, h_m: float) -> None:
+        """Hold altitude ``h_m`` (m, up) from now on, at rest."""
+        self._pid.reset()
+        self.h_ref = h_m if math.isfinite(h_m) else 0.0
+        self.vh_ref = 0.0
+
+    def update(self, h_m: float, vh_m_s: float, climb_m_s: float, dt: float, roll: float, pitch: float,
+               mass_kg: float) -> float:
+        """One period: normalised thrust (0..1) that flies ``climb_m_s`` (m/s, up)."""
+        dv = self.accel_m_s2 * dt
+        vr = self.vh_ref
+        vr = min(vr + dv, climb_m_s) if climb_m_s > vr else max(vr - dv, climb_m_s)
+        self.vh_ref = vr
+        hr = self.h_ref + vr * dt
+        lead = self.lead_m
+        hr = h_m + lead if hr > h_m + lead else (h_m - lead if hr < h_m - lead else hr)
+        self.h_ref = hr
+        g = self.g
+        a = self._pid.update(h_m - hr, vh_m_s - vr, 0.0, dt, -g, math.inf)
+        tilt = math.cos(roll) * math.cos(pitch)
+        if tilt < self._cos_floor:
+            tilt = self._cos_floor
+        t = mass_kg * (g + a) / tilt / self.max_thrust_n
+        return 0.0 if t < 0.0 else (1.0 if t > 1.0 else t)
+
+
+class ArduPilotPersonality(Personality):
+    """ArduCopter: see the module docstring. ``guided`` is what GUIDED flies now;
+    ``guid_options``, ``angle_boost``, ``speed_up_m_s``, ``speed_dn_m_s`` mirror GUID_OPTIONS,
+    ATC_ANGLE_BOOST and WPNAV_SPEED_UP/DN (m/s)."""
+
+    name = "ardupilot"
+    mav_autopilot = mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
+    capabilities = _CAPABILITIES
+    flight_sw_version = _FLIGHT_SW_VERSION
+    param_encoding = C_CAST
+    streams_unprompted = False  # ArduPilot streams nothing until asked (its "default rate" is off)
+
+    def __init__(self, config: "SimServerConfig", vehicle: "SimVehicle") -> None:
+        super().__init__(config, vehicle)
+        vp = config.vehicle
+        self.commander = CopterCommander(CopterConfig(
+            arming_delay_s=float(config.arming_delay_s), hover_thrust_norm=self.hover_thrust_norm))
+        self.guided = GuidedTarget()
+        self._pending = GuidedTarget()  # the target just parsed, until accepted
+        self._climb = ClimbRateLoop(vp.max_thrust_n, vp.gravity_m_s2)
+        self.guid_options = 0
+        self.angle_boost = True
+        self.speed_up_m_s = 2.5
+        self.speed_dn_m_s = 1.5
+
+    # ---- parameters -----------------------------------------------------------------------
+    def parameter_specs(self, sim_specs: list[ParamSpec]) -> list[ParamSpec]:
+        cfg = self.config
+        return ardupilot_parameter_specs(
+            sim_specs=sim_specs, hover_thrust_norm=self.hover_thrust_norm, arming_delay_s=float(cfg.arming_delay_s),
+            land_speed_cm_s=int(round(cfg.land_speed_m_s * 100.0)), system_id=cfg.system_id)
+
+    def bind_parameters(self, table: ParameterTable) -> None:
+        setter = self.commander_setter
+
+        def guid_options(v: float) -> None:
+            self.guid_options = int(v)
+
+        def angle_boost(v: float) -> None:
+            self.angle_boost = bool(int(v))
+
+        def speed(attr: str) -> Callable[[float], None]:
+            return lambda v: setattr(self, attr, v * 0.01)  # cm/s -> m/s
+
+        table.bind("GUID_OPTIONS", guid_options)
+        table.bind("GUID_TIMEOUT", setter(guided_timeout_s=float))
+        table.bind("DISARM_DELAY", setter(disarm_delay_s=float))
+        table.bind("ATC_ANGLE_BOOST", angle_boost)
+        table.bind("WPNAV_SPEED_UP", speed("speed_up_m_s"))
+        table.bind("WPNAV_SPEED_DN", speed("speed_dn_m_s"))
+        table.bind("LAND_SPEED", lambda v: self.set_land_speed(v * 0.01))
+        self.guid_options = int(table.get("GUID_OPTIONS"))
+        self.angle_boost = bool(int(table.get("ATC_ANGLE_BOOST")))
+        self.speed_up_m_s = table.get("WPNAV_SPEED_UP") * 0.01
+        self.speed_dn_m_s = table.get("WPNAV_SPEED_DN") * 0.01
+
+    # ---- heartbeat, modes, commands -----------------------------------------------------------
+    def heartbeat(self) -> Any:
+        c = self.commander
+        return mavlink.MAVLink_heartbeat_message(
+            mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
+            _BASE_MODE | (mavlink.MAV_MODE_FLAG_SAFETY_ARMED if c.armed else 0), c.custom_mode,
+            int(c.mav_state), 3)
+
+    def hidden_streams(self) -> frozenset[int]:
+        return _NEEDS_EKF if not self.commander.ready else frozenset()
+
+    def home_available(self) -> bool:
+        return self.commander.ready  # no home before the EKF origin
+
+    def set_mode_command(self, p: tuple, t_s: float) -> CommandResult:
+        """DO_SET_MODE: param1 must carry the custom-mode flag (else DENIED), param2 the number."""
+        base = as_int(p[0])
+        if as_int(p[1]) is None or base is None or not base & 1:
+            return CommandResult.DENIED
+        return self.commander.request_mode(t_s, p[1]).result
+
+    def set_mode_message(self, base_mode: int, custom_mode: int, t_s: float) -> None:
+        c = self.commander
+        before = c.mode
+        if base_mode & 1:
+            c.request_mode(t_s, custom_mode)
+        if c.mode is not before:
+            self.mode_changed()
+
+    def mode_changed(self) -> None:
+        self.guided.state = _G_HOLD  # a new GUIDED starts holding position, without a target
+
+    def data_stream_ids(self, stream_id: int) -> list[int] | None:
+        """MAV_DATA_STREAM_ALL = 0: every group."""
+        if stream_id == 0:
+            return [mid for group in _DATA_STREAMS.values() for mid in group]
+        group = _DATA_STREAMS.get(stream_id)
+        return list(group) if group else None
+
+    # ---- setpoints --------------------------------------------------------------------------
+    def parse_attitude_target(self, m: Any) -> SetpointVerdict:
+        """ArduCopter's handle_message_set_attitude_target: REJECTED (and GUIDED holds position) on
+        THROTTLE_IGNORE, a non-unit q without ATTITUDE_IGNORE, or body rates only partly given;
+        INVALID for non-finite values; else ACCEPTED with the target pending."""
+        mask = m.type_mask
+        reject = ""
+        thrust = m.thrust
+        roll = pitch = yaw = 0.0
+        ff = None
+        rate_mode = bool(mask & IGN_ATTITUDE)
+        if mask & IGN_THRUST:
+            reject = "throttle ignored"
+        elif not math.isfinite(thrust):
+            return SetpointVerdict.INVALID
+        if not reject and not rate_mode:
+            w, x, y, z = m.q
+            if not finite(w, x, y, z):
+                return SetpointVerdict.INVALID
+            if abs(math.sqrt(w * w + x * x + y * y + z * z) - 1.0) > _Q_UNIT_TOL:
+                reject = "attitude quaternion not unit length"
+            else:
+                roll, pitch, yaw = quaternion_to_euler(w, x, y, z)
+        if not reject:
+            rates = mask & IGN_ALL_RATES
+            if rates == 0:
+                ff = (m.body_roll_rate, m.body_pitch_rate, m.body_yaw_rate)
+                if not finite(*ff):
+                    return SetpointVerdict.INVALID
+            elif rates != IGN_ALL_RATES:
+                reject = "body rates partly given"
+        if reject:
+            if self.commander.mode is CopterMode.GUIDED and self.guided.state != _G_HOLD:
+                self.guided.state = _G_HOLD  # mode_guided.init(true): stop, hold position
+            return SetpointVerdict.REJECTED
+        g = self._pending
+        g.roll, g.pitch, g.yaw, g.ff, g.rate_mode, g.type_mask = roll, pitch, yaw, ff, rate_mode, mask
+        g.use_thrust = bool(self.guid_options & 8)
+        t = clamp01(thrust)
+        if g.use_thrust:  # real thrust, -1..1 on the wire; rotors cannot push down
+            g.value = t
+        else:  # climb-rate demand: 0.5 holds, 1 climbs at WPNAV_SPEED_UP, 0 sinks at WPNAV_SPEED_DN
+            g.value = ((t - 0.5) * 2.0 * self.speed_up_m_s if t > 0.5
+                       else -(0.5 - t) * 2.0 * self.speed_dn_m_s)
+        return SetpointVerdict.ACCEPTED
+
+    def accept_setpoint(self, est: "StateEstimate") -> bool:
+        """Fly the pending target in GUIDED (restarting GUID_TIMEOUT); ignored in any other mode."""
+        c = self.commander
+        if c.mode is not CopterMode.GUIDED:
+            return False
+        g, p = self.guided, self._pending
+        g.state = _G_ANGLE
+        g.roll, g.pitch, g.yaw, g.ff, g.rate_mode, g.type_mask = p.roll, p.pitch, p.yaw, p.ff, p.rate_mode, p.type_mask
+        g.use_thrust, g.value = p.use_thrust, p.value
+        c.note_setpoint(self.vehicle.t_s)
+        if c.armed:
+            self._guided_apply(est, False)
+        return True
+
+    # ---- one control period -------------------------------------------------------------------
+    def command_vehicle(self, est: "StateEstimate") -> None:
+        """One period of the ArduPilot personality: LOITER/LAND/RTL and GUIDED's position hold by
+        the Autopilot, GUIDED's attitude target (or its timeout) by ``_guided_apply``; STABILIZE
+        without a pilot idles the motors (throttle stick at zero)."""
+        v, c = self.vehicle, self.commander
+        armed = c.armed
+        if v.armed != armed:
+            v.armed = armed
+        mode = c.mode
+        g = self.guided
+        ap_mode = FlightMode.OFFBOARD  # the Autopilot idles and forgets its capture
+        if armed:
+            if mode is CopterMode.LOITER:
+                ap_mode = FlightMode.HOLD
+            elif mode is CopterMode.LAND or mode is CopterMode.RTL:
+                ap_mode = FlightMode.LAND
+            elif mode is CopterMode.GUIDED:
+                if g.state == _G_ANGLE and c.guided_target_stale(v.t_s):
+                    g.state = _G_TIMEOUT  # level, keep yaw, zero climb rate: hold altitude from here
+                    g.hold_yaw = est.yaw_rad if math.isfinite(est.yaw_rad) else g.yaw
+                    self._climb.reset(-est.z_m)
+                    self.event(Severity.NOTICE, "Guided: no attitude target for GUID_TIMEOUT, levelling")
+                if g.state == _G_HOLD:
+                    ap_mode = FlightMode.HOLD
+        else:
+            g.state = _G_HOLD
+        out = self.autopilot.update(ap_mode, est, self.dt_s, armed=armed, landed=c.landed,
+                                    ground_contact=c.ground_contact, mass_kg=self.mass_kg)
+        if not armed:
+            self.thrust_cmd = 0.0
+            return
+        if ap_mode is not FlightMode.OFFBOARD:
+            out.apply(v)
+            self.thrust_cmd = 0.0 if out.idle else out.thrust_norm
+        elif mode is CopterMode.GUIDED:
+            self._guided_apply(est, True)
+        else:
+            v.set_motors_idle()
+            self.thrust_cmd = 0.0
+
+    def _guided_apply(self, est: "StateEstimate", tick: bool) -> None:
+        """Fly GUIDED's attitude target (or the timeout's level hold). ``tick``: a control period
+        (the climb-rate loop advances); False: a new target applied at once between periods."""
+        v, c, g = self.vehicle, self.commander, self.guided
+        if g.state == _G_TIMEOUT:
+            roll = pitch = 0.0
+            yaw, ff, rate_mode, use_thrust, value = g.hold_yaw, None, False, False, 0.0
+        else:
+            roll, pitch, yaw, ff = g.roll, g.pitch, g.yaw, g.ff
+            rate_mode, use_thrust, value = g.rate_mode, g.use_thrust, g.value
+        h = -est.z_m
+        if c.landed and not value > 0.0:
+            v.set_motors_idle()  # on the ground only a positive thrust / climb rate takes off
+            self.thrust_cmd = 0.0
+            self._climb.reset(h)
+            return
+        if use_thrust:
+            thrust = value
+            if self.angle_boost:  # AC_AttitudeControl_Multi::get_throttle_boosted
+                cos_tilt = math.cos(est.roll_rad) * math.cos(est.pitch_rad)
+                inverted = 10.0 * cos_tilt
+                inverted = 0.0 if not inverted > 0.0 else (1.0 if inverted > 1.0 else inverted)
+                cos_target = math.cos(roll) * math.cos(pitch)
+                thrust *= inverted / (0.1 if cos_target < 0.1 else (1.0 if cos_target > 1.0 else cos_target))
+                thrust = 1.0 if thrust > 1.0 else thrust
+            if tick:
+                self._climb.reset(h)  # a timeout then holds the altitude reached
+        elif tick:
+            thrust = self._climb.update(h, -est.vz_m_s, value, self.dt_s, est.roll_rad, est.pitch_rad,
+                                        self.mass_kg)
+        else:
+            thrust = self.thrust_cmd  # the loop's output of this period
+        if rate_mode:
+            p, q, r = ff if ff is not None else (0.0, 0.0, 0.0)
+            v.set_rate_target(p, q, r, thrust)
+        else:
+            yr = v.attitude.yaw_rate_from_angle(yaw, v.body.euler_rad[2])
+            if ff is not None:
+                yr += ff[2]  # body yaw rate as feed-forward (ArduPilot input_quaternion)
+            v.set_attitude_target(roll, pitch, yaw, thrust, yr)
+        self.thrust_cmd = thrust
+
+    def attitude_target(self, ms: int) -> Any:
+        c, g = self.commander, self.guided
+        if c.armed and c.mode is CopterMode.GUIDED and g.state != _G_HOLD:
+            yaw = g.hold_yaw if g.state == _G_TIMEOUT else g.yaw
+            roll, pitch = (0.0, 0.0) if g.state == _G_TIMEOUT else (g.roll, g.pitch)
+            return mavlink.MAVLink_attitude_target_message(ms, g.type_mask & 0xFF,
+                                                           euler_to_quaternion(roll, pitch, yaw),
+                                                           0.0, 0.0, 0.0, self.thrust_cmd)
+        return super().attitude_target(ms)

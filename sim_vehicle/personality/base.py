@@ -1,0 +1,191 @@
+"""What a personality is: the autopilot the emulator imitates, as one object that answers
+everything that differs between autopilots (its HEARTBEAT, its modes and the commands that change
+them, how it reads offboard setpoints and flies them, its parameters and their encoding, which
+streams it sends unprompted). :class:`~sim_vehicle.mavlink_server.SimServer` keeps the I/O (links,
+clock, parsing, the parameter and command protocols) and asks the personality; it never tests
+which autopilot it is.
+
+A personality owns its commander (arming, modes, land detector: ``commander``), drives the
+vehicle's onboard controllers each control period (``step``) and keeps ``thrust_cmd``, the
+normalised collective thrust it commanded last (the land detector's "low thrust" input).
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import replace
+from typing import TYPE_CHECKING, Any, Callable
+
+from link.transport import mavlink
+from link.wire.frames import euler_to_quaternion
+from sim_vehicle.autopilot import Autopilot, AutopilotConfig
+from sim_vehicle.param_table import ParameterTable, ParamSpec
+from sim_vehicle.personality.common import CommandResult, Event, Severity
+
+if TYPE_CHECKING:
+    from controllers.types import StateEstimate
+    from sim_vehicle.server_config import SimServerConfig
+    from sim_vehicle.vehicle import SimVehicle
+
+__all__ = ["Personality", "SetpointVerdict", "IDENTITY_Q", "IGN_ROLL_RATE", "IGN_PITCH_RATE", "IGN_YAW_RATE",
+           "IGN_ALL_RATES", "THRUST_BODY_SET", "IGN_THRUST", "IGN_ATTITUDE", "ConfigSetter"]
+
+# SET_ATTITUDE_TARGET / ATTITUDE_TARGET type_mask bits (ATTITUDE_TARGET_TYPEMASK).
+IGN_ROLL_RATE = 1
+IGN_PITCH_RATE = 2
+IGN_YAW_RATE = 4
+IGN_ALL_RATES = IGN_ROLL_RATE | IGN_PITCH_RATE | IGN_YAW_RATE
+THRUST_BODY_SET = 32
+IGN_THRUST = 64
+IGN_ATTITUDE = 128
+IDENTITY_Q = (1.0, 0.0, 0.0, 0.0)
+
+ConfigSetter = Callable[..., Callable[[float], None]]  # commander(field=conv) -> applier of that field
+
+
+class SetpointVerdict(enum.Enum):
+    """What a personality made of one received setpoint message (the server counts and acts)."""
+
+    ACCEPTED = "setpoints"  # a setpoint: proof of life, a lockstep period; see Personality.accept_setpoint
+    INVALID = "setpoints_invalid"  # unusable (NaN, not a rotation, nothing to fly): never applied
+    REJECTED = "setpoints_rejected"  # refused by the autopilot's rules (e.g. ArduPilot's partial rates)
+    UNSUPPORTED = "setpoints_unsupported"  # a message this autopilot does not fly
+
+    @property
+    def counter(self) -> str:
+        """The SimServer counter this verdict increments."""
+        return self.value
+
+
+class Personality:
+    """The base of every personality: the shared parts (the Autopilot, thrust bookkeeping, event
+    raising, parameter binding helpers); the subclass answers the rest.
+
+    Wire identity (class attributes): ``name`` (as in ``--personality``), ``mav_autopilot``
+    (HEARTBEAT.autopilot), ``capabilities`` and ``flight_sw_version`` (AUTOPILOT_VERSION),
+    ``param_encoding`` (:mod:`link.wire.params` name), ``streams_unprompted`` (False: every stream
+    is off until a client asks for it), ``flies_actuator_targets`` (torque setpoints).
+    """
+
+    name = ""
+    mav_autopilot = mavlink.MAV_AUTOPILOT_GENERIC
+    capabilities = 0
+    flight_sw_version = 0
+    param_encoding = "bytewise"
+    streams_unprompted = True
+    flies_actuator_targets = False  # SET_ACTUATOR_CONTROL_TARGET (torque setpoints)
+
+    def __init__(self, config: "SimServerConfig", vehicle: "SimVehicle") -> None:
+        self.config = config
+        self.vehicle = vehicle
+        vp = config.vehicle
+        self.dt_s = config.sim.control_dt_s
+        self.hover_thrust_norm = vp.mass_kg * vp.gravity_m_s2 / vp.max_thrust_n
+        self.autopilot = Autopilot(vp.max_thrust_n, vp.gravity_m_s2,
+                                   AutopilotConfig(takeoff_alt_m=config.takeoff_alt_m,
+                                                   land_speed_m_s=config.land_speed_m_s))
+        self.thrust_cmd = 0.0
+        self.commander: Any = None  # the subclass's commander
+
+    # ---- shared helpers -----------------------------------------------------------------
+    def event(self, severity: Severity, text: str) -> None:
+        """Raise a STATUSTEXT-worthy event now (sim time); the server sends it."""
+        self.commander.events.append(Event(self.vehicle.t_s, severity, text))
+
+    @property
+    def mass_kg(self) -> float:
+        """The true mass on board now (the autopilot's learnt hover thrust uses it), kg."""
+        return self.config.vehicle.mass_kg + self.vehicle.payload_kg
+
+    def commander_setter(self, **field_conv: Callable[[float], Any]) -> Callable[[float], None]:
+        """An applier writing one commander config field: ``commander_setter(disarm_land_s=float)``."""
+        (name,) = field_conv
+        conv = field_conv[name]
+        return lambda v: self.commander.set_config(replace(self.commander.config, **{name: conv(v)}))
+
+    def set_land_speed(self, speed_m_s: float) -> None:
+        """The autopilot's LAND descent speed (m/s, > 0)."""
+        self.autopilot.set_config(replace(self.autopilot.config, land_speed_m_s=speed_m_s))
+
+    def step(self, est: "StateEstimate") -> None:
+        """One control period after the physics step: the commander sees the measurement and the
+        thrust commanded last period, then the personality commands the vehicle."""
+        v = self.vehicle
+        p, q, r = est.p_rad_s, est.q_rad_s, est.r_rad_s
+        rate = math.sqrt(p * p + q * q + r * r)
+        self.commander.update(v.t_s, -est.z_m, est.vz_m_s, self.thrust_cmd, v.on_ground, v.crashed,
+                              rate if math.isfinite(rate) else math.inf)
+        self.command_vehicle(est)
+
+    # ---- what each personality answers ------------------------------------------------------
+    def parameter_specs(self, sim_specs: list[ParamSpec]) -> list[ParamSpec]:
+        """The parameter table's specs, given the emulator's own (``SIM_*`` and PX4 names)."""
+        return sim_specs
+
+    def bind_parameters(self, table: ParameterTable) -> None:
+        """Bind this autopilot's parameters (the server binds the ``SIM_*`` ones)."""
+
+    def heartbeat(self) -> Any:
+        """This period's HEARTBEAT message."""
+        raise NotImplementedError
+
+    def hidden_streams(self) -> frozenset[int]:
+        """Message ids not sent now (ArduPilot: no position before the EKF origin)."""
+        return frozenset()
+
+    def home_available(self) -> bool:
+        """Whether HOME_POSITION can be answered now."""
+        return True
+
+    def set_mode_command(self, p: tuple, t_s: float) -> CommandResult:
+        """MAV_CMD_DO_SET_MODE with params ``p`` (param1..7)."""
+        raise NotImplementedError
+
+    def takeoff_command(self, t_s: float) -> CommandResult:
+        """MAV_CMD_NAV_TAKEOFF."""
+        return CommandResult.UNSUPPORTED
+
+    def set_mode_message(self, base_mode: int, custom_mode: int, t_s: float) -> None:
+        """Legacy SET_MODE."""
+        raise NotImplementedError
+
+    def mode_changed(self) -> None:
+        """Called after a command changed the commander's mode."""
+
+    def data_stream_ids(self, stream_id: int) -> list[int] | None:
+        """Legacy REQUEST_DATA_STREAM: the message ids of that group (None: not answered)."""
+        return None
+
+    def parse_attitude_target(self, m: Any) -> SetpointVerdict:
+        """Read one SET_ATTITUDE_TARGET (addressed to us, not stale)."""
+        raise NotImplementedError
+
+    def parse_actuator_target(self, m: Any) -> SetpointVerdict:
+        """Read one SET_ACTUATOR_CONTROL_TARGET (addressed to us, not stale)."""
+        return SetpointVerdict.UNSUPPORTED
+
+    def accept_setpoint(self, est: "StateEstimate") -> bool:
+        """Take the setpoint just parsed as ACCEPTED: proof of life, and fly it if the mode does.
+        False if the current mode ignores it (counted as ``setpoints_ignored``)."""
+        raise NotImplementedError
+
+    def command_vehicle(self, est: "StateEstimate") -> None:
+        """Drive the vehicle's onboard loops for this period."""
+        raise NotImplementedError
+
+    def sync_armed(self) -> None:
+        """Arm or disarm the vehicle at once after a command (not a period later)."""
+        v, c = self.vehicle, self.commander
+        if v.armed != c.armed:
+            v.armed = c.armed
+
+    def attitude_target(self, ms: int) -> Any:
+        """ATTITUDE_TARGET: what the attitude loop tracks now (the autopilot's own output unless a
+        subclass flies an offboard target)."""
+        c = self.commander
+        out = self.autopilot.out
+        if out.idle or not c.armed:
+            return mavlink.MAVLink_attitude_target_message(ms, IGN_ALL_RATES, IDENTITY_Q, 0.0, 0.0, 0.0, 0.0)
+        q = euler_to_quaternion(out.roll_rad, out.pitch_rad, out.yaw_rad)
+        return mavlink.MAVLink_attitude_target_message(ms, IGN_ALL_RATES, q, 0.0, 0.0, 0.0, out.thrust_norm)

@@ -1,0 +1,175 @@
+"""What both personalities' commanders share: the MAVLink values they put on the wire
+(MAV_RESULT, MAV_LANDED_STATE, MAV_SEVERITY, MAV_STATE), the events they raise, the modes the
+onboard autopilot flies (:class:`FlightMode`, as PX4 numbers them) and the land detector's
+hysteresis. Pure: no MAVLink, no sockets, no clocks."""
+
+from __future__ import annotations
+
+import enum
+import math
+from typing import NamedTuple
+
+from link.wire.modes import Px4AutoSubMode, Px4MainMode, px4_custom_mode, px4_split
+
+__all__ = [
+    "FORCE_MAGIC", "FlightMode", "CommandResult", "LandedState", "Severity", "MavState", "CommandOutcome",
+    "Event", "hysteresis", "check", "check_finite", "EPS", "finite", "as_int", "clamp01",
+]
+
+FORCE_MAGIC = 21196.0  # COMPONENT_ARM_DISARM param2 that forces (dis)arming, as PX4/ArduPilot
+
+EPS = 1e-9  # sim time sums of 5 ms steps: compare hold times with a tolerance
+
+
+class FlightMode(enum.Enum):
+    """The modes the emulator flies, each with its PX4 (main, sub) pair."""
+
+    HOLD = (Px4MainMode.AUTO, Px4AutoSubMode.LOITER)
+    TAKEOFF = (Px4MainMode.AUTO, Px4AutoSubMode.TAKEOFF)
+    LAND = (Px4MainMode.AUTO, Px4AutoSubMode.LAND)
+    OFFBOARD = (Px4MainMode.OFFBOARD, Px4AutoSubMode.NONE)
+
+    @property
+    def main(self) -> int:
+        return int(self.value[0])
+
+    @property
+    def sub(self) -> int:
+        return int(self.value[1])
+
+    @property
+    def custom_mode(self) -> int:
+        return px4_custom_mode(self.main, self.sub)
+
+    @classmethod
+    def from_main_sub(cls, main: float, sub: float) -> "FlightMode | None":
+        """The mode of a DO_SET_MODE (param2, param3); None if unsupported. For a non-AUTO main
+        mode the sub-mode byte is ignored (PX4 leaves it 0 there). NaN -> None."""
+        if not (isinstance(main, (int, float)) and math.isfinite(main) and main == int(main)):
+            return None
+        m = int(main)
+        if m == Px4MainMode.OFFBOARD:
+            return cls.OFFBOARD
+        if m != Px4MainMode.AUTO:
+            return None
+        if not (isinstance(sub, (int, float)) and math.isfinite(sub) and sub == int(sub)):
+            return None
+        return _AUTO_SUBS.get(int(sub))
+
+    @classmethod
+    def from_custom_mode(cls, custom_mode: int) -> "FlightMode | None":
+        main, sub = px4_split(custom_mode)
+        return cls.from_main_sub(main, sub)
+
+
+_AUTO_SUBS = {
+    Px4AutoSubMode.LOITER: FlightMode.HOLD,
+    Px4AutoSubMode.TAKEOFF: FlightMode.TAKEOFF,
+    Px4AutoSubMode.LAND: FlightMode.LAND,
+}
+
+
+class CommandResult(enum.IntEnum):
+    """MAV_RESULT values."""
+
+    ACCEPTED = 0
+    TEMPORARILY_REJECTED = 1
+    DENIED = 2
+    UNSUPPORTED = 3
+    FAILED = 4
+
+
+class LandedState(enum.IntEnum):
+    """MAV_LANDED_STATE values (EXTENDED_SYS_STATE.landed_state)."""
+
+    UNDEFINED = 0
+    ON_GROUND = 1
+    IN_AIR = 2
+    TAKEOFF = 3
+    LANDING = 4
+
+
+class Severity(enum.IntEnum):
+    """MAV_SEVERITY values (STATUSTEXT.severity)."""
+
+    EMERGENCY = 0
+    ALERT = 1
+    CRITICAL = 2
+    ERROR = 3
+    WARNING = 4
+    NOTICE = 5
+    INFO = 6
+    DEBUG = 7
+
+
+class MavState(enum.IntEnum):
+    """MAV_STATE values (HEARTBEAT.system_status)."""
+
+    STANDBY = 3
+    ACTIVE = 4
+    CRITICAL = 5
+
+
+def check(cond: bool, message: str) -> None:
+    if not cond:
+        raise ValueError(message)
+
+
+def check_finite(name: str, value: float) -> None:
+    check(isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value),
+           f"{name} must be a finite number, got {value!r}")
+
+
+
+class CommandOutcome(NamedTuple):
+    """Result of a request: the MAV_RESULT and, when not accepted, why (for STATUSTEXT)."""
+
+    result: CommandResult
+    reason: str = ""
+
+    @property
+    def accepted(self) -> bool:
+        return self.result == CommandResult.ACCEPTED
+
+
+class Event(NamedTuple):
+    """Something a user should be told (one STATUSTEXT): sim time (s), MAV_SEVERITY, text."""
+
+    t_s: float
+    severity: Severity
+    text: str
+
+
+
+def hysteresis(raw: bool, state: bool, since: float | None, t_s: float,
+                hold_s: float) -> tuple[float | None, bool]:
+    """Rising edge delayed by hold_s, falling edge immediate: (new since, new state). A state
+    already True stays True while raw holds (so arming on the ground keeps "landed")."""
+    if not raw:
+        return None, False
+    if state:
+        return since, True
+    if since is None:
+        since = t_s
+    return since, t_s - since >= hold_s - EPS
+
+
+
+def finite(*values: float) -> bool:
+    """True if every value is finite (no NaN, no inf); scalar and allocation-free."""
+    for v in values:
+        if not math.isfinite(v):
+            return False
+    return True
+
+
+def as_int(value: float) -> int | None:
+    """A command param that must be an integer (message id, mode): None if NaN/inf/fractional."""
+    if not math.isfinite(value) or value != int(value):
+        return None
+    return int(value)
+
+
+def clamp01(x: float) -> float:
+    """``x`` limited to [0, 1] (thrust on the wire)."""
+    return 0.0 if x < 0.0 else (1.0 if x > 1.0 else x)

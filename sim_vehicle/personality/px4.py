@@ -1,0 +1,250 @@
+"""The PX4 personality (the default): a PX4 v1.15 quadrotor as MAVSDK and QGC see it.
+
+- HEARTBEAT autopilot 12, base_mode CUSTOM_MODE_ENABLED | STABILIZE (+ GUIDED, + AUTO outside
+  OFFBOARD, + SAFETY_ARMED), custom_mode = main << 16 | sub << 24 (:mod:`link.wire.modes`).
+- DO_SET_MODE param2 main, param3 sub; OFFBOARD only while setpoints stream (the
+  :class:`~sim_vehicle.personality.px4_commander.Commander`); NAV_TAKEOFF flies AUTO.TAKEOFF.
+- SET_ATTITUDE_TARGET by type_mask: attitude with yaw angle when the yaw-rate bit is set (MAVSDK's
+  mask 7), attitude with body_yaw_rate when it is clear (our mask 3), body rates when the attitude
+  bit is set; SET_ACTUATOR_CONTROL_TARGET group 0 (torques + thrust). Every valid setpoint is proof
+  of life for OFFBOARD; it is flown only in OFFBOARD. A setpoint that ignores thrust (bit 64) is
+  not a setpoint (PX4 PR #27627); a q that is not a rotation is unusable.
+- Parameters bytewise; COM_OF_LOSS_T, COM_OBL_RC_ACT, COM_DISARM_*, MIS_TAKEOFF_ALT, MPC_LAND_SPEED.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+from typing import TYPE_CHECKING, Any
+
+from link.transport import mavlink
+from link.wire.frames import euler_to_quaternion, quaternion_to_euler
+from sim_vehicle.param_table import BYTEWISE, ParameterTable
+from sim_vehicle.personality.base import (
+    IDENTITY_Q,
+    IGN_ATTITUDE,
+    IGN_PITCH_RATE,
+    IGN_ROLL_RATE,
+    IGN_THRUST,
+    IGN_YAW_RATE,
+    THRUST_BODY_SET,
+    Personality,
+    SetpointVerdict,
+)
+from sim_vehicle.personality.common import CommandResult, FlightMode, as_int, clamp01, finite
+from sim_vehicle.personality.px4_commander import Commander, CommanderConfig
+
+if TYPE_CHECKING:
+    from controllers.types import StateEstimate
+    from sim_vehicle.server_config import SimServerConfig
+    from sim_vehicle.vehicle import SimVehicle
+
+__all__ = ["Px4Personality", "OffboardSetpoint"]
+
+_CAPABILITIES = (
+    mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+    | mavlink.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+    | mavlink.MAV_PROTOCOL_CAPABILITY_FLIGHT_TERMINATION
+)
+_FLIGHT_SW_VERSION = (1 << 24) | (15 << 16) | (0 << 8) | 255  # "PX4 v1.15.0, official"
+
+
+class OffboardSetpoint:
+    """The latest valid offboard setpoint (kind: 'att_yaw', 'att_rate', 'rate', 'torque'): a, b, c
+    are roll, pitch, yaw (rad), body rates p, q, r (rad/s) or normalised torques; thrust 0..1."""
+
+    __slots__ = ("kind", "a", "b", "c", "thrust", "yaw_rate", "type_mask")
+
+    def __init__(self) -> None:
+        self.kind = ""
+        self.a = self.b = self.c = self.thrust = 0.0
+        self.yaw_rate: float | None = None
+        self.type_mask = 0
+
+
+class Px4Personality(Personality):
+    """PX4: see the module docstring. ``setpoint`` is the latest valid offboard setpoint."""
+
+    name = "px4"
+    mav_autopilot = mavlink.MAV_AUTOPILOT_PX4
+    capabilities = _CAPABILITIES
+    flight_sw_version = _FLIGHT_SW_VERSION
+    param_encoding = BYTEWISE
+    streams_unprompted = True
+    flies_actuator_targets = True
+
+    def __init__(self, config: "SimServerConfig", vehicle: "SimVehicle") -> None:
+        super().__init__(config, vehicle)
+        self.commander = Commander(CommanderConfig(
+            offboard_loss_timeout_s=config.offboard_loss_timeout_s, takeoff_alt_m=config.takeoff_alt_m,
+            hover_thrust_norm=self.hover_thrust_norm))
+        self.setpoint = OffboardSetpoint()
+        self._sp_applied = False
+
+    # ---- parameters -----------------------------------------------------------------------
+    def bind_parameters(self, table: ParameterTable) -> None:
+        setter = self.commander_setter
+        table.bind("COM_OF_LOSS_T", setter(offboard_loss_timeout_s=float))
+        table.bind("COM_OBL_RC_ACT", setter(offboard_loss_action=int))
+        table.bind("COM_DISARM_LAND", setter(disarm_land_s=float))
+        table.bind("COM_DISARM_PRFLT", setter(disarm_preflight_s=float))
+        table.bind("MIS_TAKEOFF_ALT", self._set_takeoff_alt)
+        table.bind("MPC_LAND_SPEED", self.set_land_speed)
+
+    def _set_takeoff_alt(self, alt_m: float) -> None:
+        self.commander.set_config(replace(self.commander.config, takeoff_alt_m=alt_m))
+        self.autopilot.set_config(replace(self.autopilot.config, takeoff_alt_m=alt_m))
+
+    # ---- heartbeat and modes ----------------------------------------------------------------
+    def heartbeat(self) -> Any:
+        c = self.commander
+        base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
+        if c.mode is FlightMode.OFFBOARD:
+            base |= mavlink.MAV_MODE_FLAG_GUIDED_ENABLED
+        else:
+            base |= mavlink.MAV_MODE_FLAG_GUIDED_ENABLED | mavlink.MAV_MODE_FLAG_AUTO_ENABLED
+        if c.armed:
+            base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+        return mavlink.MAVLink_heartbeat_message(
+            mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, base, c.custom_mode, int(c.mav_state), 3)
+
+    def set_mode_command(self, p: tuple, t_s: float) -> CommandResult:
+        """DO_SET_MODE: param2 main, param3 sub (PX4 ignores param1's flags)."""
+        if as_int(p[1]) is None:
+            return CommandResult.DENIED
+        return self.commander.request_mode(t_s, FlightMode.from_main_sub(p[1], p[2])).result
+
+    def takeoff_command(self, t_s: float) -> CommandResult:
+        return self.commander.request_takeoff(t_s).result
+
+    def set_mode_message(self, base_mode: int, custom_mode: int, t_s: float) -> None:
+        mode = FlightMode.from_custom_mode(custom_mode) if base_mode & 1 else None
+        self.commander.request_mode(t_s, mode)
+
+    # ---- setpoints --------------------------------------------------------------------------
+    def parse_attitude_target(self, m: Any) -> SetpointVerdict:
+        """Decode into ``setpoint``; INVALID (``setpoint`` untouched) if unusable."""
+        mask = m.type_mask
+        if mask & IGN_THRUST:
+            return SetpointVerdict.INVALID  # a setpoint without thrust is no setpoint (and no proof of life)
+        thrust = m.thrust
+        if mask & THRUST_BODY_SET:
+            tb = getattr(m, "thrust_body", None)
+            if tb is not None:
+                thrust = -tb[2]
+        if not math.isfinite(thrust):
+            return SetpointVerdict.INVALID
+        sp = self.setpoint
+        if not mask & IGN_ATTITUDE:
+            w, x, y, z = m.q
+            if not finite(w, x, y, z):
+                return SetpointVerdict.INVALID
+            n = math.sqrt(w * w + x * x + y * y + z * z)
+            if not 0.9 < n < 1.1:
+                return SetpointVerdict.INVALID  # not a rotation (e.g. MAVSDK's q = 0 of a rate setpoint without bit 128)
+            roll, pitch, yaw = quaternion_to_euler(w / n, x / n, y / n, z / n)
+            if mask & IGN_YAW_RATE:
+                kind, yr = "att_yaw", None
+            else:
+                yr = m.body_yaw_rate
+                if not math.isfinite(yr):
+                    return SetpointVerdict.INVALID
+                kind = "att_rate"
+            sp.kind, sp.a, sp.b, sp.c, sp.yaw_rate = kind, roll, pitch, yaw, yr
+        else:
+            if mask & (IGN_ROLL_RATE | IGN_PITCH_RATE):
+                return SetpointVerdict.INVALID  # neither attitude nor roll/pitch rates: nothing to fly
+            p, q = m.body_roll_rate, m.body_pitch_rate
+            r = 0.0 if mask & IGN_YAW_RATE else m.body_yaw_rate
+            if not finite(p, q, r):
+                return SetpointVerdict.INVALID
+            sp.kind, sp.a, sp.b, sp.c, sp.yaw_rate = "rate", p, q, r, None
+        sp.thrust = clamp01(thrust)
+        sp.type_mask = mask
+        return SetpointVerdict.ACCEPTED
+
+    def parse_actuator_target(self, m: Any) -> SetpointVerdict:
+        """Group 0: controls[0..3] = roll, pitch, yaw torque (-1..1), thrust (0..1)."""
+        if m.group_mlx != 0:
+            return SetpointVerdict.INVALID
+        c = m.controls
+        a, b, y, t = c[0], c[1], c[2], c[3]
+        if not finite(a, b, y, t):
+            return SetpointVerdict.INVALID
+        sp = self.setpoint
+        sp.kind, sp.a, sp.b, sp.c, sp.yaw_rate = "torque", a, b, y, None
+        sp.thrust = clamp01(t)
+        sp.type_mask = 0
+        return SetpointVerdict.ACCEPTED
+
+    def accept_setpoint(self, est: "StateEstimate") -> bool:
+        """Proof of life in any mode (PX4 publishes offboard_control_mode for every message);
+        flown at once in OFFBOARD when armed."""
+        c = self.commander
+        c.note_setpoint(self.vehicle.t_s)
+        self._sp_applied = False
+        if c.mode is FlightMode.OFFBOARD and c.armed:
+            self._apply_setpoint()
+            self.thrust_cmd = self.setpoint.thrust
+        return True
+
+    def _apply_setpoint(self) -> None:
+        sp, v = self.setpoint, self.vehicle
+        k = sp.kind
+        if k == "att_yaw":
+            v.set_attitude_target(sp.a, sp.b, sp.c, sp.thrust, None)
+        elif k == "att_rate":
+            v.set_attitude_target(sp.a, sp.b, sp.c, sp.thrust, sp.yaw_rate)
+        elif k == "rate":
+            v.set_rate_target(sp.a, sp.b, sp.c, sp.thrust)
+        elif k == "torque":
+            v.set_torque_target(sp.a, sp.b, sp.c, sp.thrust)
+        self._sp_applied = True
+
+    def sync_armed(self) -> None:
+        v, c = self.vehicle, self.commander
+        if v.armed != c.armed:
+            v.armed = c.armed
+            self._sp_applied = False
+            if c.armed and c.mode is FlightMode.OFFBOARD and self.setpoint.kind:
+                self._apply_setpoint()
+                self.thrust_cmd = self.setpoint.thrust
+
+    # ---- one control period -------------------------------------------------------------------
+    def command_vehicle(self, est: "StateEstimate") -> None:
+        """OFFBOARD flies the setpoint; every other mode the Autopilot (TAKEOFF/HOLD/LAND)."""
+        v, c = self.vehicle, self.commander
+        armed = c.armed
+        if v.armed != armed:
+            v.armed = armed
+            self._sp_applied = False
+        mode = c.mode
+        out = self.autopilot.update(mode, est, self.dt_s, armed=armed, landed=c.landed,
+                                    ground_contact=c.ground_contact, mass_kg=self.mass_kg)
+        if mode is FlightMode.OFFBOARD:
+            if armed and self.setpoint.kind:
+                if not self._sp_applied:
+                    self._apply_setpoint()
+                self.thrust_cmd = self.setpoint.thrust
+            else:
+                self.thrust_cmd = 0.0
+        else:
+            self._sp_applied = False
+            if armed:
+                out.apply(v)
+            self.thrust_cmd = 0.0 if out.idle else out.thrust_norm
+
+    def attitude_target(self, ms: int) -> Any:
+        c, sp = self.commander, self.setpoint
+        if c.mode is FlightMode.OFFBOARD and sp.kind and c.armed:
+            if sp.kind in ("att_yaw", "att_rate"):
+                q = euler_to_quaternion(sp.a, sp.b, sp.c)
+                yr = sp.yaw_rate if sp.yaw_rate is not None else 0.0
+                return mavlink.MAVLink_attitude_target_message(ms, sp.type_mask & 0xFF, q, 0.0, 0.0, yr, sp.thrust)
+            if sp.kind == "rate":
+                return mavlink.MAVLink_attitude_target_message(ms, IGN_ATTITUDE, IDENTITY_Q,
+                                                               sp.a, sp.b, sp.c, sp.thrust)
+            return mavlink.MAVLink_attitude_target_message(ms, IGN_ATTITUDE | 7, IDENTITY_Q,
+                                                           0.0, 0.0, 0.0, sp.thrust)
+        return super().attitude_target(ms)

@@ -1,0 +1,383 @@
+"""The PX4 personality's commander: arming, flight modes, failsafes, land detector.
+
+Pure: no MAVLink, no sockets, no clocks. Every call takes the simulated time ``t_s`` (s), so the
+whole state machine is deterministic and testable with injected time (as PX4's failsafe_test).
+Integers that go on the wire (custom_mode, MAV_RESULT, MAV_LANDED_STATE, MAV_SEVERITY, MAV_STATE)
+carry the MAVLink values so the server copies them without a table.
+
+PX4 behaviour copied (reference/mavlink-notes.md, part 1 §2 and part 2 §3):
+
+- ``custom_mode = main << 16 | sub << 24`` (OFFBOARD 6; AUTO 4 with TAKEOFF 2, LOITER 3 = HOLD,
+  LAND 6). The boot mode is HOLD.
+- OFFBOARD is accepted only while the setpoint stream is alive: a setpoint within the last
+  ``proof_of_life_s`` (1 s) and a rate above ``min_stream_rate_hz`` (2 Hz), where a lone fresh
+  setpoint counts as a starting stream (MAVSDK's set_*() then start()); otherwise
+  TEMPORARILY_REJECTED (MAVSDK reports COMMAND_DENIED).
+- Offboard loss: no setpoint for ``COM_OF_LOSS_T`` (1.0 s) while in OFFBOARD -> the
+  ``COM_OBL_RC_ACT`` action (here 4 = Land by default, 5 = Hold), not deferred.
+- Land detector (PX4 ``MulticopterLandDetector``): ground contact (no vertical movement
+  |vz| < LNDMC_Z_VEL_MAX 0.25 m/s, near the ground, low thrust or commanded descent) held 350 ms,
+  then maybe-landed (also minimal thrust, no rotation above LNDMC_ROT_MAX 20 deg/s) held 250 ms,
+  then landed held 300 ms. Rising edges are delayed, falling edges immediate. A disarmed vehicle
+  is landed.
+- Auto-disarm ``COM_DISARM_LAND`` (2 s) after landing, ``COM_DISARM_PRFLT`` (10 s) when armed but
+  never taken off; a negative value disables either.
+- EXTENDED_SYS_STATE.landed_state: landed -> ON_GROUND; in the air -> TAKEOFF in TAKEOFF mode,
+  LANDING in LAND mode, IN_AIR otherwise; maybe-landed but not yet landed keeps the last value.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from sim_vehicle.personality.common import (
+    EPS,
+    CommandOutcome,
+    CommandResult,
+    Event,
+    FlightMode,
+    LandedState,
+    MavState,
+    Severity,
+    check,
+    check_finite,
+    hysteresis,
+)
+
+__all__ = ["CommanderConfig", "Commander", "OBL_ACTION_LAND", "OBL_ACTION_HOLD"]
+
+OBL_ACTION_LAND = 4  # COM_OBL_RC_ACT values supported here (PX4 numbering)
+OBL_ACTION_HOLD = 5
+
+@dataclass(frozen=True, slots=True)
+class CommanderConfig:
+    """Timing and thresholds (PX4 parameter names in brackets; s, m, m/s, rad/s).
+
+    offboard_loss_timeout_s [COM_OF_LOSS_T]: no setpoint for this long in OFFBOARD -> action.
+    offboard_loss_action [COM_OBL_RC_ACT]: 4 = Land, 5 = Hold.
+    proof_of_life_s, min_stream_rate_hz: OFFBOARD is available while a setpoint arrived within
+        ``proof_of_life_s`` and the last setpoints came faster than ``min_stream_rate_hz``.
+    disarm_land_s [COM_DISARM_LAND], disarm_preflight_s [COM_DISARM_PRFLT]: < 0 disables.
+    takeoff_alt_m [MIS_TAKEOFF_ALT]; TAKEOFF switches to HOLD within ``takeoff_tolerance_m`` of it.
+    land_vz_max_m_s [LNDMC_Z_VEL_MAX], land_rot_max_rad_s [LNDMC_ROT_MAX]: "not moving" bounds.
+    land_low_thrust_frac [LNDMC_LOW_T_THR]: low thrust = below this fraction of the hover thrust.
+    near_ground_alt_m: altitude above home under which the vehicle counts as near the ground even
+        without a contact signal.
+    ground_contact_s, maybe_landed_s, landed_s: the three hysteresis times (0.35, 0.25, 0.3 s).
+    hover_thrust_norm [MPC_THR_HOVER]: normalised hover thrust of the empty vehicle (0..1).
+    """
+
+    offboard_loss_timeout_s: float = 1.0
+    offboard_loss_action: int = OBL_ACTION_LAND
+    proof_of_life_s: float = 1.0
+    min_stream_rate_hz: float = 2.0
+    disarm_land_s: float = 2.0
+    disarm_preflight_s: float = 10.0
+    takeoff_alt_m: float = 1.0
+    takeoff_tolerance_m: float = 0.1
+    land_vz_max_m_s: float = 0.25
+    land_rot_max_rad_s: float = math.radians(20.0)
+    land_low_thrust_frac: float = 0.3
+    near_ground_alt_m: float = 0.1
+    ground_contact_s: float = 0.35
+    maybe_landed_s: float = 0.25
+    landed_s: float = 0.30
+    hover_thrust_norm: float = 0.5
+
+    def __post_init__(self) -> None:
+        for name in (
+            "offboard_loss_timeout_s", "proof_of_life_s", "min_stream_rate_hz", "takeoff_alt_m",
+            "takeoff_tolerance_m", "land_vz_max_m_s", "land_rot_max_rad_s", "land_low_thrust_frac",
+            "near_ground_alt_m", "hover_thrust_norm",
+        ):
+            v = getattr(self, name)
+            check_finite(name, v)
+            check(v > 0, f"{name} must be > 0, got {v!r}")
+        for name in ("disarm_land_s", "disarm_preflight_s", "ground_contact_s", "maybe_landed_s", "landed_s"):
+            check_finite(name, getattr(self, name))
+        for name in ("ground_contact_s", "maybe_landed_s", "landed_s"):
+            check(getattr(self, name) >= 0, f"{name} must be >= 0, got {getattr(self, name)!r}")
+        check(self.offboard_loss_action in (OBL_ACTION_LAND, OBL_ACTION_HOLD),
+               f"offboard_loss_action must be 4 (Land) or 5 (Hold), got {self.offboard_loss_action!r}")
+        check(self.hover_thrust_norm < 1.0, f"hover_thrust_norm must be < 1, got {self.hover_thrust_norm!r}")
+
+
+
+_RING = 3  # setpoint times kept for the stream-rate check
+
+
+class Commander:
+    """The PX4-like state machine. Call ``update`` once per control period with measured values;
+    requests (arm, mode, takeoff, land) may come at any time between updates.
+
+    Read-only state: ``armed``, ``mode``, ``landed``, ``maybe_landed``, ``ground_contact``,
+    ``landed_state``, ``failsafe`` (the offboard-loss action is active), ``has_flown`` (landed
+    went False since arming), ``custom_mode``, ``mav_state``. ``events`` accumulates Events;
+    ``pop_events()`` drains them.
+    """
+
+    __slots__ = (
+        "config", "armed", "mode", "landed", "maybe_landed", "ground_contact", "landed_state",
+        "failsafe", "has_flown", "events", "_sp_times", "_sp_n", "_sp_last", "_t_arm", "_t_landed",
+        "_gc_since", "_ml_since", "_ld_since", "_contact", "_crashed", "_t",
+    )
+
+    def __init__(self, config: CommanderConfig | None = None) -> None:
+        self.config = config if config is not None else CommanderConfig()
+        check(isinstance(self.config, CommanderConfig),
+               f"config must be a CommanderConfig, got {type(self.config).__name__}")
+        self.events: list[Event] = []
+        self.reset()
+
+    def reset(self) -> None:
+        """Back to boot: disarmed, HOLD, landed, no setpoint seen, no events."""
+        self.armed = False
+        self.mode = FlightMode.HOLD
+        self.landed = True
+        self.maybe_landed = True
+        self.ground_contact = True
+        self.landed_state = LandedState.ON_GROUND
+        self.failsafe = False
+        self.has_flown = False
+        self.events.clear()
+        self._sp_times = [-math.inf] * _RING
+        self._sp_n = 0
+        self._sp_last = -math.inf
+        self._t_arm = 0.0
+        self._t_landed = 0.0
+        self._gc_since: float | None = None
+        self._ml_since: float | None = None
+        self._ld_since: float | None = None
+        self._contact = True
+        self._crashed = False
+        self._t = 0.0
+
+    def set_config(self, config: CommanderConfig) -> None:
+        """Apply new timings at once (a parameter change)."""
+        check(isinstance(config, CommanderConfig), f"config must be a CommanderConfig, got {type(config).__name__}")
+        self.config = config
+
+    # ---- derived wire values ------------------------------------------------------------
+    @property
+    def custom_mode(self) -> int:
+        return self.mode.custom_mode
+
+    @property
+    def mav_state(self) -> MavState:
+        if self.failsafe and self.armed:
+            return MavState.CRITICAL
+        return MavState.ACTIVE if self.armed else MavState.STANDBY
+
+    def pop_events(self) -> list[Event]:
+        out = self.events[:]
+        self.events.clear()
+        return out
+
+    def _event(self, t_s: float, severity: Severity, text: str) -> None:
+        self.events.append(Event(t_s, severity, text))
+
+    # ---- offboard proof of life -----------------------------------------------------------
+    def note_setpoint(self, t_s: float) -> None:
+        """A valid offboard setpoint arrived at sim time t_s (counts as proof of life in any mode,
+        as PX4 publishes offboard_control_mode for every message)."""
+        ring = self._sp_times
+        ring[self._sp_n % _RING] = t_s
+        self._sp_n += 1
+        if t_s > self._sp_last:
+            self._sp_last = t_s
+
+    @property
+    def last_setpoint_t_s(self) -> float:
+        """Sim time of the newest setpoint (-inf if none)."""
+        return self._sp_last
+
+    def offboard_signal_ok(self, t_s: float) -> bool:
+        """True if the setpoint stream is alive at t_s: the newest setpoint is at most
+        ``proof_of_life_s`` old and the stream is faster than ``min_stream_rate_hz``: the mean
+        interval of the (up to _RING) setpoints within ``proof_of_life_s`` before it is below
+        1/min_stream_rate_hz. A lone setpoint counts as the start of a stream while it is younger
+        than 1/min_stream_rate_hz: MAVSDK's ``set_*()`` sends one at once and then repeats it at
+        20 Hz, and ``start()`` usually follows immediately."""
+        c = self.config
+        last = self._sp_last
+        if self._sp_n == 0 or t_s - last > c.proof_of_life_s + EPS:
+            return False
+        period = 1.0 / c.min_stream_rate_hz
+        horizon = last - c.proof_of_life_s - EPS
+        recent = [ts for ts in self._sp_times if ts >= horizon]
+        if len(recent) < 2:
+            return t_s - last < period
+        return (last - min(recent)) / (len(recent) - 1) < period
+
+    # ---- requests -----------------------------------------------------------------------
+    def request_arm(self, t_s: float, arm: bool, *, force: bool = False, payload_kg: float = 0.0,
+                    max_payload_kg: float = math.inf) -> CommandOutcome:
+        """Arm (pre-arm checks) or disarm (only when landed or on the ground, unless forced)."""
+        if arm:
+            if self.armed:
+                return CommandOutcome(CommandResult.ACCEPTED)
+            reason = self._prearm_failure(t_s, payload_kg, max_payload_kg) if not force else ""
+            if reason:
+                self._event(t_s, Severity.CRITICAL, f"Arming denied: {reason}")
+                return CommandOutcome(CommandResult.DENIED, reason)
+            self.armed = True
+            self.has_flown = False
+            self.failsafe = False
+            self._t_arm = t_s
+            self._t_landed = t_s
+            self._event(t_s, Severity.INFO, "Armed by external command")
+            return CommandOutcome(CommandResult.ACCEPTED)
+        if not self.armed:
+            return CommandOutcome(CommandResult.ACCEPTED)
+        if not (force or self.landed or self._contact):
+            reason = "not landed"
+            self._event(t_s, Severity.CRITICAL, f"Disarming denied: {reason}")
+            return CommandOutcome(CommandResult.DENIED, reason)
+        self._disarm(t_s, "Disarmed by external command")
+        return CommandOutcome(CommandResult.ACCEPTED)
+
+    def _prearm_failure(self, t_s: float, payload_kg: float, max_payload_kg: float) -> str:
+        if self._crashed:
+            return "vehicle crashed"
+        if not self._contact:
+            return "not on the ground"
+        if not (math.isfinite(payload_kg) and 0.0 <= payload_kg <= max_payload_kg):
+            return f"payload {payload_kg * 1e3:.0f} g out of limits"
+        if self.mode is FlightMode.LAND:
+            return "in LAND mode, switch to HOLD"
+        if self.mode is FlightMode.OFFBOARD and not self.offboard_signal_ok(t_s):
+            return "no offboard setpoint stream"
+        return ""
+
+    def request_mode(self, t_s: float, mode: FlightMode | None) -> CommandOutcome:
+        """Switch mode (DO_SET_MODE). None (an unsupported mode) -> DENIED."""
+        if mode is None:
+            reason = "unsupported mode"
+            self._event(t_s, Severity.WARNING, f"Mode change denied: {reason}")
+            return CommandOutcome(CommandResult.DENIED, reason)
+        if mode is self.mode:
+            return CommandOutcome(CommandResult.ACCEPTED)
+        if mode is FlightMode.OFFBOARD and not self.offboard_signal_ok(t_s):
+            reason = "no offboard setpoint stream"
+            self._event(t_s, Severity.WARNING, "Offboard not available: no setpoints")
+            return CommandOutcome(CommandResult.TEMPORARILY_REJECTED, reason)
+        self._set_mode(t_s, mode)
+        return CommandOutcome(CommandResult.ACCEPTED)
+
+    def request_takeoff(self, t_s: float) -> CommandOutcome:
+        """MAV_CMD_NAV_TAKEOFF: switch to TAKEOFF (the climb starts once armed)."""
+        if self._crashed:
+            self._event(t_s, Severity.CRITICAL, "Takeoff denied: vehicle crashed")
+            return CommandOutcome(CommandResult.DENIED, "vehicle crashed")
+        return self.request_mode(t_s, FlightMode.TAKEOFF)
+
+    def request_land(self, t_s: float) -> CommandOutcome:
+        """MAV_CMD_NAV_LAND: switch to LAND."""
+        return self.request_mode(t_s, FlightMode.LAND)
+
+    def _set_mode(self, t_s: float, mode: FlightMode, *, failsafe: bool = False) -> None:
+        self.mode = mode
+        self.failsafe = failsafe
+        if not failsafe:
+            self._event(t_s, Severity.INFO, f"Mode changed to {mode.name}")
+
+    def _disarm(self, t_s: float, text: str, severity: Severity = Severity.INFO) -> None:
+        self.armed = False
+        self.failsafe = False
+        self.has_flown = False
+        self._event(t_s, severity, text)
+        if self.mode in (FlightMode.LAND, FlightMode.TAKEOFF):
+            self.mode = FlightMode.HOLD  # ready for the next flight: arming is denied in LAND
+        self._set_landed(t_s, True)
+        self.ground_contact = self.maybe_landed = True
+        self._gc_since = self._ml_since = self._ld_since = None
+
+    def _set_landed(self, t_s: float, landed: bool) -> None:
+        if landed == self.landed:
+            return
+        self.landed = landed
+        if landed:
+            self._t_landed = t_s
+            if self.armed:
+                self._event(t_s, Severity.INFO, "Landing detected")
+        elif self.armed:
+            self.has_flown = True
+            self._event(t_s, Severity.INFO, "Takeoff detected")
+
+    # ---- the periodic step ----------------------------------------------------------------
+    def update(self, t_s: float, alt_m: float, vz_m_s: float, thrust_norm: float,
+               contact: bool, crashed: bool, rate_rad_s: float = 0.0) -> None:
+        """One control period at sim time t_s.
+
+        alt_m: altitude above home (m, up), vz_m_s: NED vertical velocity (m/s, down-positive),
+        thrust_norm: collective thrust commanded this period (0..1), contact: the vehicle touches
+        the ground, crashed: the vehicle reports a crash, rate_rad_s: body rate magnitude (rad/s).
+        Non-finite measurements count as "moving / in the air" (never as landed).
+        """
+        c = self.config
+        self._t = t_s
+        self._contact = bool(contact)
+        if crashed and not self._crashed:
+            self._crashed = True
+            if self.armed:
+                self._disarm(t_s, "Crash detected: motors stopped", Severity.CRITICAL)
+            else:
+                self._event(t_s, Severity.CRITICAL, "Crash detected")
+        # Offboard loss: checked every period, so it fires within COM_OF_LOSS_T + one period.
+        if self.mode is FlightMode.OFFBOARD and t_s - self._sp_last > c.offboard_loss_timeout_s + EPS:
+            if self.armed:
+                land = c.offboard_loss_action == OBL_ACTION_LAND
+                self._set_mode(t_s, FlightMode.LAND if land else FlightMode.HOLD, failsafe=True)
+                self._event(t_s, Severity.CRITICAL,
+                            "Failsafe: offboard lost, " + ("landing" if land else "holding"))
+            else:
+                self._set_mode(t_s, FlightMode.HOLD)
+        if not self.armed:
+            self._set_landed(t_s, True)
+            self.landed_state = LandedState.ON_GROUND
+            return
+        self._land_detector(t_s, alt_m, vz_m_s, thrust_norm, rate_rad_s)
+        # TAKEOFF -> HOLD at the take-off altitude.
+        if (self.mode is FlightMode.TAKEOFF and not self.landed and math.isfinite(alt_m)
+                and alt_m >= c.takeoff_alt_m - c.takeoff_tolerance_m):
+            self._set_mode(t_s, FlightMode.HOLD)
+            self._event(t_s, Severity.INFO, "Takeoff complete, holding")
+        # Auto-disarm.
+        if self.landed:
+            limit = c.disarm_land_s if self.has_flown else c.disarm_preflight_s
+            since = self._t_landed if self.has_flown else max(self._t_arm, self._t_landed)
+            if limit >= 0 and t_s - since >= limit - EPS:
+                self._disarm(t_s, "Auto-disarmed after landing" if self.has_flown
+                             else "Auto-disarmed: no takeoff")
+                self.landed_state = LandedState.ON_GROUND
+                return
+        # landed_state (PX4 mavlink EXTENDED_SYS_STATE stream).
+        if self.landed:
+            self.landed_state = LandedState.ON_GROUND
+        elif not self.maybe_landed:
+            if self.mode is FlightMode.TAKEOFF:
+                self.landed_state = LandedState.TAKEOFF
+            elif self.mode is FlightMode.LAND:
+                self.landed_state = LandedState.LANDING
+            else:
+                self.landed_state = LandedState.IN_AIR
+
+    def _land_detector(self, t_s: float, alt_m: float, vz_m_s: float, thrust_norm: float,
+                       rate_rad_s: float) -> None:
+        c = self.config
+        finite = math.isfinite(alt_m) and math.isfinite(vz_m_s) and math.isfinite(thrust_norm)
+        low_thrust = finite and thrust_norm <= c.land_low_thrust_frac * c.hover_thrust_norm
+        still = finite and abs(vz_m_s) < c.land_vz_max_m_s
+        near = self._contact or (finite and alt_m <= c.near_ground_alt_m)
+        in_descend = self.mode is FlightMode.LAND  # "hit ground": commanded down but not moving
+        gc_raw = near and still and (low_thrust or in_descend)
+        self._gc_since, self.ground_contact = hysteresis(
+            gc_raw, self.ground_contact, self._gc_since, t_s, c.ground_contact_s)
+        not_rotating = not (rate_rad_s > c.land_rot_max_rad_s) and math.isfinite(rate_rad_s)
+        ml_raw = self.ground_contact and low_thrust and not_rotating
+        self._ml_since, self.maybe_landed = hysteresis(
+            ml_raw, self.maybe_landed, self._ml_since, t_s, c.maybe_landed_s)
+        self._ld_since, landed = hysteresis(
+            self.maybe_landed, self.landed, self._ld_since, t_s, c.landed_s)
+        self._set_landed(t_s, landed)

@@ -1,0 +1,119 @@
+"""How ``fxt sim`` runs: :class:`SimServerConfig` (validated at construction) and the default
+telemetry stream rates."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Mapping
+
+from link.transport import SigningConfig, mavlink
+from sim_vehicle.params import SimConfig, VehicleParams
+from sim_vehicle.personality.registry import PERSONALITY_CLASSES
+
+__all__ = ["SimServerConfig", "DEFAULT_STREAM_RATES_HZ", "STREAM_ORDER", "PERSONALITIES", "INF_RATE"]
+
+PERSONALITIES = tuple(PERSONALITY_CLASSES)  # ("px4", "ardupilot")
+INF_RATE = math.inf  # "every control period"
+
+# Default stream rates (Hz, sim time); inf = every control period. The first three are the
+# state sample (DESIGN.md data flow); the GCS treats LOCAL_POSITION_NED as its end.
+DEFAULT_STREAM_RATES_HZ: Mapping[int, float] = {
+    mavlink.MAVLINK_MSG_ID_ATTITUDE: INF_RATE,
+    mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: INF_RATE,
+    mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: INF_RATE,
+    mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 10.0,
+    mavlink.MAVLINK_MSG_ID_ATTITUDE_TARGET: 10.0,
+    mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 5.0,
+    mavlink.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
+    mavlink.MAVLINK_MSG_ID_HOME_POSITION: 0.2,
+}
+STREAM_ORDER = tuple(DEFAULT_STREAM_RATES_HZ)  # the send order within one control period
+
+
+@dataclass(frozen=True)
+class SimServerConfig:
+    """How ``fxt sim`` runs.
+
+    mavlink_url: the offboard/API link (default as PX4 SITL: ``udpout:127.0.0.1:14540``);
+    gcs_url: optional second link (e.g. ``udpout:127.0.0.1:14550``).
+    vehicle, sim: the plant and simulation parameters; payload_kg on board at start (kg).
+    speed: real-time factor (> 0) of the paced clock. lockstep: one control period per setpoint;
+    lockstep_idle_s: wall time without setpoints after which lockstep free-runs (s).
+    duration_s: stop after this much sim time (None = run until stopped).
+    system_id/component_id: our MAVLink address. signing: MAVLink 2 signing on every link.
+    heartbeat_period_s: HEARTBEAT period (wall time, s). stream_rates_hz: overrides of
+    DEFAULT_STREAM_RATES_HZ (msg id -> Hz; inf = every period, 0 = off).
+    home_*: the geodetic home the NED origin maps to (PX4 SITL's default).
+    offboard_loss_timeout_s, takeoff_alt_m, land_speed_m_s: starting COM_OF_LOSS_T,
+    MIS_TAKEOFF_ALT, MPC_LAND_SPEED (ArduPilot: LAND_SPEED).
+    personality: "px4" (default) or "ardupilot" (see the module docstring).
+    arming_delay_s: ArduPilot only: sim time after boot until the EKF has a position estimate and
+    arming is allowed (s, >= 0; ArduPilot SITL needs 35-45 s).
+    """
+
+    mavlink_url: str = "udpout:127.0.0.1:14540"
+    gcs_url: str | None = None
+    vehicle: VehicleParams = field(default_factory=VehicleParams.mambo)
+    sim: SimConfig = field(default_factory=SimConfig)
+    payload_kg: float = 0.0
+    speed: float = 1.0
+    lockstep: bool = False
+    # long enough that a loaded machine's stall of the app (GC, CPU contention) does not make the
+    # emulator free-run mid-flight and break lockstep's determinism; short enough for failsafes
+    lockstep_idle_s: float = 0.5
+    duration_s: float | None = None
+    system_id: int = 1
+    component_id: int = 1
+    signing: SigningConfig | None = None
+    heartbeat_period_s: float = 1.0
+    stream_rates_hz: Mapping[int, float] | None = None
+    home_lat_deg: float = 47.397742
+    home_lon_deg: float = 8.545594
+    home_alt_m: float = 488.0
+    offboard_loss_timeout_s: float = 1.0
+    takeoff_alt_m: float = 1.0
+    land_speed_m_s: float = 0.5
+    personality: str = "px4"
+    arming_delay_s: float = 3.0
+
+    def __post_init__(self) -> None:
+        if self.personality not in PERSONALITIES:
+            raise ValueError(f"personality must be one of {', '.join(PERSONALITIES)}, got {self.personality!r}")
+        a = self.arming_delay_s
+        if not (isinstance(a, (int, float)) and not isinstance(a, bool) and math.isfinite(a) and a >= 0):
+            raise ValueError(f"arming_delay_s must be a finite number >= 0 s, got {a!r}")
+        if not isinstance(self.mavlink_url, str) or not self.mavlink_url.strip():
+            raise ValueError(f"mavlink_url must be a connection string, got {self.mavlink_url!r}")
+        if self.gcs_url is not None and (not isinstance(self.gcs_url, str) or not self.gcs_url.strip()):
+            raise ValueError(f"gcs_url must be a connection string or None, got {self.gcs_url!r}")
+        if not isinstance(self.vehicle, VehicleParams):
+            raise ValueError(f"vehicle must be VehicleParams, got {type(self.vehicle).__name__}")
+        if not isinstance(self.sim, SimConfig):
+            raise ValueError(f"sim must be SimConfig, got {type(self.sim).__name__}")
+        p = self.payload_kg
+        if not (isinstance(p, (int, float)) and math.isfinite(p) and 0.0 <= p <= self.vehicle.max_payload_kg):
+            raise ValueError(f"payload must be in [0, {self.vehicle.max_payload_kg * 1e3:g}] g, got "
+                             f"{p * 1e3 if isinstance(p, (int, float)) else p!r} g")
+        for name in ("speed", "lockstep_idle_s", "heartbeat_period_s", "offboard_loss_timeout_s",
+                     "takeoff_alt_m", "land_speed_m_s"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
+        if self.duration_s is not None and not (isinstance(self.duration_s, (int, float))
+                                                and math.isfinite(self.duration_s) and self.duration_s > 0):
+            raise ValueError(f"duration_s must be > 0 s or None, got {self.duration_s!r}")
+        for name in ("system_id", "component_id"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or not 1 <= v <= 254:
+                raise ValueError(f"{name} must be an integer 1..254, got {v!r}")
+        for mid, hz in (self.stream_rates_hz or {}).items():
+            if mid not in DEFAULT_STREAM_RATES_HZ:
+                raise ValueError(f"stream_rates_hz: message id {mid!r} is not a stream "
+                                 f"(streams: {sorted(DEFAULT_STREAM_RATES_HZ)})")
+            if not (isinstance(hz, (int, float)) and not math.isnan(hz) and hz >= 0):
+                raise ValueError(f"stream_rates_hz[{mid}] must be >= 0 Hz (inf = every period), got {hz!r}")
+        for name, lo, hi in (("home_lat_deg", -90, 90), ("home_lon_deg", -180, 180), ("home_alt_m", -500, 9000)):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and lo <= v <= hi):
+                raise ValueError(f"{name} must be in [{lo}, {hi}], got {v!r}")
