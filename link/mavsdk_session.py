@@ -78,6 +78,7 @@ from link.session import (
     VehicleTimeout,
 )
 from link.session.params import to_float32, validate_param_name, validate_param_value
+from link.session.telemetry import publish_sample
 from link.state import TelemetryLimits, VehicleState
 from link.transport import LinkStats, parse_url
 
@@ -371,20 +372,11 @@ class MavsdkSession:
         st.time_boot_ms = self._att_tbm
         s = Sample(self._att_tbm, x, y, z, vx, vy, vz, st.roll, st.pitch, st.yaw, st.p, st.q, st.r,
                    time.monotonic())
-        self.latest_sample = s
-        self.sample_count += 1
-        if self._sample_waiters:
-            waiters, self._sample_waiters = self._sample_waiters, []
-            for fut in waiters:
-                if not fut.done():
-                    fut.set_result(None)
-        cb = self.on_sample
-        if cb is not None:
-            try:
-                cb(s)
-            except Exception:  # noqa: BLE001
-                self.callback_errors += 1
-                log.exception("on_sample hook raised")
+        publish_sample(self, s, self._hook_failed)
+
+    def _hook_failed(self) -> None:
+        self.callback_errors += 1
+        log.exception("on_sample hook raised")
 
     def _on_armed(self, armed: bool) -> None:
         self.state.armed = bool(armed)

@@ -26,7 +26,26 @@ if TYPE_CHECKING:
 
 log = logging.getLogger("link.session")
 
-__all__ = ["Telemetry"]
+__all__ = ["Telemetry", "publish_sample"]
+
+
+def publish_sample(holder: Any, sample: Sample, hook_failed: Callable[[], None]) -> None:
+    """Make ``sample`` the holder's newest (``latest_sample``, ``sample_count``), wake the futures
+    in its ``_sample_waiters`` and call its ``on_sample`` hook; ``hook_failed()`` runs (inside the
+    except block) when the hook raises. Shared by both session backends."""
+    holder.latest_sample = sample
+    holder.sample_count += 1
+    if holder._sample_waiters:
+        waiters, holder._sample_waiters = holder._sample_waiters, []
+        for fut in waiters:
+            if not fut.done():
+                fut.set_result(None)
+    cb = holder.on_sample
+    if cb is not None:
+        try:
+            cb(sample)
+        except Exception:  # noqa: BLE001 - a display hook must not stop the reader
+            hook_failed()
 
 
 class Telemetry:
@@ -222,19 +241,10 @@ class Telemetry:
             return
         st.time_boot_ms = tbm
         s = Sample(tbm, x, y, z, vx, vy, vz, st.roll, st.pitch, st.yaw, st.p, st.q, st.r, now)
-        self.latest_sample = s
-        self.sample_count += 1
-        if self._sample_waiters:
-            waiters, self._sample_waiters = self._sample_waiters, []
-            for fut in waiters:
-                if not fut.done():
-                    fut.set_result(None)
-        cb = self.on_sample
-        if cb is not None:
-            try:
-                cb(s)
-            except Exception:  # noqa: BLE001
-                self._s._callback_failed("on_sample hook")
+        publish_sample(self, s, self._hook_failed)
+
+    def _hook_failed(self) -> None:
+        self._s._callback_failed("on_sample hook")
 
     def _on_extended_sys_state(self, msg, now: float) -> None:
         self._s.state.landed_state = landed_state_name(msg.landed_state)

@@ -370,17 +370,11 @@ class VehicleSession:
         """:meth:`Telemetry.next_sample`."""
         return await self.telemetry.next_sample(timeout_s, after)
 
-    async def command_long(
-        self,
-        command: int,
-        params: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
-        *,
-        timeout_s: float = 0.5,
-        retries: int = 3,
-        in_progress_timeout_s: float = 3.0,
-    ) -> CommandResult:
+    async def command_long(self, command: int, params: tuple[float, ...] = (0.0,) * 7, *, timeout_s: float = 0.5,
+                           retries: int = 3, in_progress_timeout_s: float = 3.0) -> CommandResult:
         """:meth:`Commands.command_long`."""
-        return await self.commands.command_long(command, params, timeout_s=timeout_s, retries=retries, in_progress_timeout_s=in_progress_timeout_s)
+        return await self.commands.command_long(command, params, timeout_s=timeout_s, retries=retries,
+                                                in_progress_timeout_s=in_progress_timeout_s)
 
     async def arm(self) -> CommandResult:
         """:meth:`Commands.arm`."""
@@ -460,7 +454,8 @@ class VehicleSession:
                              type_mask: int | None = None,
                              body_rates: tuple[float, float, float] | None = None) -> bool:
         """:meth:`Offboard.send_attitude_target`."""
-        return self.offboard.send_attitude_target(roll, pitch, yaw, thrust_norm, body_yaw_rate, time_boot_ms=time_boot_ms, type_mask=type_mask, body_rates=body_rates)
+        return self.offboard.send_attitude_target(roll, pitch, yaw, thrust_norm, body_yaw_rate, time_boot_ms=time_boot_ms,
+                                                  type_mask=type_mask, body_rates=body_rates)
 
     def send_actuator_controls(self, tau_roll: float, tau_pitch: float, tau_yaw: float, thrust: float, *,
                                time_usec: int | None = None) -> bool:

@@ -37,6 +37,7 @@ from sim_vehicle.autopilot import AutopilotConfig
 from sim_vehicle.param_table import C_CAST, ParameterTable, ParamSpec, ardupilot_parameter_specs
 from sim_vehicle.personality.ardupilot_commander import CopterCommander, CopterConfig
 from sim_vehicle.personality.base import (
+    BASE_CAPABILITIES,
     IGN_ALL_RATES,
     IGN_ATTITUDE,
     IGN_THRUST,
@@ -52,11 +53,6 @@ if TYPE_CHECKING:
 
 __all__ = ["ArduPilotPersonality", "ClimbRateLoop"]
 
-_CAPABILITIES = (
-    mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
-    | mavlink.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
-    | mavlink.MAV_PROTOCOL_CAPABILITY_FLIGHT_TERMINATION
-)
 _FLIGHT_SW_VERSION = (4 << 24) | (7 << 16) | (0 << 8) | 0  # "ArduCopter 4.7.0-dev"
 _BASE_MODE = 0x59  # CUSTOM_MODE_ENABLED | GUIDED_ENABLED | STABILIZE_ENABLED | MANUAL_INPUT_ENABLED
 _Q_UNIT_TOL = 1e-3  # ArduPilot's Quaternion::is_unit_length
@@ -149,7 +145,7 @@ class ArduPilotPersonality(Personality):
 
     name = "ardupilot"
     mav_autopilot = mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
-    capabilities = _CAPABILITIES
+    capabilities = BASE_CAPABILITIES | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
     flight_sw_version = _FLIGHT_SW_VERSION
     param_encoding = C_CAST
     streams_unprompted = False  # ArduPilot streams nothing until asked (its "default rate" is off)

@@ -27,7 +27,7 @@ from sim_vehicle.personality.common import (
     EPS,
     CommandOutcome,
     CommandResult,
-    Event,
+    CommanderBase,
     LandedState,
     MavState,
     Severity,
@@ -85,7 +85,7 @@ class CopterConfig:
         check(self.hover_thrust_norm < 1.0, f"hover_thrust_norm must be < 1, got {self.hover_thrust_norm!r}")
 
 
-class CopterCommander:
+class CopterCommander(CommanderBase):
     """ArduCopter's arming, modes, land detector and auto-disarm; the same calling convention as
     :class:`Commander` (``update`` once per control period, requests at any time, sim time t_s).
 
@@ -94,39 +94,21 @@ class CopterCommander:
     FS_GCS_ENABLE = 0), ``has_flown``, ``custom_mode``, ``mav_state``, ``events``.
     """
 
-    __slots__ = (
-        "config", "armed", "mode", "ready", "landed", "ground_contact", "landed_state", "failsafe",
-        "has_flown", "events", "_t_arm", "_t_landed", "_ld_since", "_contact", "_crashed", "_sp_last",
-    )
+    __slots__ = ("ready",)
 
-    def __init__(self, config: CopterConfig | None = None) -> None:
-        self.config = config if config is not None else CopterConfig()
-        check(isinstance(self.config, CopterConfig),
-               f"config must be a CopterConfig, got {type(self.config).__name__}")
-        self.events: list[Event] = []
-        self.reset()
+    config_type = CopterConfig
+    boot_mode = CopterMode.STABILIZE
+    refusal = CommandResult.FAILED  # as ArduPilot answers, with the reason as STATUSTEXT
+    arm_denied_text = "{}"
+    armed_text = "Arming motors"
+    not_landed_reason = "Disarm: not landed"
+    disarm_denied_text = "{}"
+    disarmed_text = "Disarming motors"
 
     def reset(self) -> None:
         """Back to boot: disarmed, STABILIZE, EKF not ready, landed, no events."""
-        self.armed = False
-        self.mode = CopterMode.STABILIZE
+        super().reset()
         self.ready = False
-        self.landed = True
-        self.ground_contact = True
-        self.landed_state = LandedState.ON_GROUND
-        self.failsafe = False
-        self.has_flown = False
-        self.events.clear()
-        self._t_arm = 0.0
-        self._t_landed = 0.0
-        self._ld_since: float | None = None
-        self._contact = True
-        self._crashed = False
-        self._sp_last = -math.inf
-
-    def set_config(self, config: CopterConfig) -> None:
-        check(isinstance(config, CopterConfig), f"config must be a CopterConfig, got {type(config).__name__}")
-        self.config = config
 
     @property
     def custom_mode(self) -> int:
@@ -136,14 +118,6 @@ class CopterCommander:
     def mav_state(self) -> MavState:
         return MavState.ACTIVE if self.armed else MavState.STANDBY
 
-    def pop_events(self) -> list[Event]:
-        out = self.events[:]
-        self.events.clear()
-        return out
-
-    def _event(self, t_s: float, severity: Severity, text: str) -> None:
-        self.events.append(Event(t_s, severity, text))
-
     def _update_ready(self, t_s: float) -> None:
         if not self.ready and t_s >= self.config.arming_delay_s - EPS:
             self.ready = True
@@ -151,48 +125,15 @@ class CopterCommander:
             self._event(t_s, Severity.INFO, "EKF3 IMU0 origin set")
 
     # ---- GUIDED attitude targets ---------------------------------------------------------
-    def note_setpoint(self, t_s: float) -> None:
-        """An accepted SET_ATTITUDE_TARGET in GUIDED at sim time t_s (restarts GUID_TIMEOUT)."""
-        if t_s > self._sp_last:
-            self._sp_last = t_s
-
-    @property
-    def last_setpoint_t_s(self) -> float:
-        return self._sp_last
-
     def guided_target_stale(self, t_s: float) -> bool:
         """True once GUID_TIMEOUT has passed since the newest attitude target."""
         return t_s - self._sp_last > self.config.guided_timeout_s + EPS
 
     # ---- requests -----------------------------------------------------------------------
-    def request_arm(self, t_s: float, arm: bool, *, force: bool = False, payload_kg: float = 0.0,
-                    max_payload_kg: float = math.inf) -> CommandOutcome:
-        """Arm (pre-arm checks unless forced) or disarm (only when landed or on the ground, unless
-        forced). A refusal is FAILED (4), as ArduPilot answers, with the reason as STATUSTEXT."""
+    def _before_request(self, t_s: float) -> None:
         self._update_ready(t_s)
-        if arm:
-            if self.armed:
-                return CommandOutcome(CommandResult.ACCEPTED)
-            reason = "" if force else self._prearm_failure(payload_kg, max_payload_kg)
-            if reason:
-                self._event(t_s, Severity.CRITICAL, reason)
-                return CommandOutcome(CommandResult.FAILED, reason)
-            self.armed = True
-            self.has_flown = False
-            self._t_arm = t_s
-            self._t_landed = t_s
-            self._event(t_s, Severity.INFO, "Arming motors")
-            return CommandOutcome(CommandResult.ACCEPTED)
-        if not self.armed:
-            return CommandOutcome(CommandResult.ACCEPTED)
-        if not (force or self.landed or self._contact):
-            reason = "Disarm: not landed"
-            self._event(t_s, Severity.CRITICAL, reason)
-            return CommandOutcome(CommandResult.FAILED, reason)
-        self._disarm(t_s, "Disarming motors")
-        return CommandOutcome(CommandResult.ACCEPTED)
 
-    def _prearm_failure(self, payload_kg: float, max_payload_kg: float) -> str:
+    def _prearm_failure(self, t_s: float, payload_kg: float, max_payload_kg: float) -> str:
         if self._crashed:
             return "PreArm: Crash detected"
         if not self.ready:

@@ -7,13 +7,13 @@ from __future__ import annotations
 
 import enum
 import math
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 from link.wire.modes import Px4AutoSubMode, Px4MainMode, px4_custom_mode, px4_split
 
 __all__ = [
     "FORCE_MAGIC", "FlightMode", "CommandResult", "LandedState", "Severity", "MavState", "CommandOutcome",
-    "Event", "hysteresis", "check", "check_finite", "EPS", "finite", "as_int", "clamp01",
+    "Event", "hysteresis", "check", "check_finite", "EPS", "finite", "as_int", "clamp01", "CommanderBase",
 ]
 
 FORCE_MAGIC = 21196.0  # COMPONENT_ARM_DISARM param2 that forces (dis)arming, as PX4/ArduPilot
@@ -173,3 +173,111 @@ def as_int(value: float) -> int | None:
 def clamp01(x: float) -> float:
     """``x`` limited to [0, 1] (thrust on the wire)."""
     return 0.0 if x < 0.0 else (1.0 if x > 1.0 else x)
+
+
+class CommanderBase:
+    """What both commanders share: a validated, swappable ``config`` (of ``config_type``) and
+    ``events``, the STATUSTEXT-worthy events raised since the last ``pop_events()``. The subclass
+    defines ``reset()`` (called at construction: back to boot)."""
+
+    __slots__ = ("config", "events", "armed", "mode", "landed", "ground_contact", "landed_state", "failsafe",
+                 "has_flown", "_t_arm", "_t_landed", "_ld_since", "_contact", "_crashed", "_sp_last")
+    config_type: type = object
+    boot_mode: Any = None
+    # How the autopilot words and answers arming requests (PX4's texts; ArduPilot overrides).
+    refusal = CommandResult.DENIED
+    arm_denied_text = "Arming denied: {}"
+    armed_text = "Armed by external command"
+    not_landed_reason = "not landed"
+    disarm_denied_text = "Disarming denied: {}"
+    disarmed_text = "Disarmed by external command"
+
+    def __init__(self, config: Any = None) -> None:
+        self.config = config if config is not None else self.config_type()
+        self._check_config(self.config)
+        self.events: list[Event] = []
+        self.reset()
+
+    def reset(self) -> None:
+        """Back to boot: disarmed in ``boot_mode``, landed, no events (subclasses add their own)."""
+        self.armed = False
+        self.mode = self.boot_mode
+        self.landed = True
+        self.ground_contact = True
+        self.landed_state = LandedState.ON_GROUND
+        self.failsafe = False
+        self.has_flown = False
+        self.events.clear()
+        self._t_arm = 0.0
+        self._t_landed = 0.0
+        self._ld_since: float | None = None
+        self._contact = True
+        self._crashed = False
+        self._sp_last = -math.inf
+
+    def _check_config(self, config: Any) -> None:
+        name = self.config_type.__name__
+        check(isinstance(config, self.config_type), f"config must be a {name}, got {type(config).__name__}")
+
+    def set_config(self, config: Any) -> None:
+        """Apply new timings at once (a parameter change)."""
+        self._check_config(config)
+        self.config = config
+
+    def pop_events(self) -> list[Event]:
+        out = self.events[:]
+        self.events.clear()
+        return out
+
+    def _event(self, t_s: float, severity: Severity, text: str) -> None:
+        self.events.append(Event(t_s, severity, text))
+
+    # ---- offboard setpoints -------------------------------------------------------------------
+    def note_setpoint(self, t_s: float) -> None:
+        """An accepted offboard setpoint at sim time t_s."""
+        if t_s > self._sp_last:
+            self._sp_last = t_s
+
+    @property
+    def last_setpoint_t_s(self) -> float:
+        """Sim time of the newest setpoint (-inf if none)."""
+        return self._sp_last
+
+    # ---- arming ------------------------------------------------------------------------------
+    def request_arm(self, t_s: float, arm: bool, *, force: bool = False, payload_kg: float = 0.0,
+                    max_payload_kg: float = math.inf) -> CommandOutcome:
+        """Arm (pre-arm checks unless forced) or disarm (only when landed or on the ground, unless
+        forced). A refusal is ``refusal`` with the reason, also raised as a STATUSTEXT."""
+        self._before_request(t_s)
+        if arm:
+            if self.armed:
+                return CommandOutcome(CommandResult.ACCEPTED)
+            reason = "" if force else self._prearm_failure(t_s, payload_kg, max_payload_kg)
+            if reason:
+                self._event(t_s, Severity.CRITICAL, self.arm_denied_text.format(reason))
+                return CommandOutcome(self.refusal, reason)
+            self.armed = True
+            self.has_flown = False
+            self.failsafe = False
+            self._t_arm = t_s
+            self._t_landed = t_s
+            self._event(t_s, Severity.INFO, self.armed_text)
+            return CommandOutcome(CommandResult.ACCEPTED)
+        if not self.armed:
+            return CommandOutcome(CommandResult.ACCEPTED)
+        if not (force or self.landed or self._contact):
+            reason = self.not_landed_reason
+            self._event(t_s, Severity.CRITICAL, self.disarm_denied_text.format(reason))
+            return CommandOutcome(self.refusal, reason)
+        self._disarm(t_s, self.disarmed_text)
+        return CommandOutcome(CommandResult.ACCEPTED)
+
+    def _before_request(self, t_s: float) -> None:
+        """Bring time-driven state up to ``t_s`` before a request is judged."""
+
+    def _prearm_failure(self, t_s: float, payload_kg: float, max_payload_kg: float) -> str:
+        """Why arming is refused now ("" = it is not)."""
+        raise NotImplementedError
+
+    def _disarm(self, t_s: float, text: str, severity: Severity = Severity.INFO) -> None:
+        raise NotImplementedError

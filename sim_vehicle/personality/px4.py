@@ -22,6 +22,7 @@ from link.transport import mavlink
 from link.wire.frames import euler_to_quaternion, quaternion_to_euler
 from sim_vehicle.param_table import BYTEWISE, ParameterTable
 from sim_vehicle.personality.base import (
+    BASE_CAPABILITIES,
     IDENTITY_Q,
     IGN_ATTITUDE,
     IGN_PITCH_RATE,
@@ -42,11 +43,6 @@ if TYPE_CHECKING:
 
 __all__ = ["Px4Personality", "OffboardSetpoint"]
 
-_CAPABILITIES = (
-    mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
-    | mavlink.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
-    | mavlink.MAV_PROTOCOL_CAPABILITY_FLIGHT_TERMINATION
-)
 _FLIGHT_SW_VERSION = (1 << 24) | (15 << 16) | (0 << 8) | 255  # "PX4 v1.15.0, official"
 
 
@@ -68,7 +64,7 @@ class Px4Personality(Personality):
 
     name = "px4"
     mav_autopilot = mavlink.MAV_AUTOPILOT_PX4
-    capabilities = _CAPABILITIES
+    capabilities = BASE_CAPABILITIES | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
     flight_sw_version = _FLIGHT_SW_VERSION
     param_encoding = BYTEWISE
     streams_unprompted = True

@@ -35,7 +35,7 @@ from sim_vehicle.personality.common import (
     EPS,
     CommandOutcome,
     CommandResult,
-    Event,
+    CommanderBase,
     FlightMode,
     LandedState,
     MavState,
@@ -107,7 +107,7 @@ class CommanderConfig:
 _RING = 3  # setpoint times kept for the stream-rate check
 
 
-class Commander:
+class Commander(CommanderBase):
     """The PX4-like state machine. Call ``update`` once per control period with measured values;
     requests (arm, mode, takeoff, land) may come at any time between updates.
 
@@ -118,45 +118,21 @@ class Commander:
     """
 
     __slots__ = (
-        "config", "armed", "mode", "landed", "maybe_landed", "ground_contact", "landed_state",
-        "failsafe", "has_flown", "events", "_sp_times", "_sp_n", "_sp_last", "_t_arm", "_t_landed",
-        "_gc_since", "_ml_since", "_ld_since", "_contact", "_crashed", "_t",
+        "maybe_landed", "_sp_times", "_sp_n", "_gc_since", "_ml_since", "_t",
     )
 
-    def __init__(self, config: CommanderConfig | None = None) -> None:
-        self.config = config if config is not None else CommanderConfig()
-        check(isinstance(self.config, CommanderConfig),
-               f"config must be a CommanderConfig, got {type(self.config).__name__}")
-        self.events: list[Event] = []
-        self.reset()
+    config_type = CommanderConfig
+    boot_mode = FlightMode.HOLD
 
     def reset(self) -> None:
         """Back to boot: disarmed, HOLD, landed, no setpoint seen, no events."""
-        self.armed = False
-        self.mode = FlightMode.HOLD
-        self.landed = True
+        super().reset()
         self.maybe_landed = True
-        self.ground_contact = True
-        self.landed_state = LandedState.ON_GROUND
-        self.failsafe = False
-        self.has_flown = False
-        self.events.clear()
         self._sp_times = [-math.inf] * _RING
         self._sp_n = 0
-        self._sp_last = -math.inf
-        self._t_arm = 0.0
-        self._t_landed = 0.0
         self._gc_since: float | None = None
         self._ml_since: float | None = None
-        self._ld_since: float | None = None
-        self._contact = True
-        self._crashed = False
         self._t = 0.0
-
-    def set_config(self, config: CommanderConfig) -> None:
-        """Apply new timings at once (a parameter change)."""
-        check(isinstance(config, CommanderConfig), f"config must be a CommanderConfig, got {type(config).__name__}")
-        self.config = config
 
     # ---- derived wire values ------------------------------------------------------------
     @property
@@ -169,14 +145,6 @@ class Commander:
             return MavState.CRITICAL
         return MavState.ACTIVE if self.armed else MavState.STANDBY
 
-    def pop_events(self) -> list[Event]:
-        out = self.events[:]
-        self.events.clear()
-        return out
-
-    def _event(self, t_s: float, severity: Severity, text: str) -> None:
-        self.events.append(Event(t_s, severity, text))
-
     # ---- offboard proof of life -----------------------------------------------------------
     def note_setpoint(self, t_s: float) -> None:
         """A valid offboard setpoint arrived at sim time t_s (counts as proof of life in any mode,
@@ -184,13 +152,7 @@ class Commander:
         ring = self._sp_times
         ring[self._sp_n % _RING] = t_s
         self._sp_n += 1
-        if t_s > self._sp_last:
-            self._sp_last = t_s
-
-    @property
-    def last_setpoint_t_s(self) -> float:
-        """Sim time of the newest setpoint (-inf if none)."""
-        return self._sp_last
+        super().note_setpoint(t_s)
 
     def offboard_signal_ok(self, t_s: float) -> bool:
         """True if the setpoint stream is alive at t_s: the newest setpoint is at most
@@ -211,32 +173,6 @@ class Commander:
         return (last - min(recent)) / (len(recent) - 1) < period
 
     # ---- requests -----------------------------------------------------------------------
-    def request_arm(self, t_s: float, arm: bool, *, force: bool = False, payload_kg: float = 0.0,
-                    max_payload_kg: float = math.inf) -> CommandOutcome:
-        """Arm (pre-arm checks) or disarm (only when landed or on the ground, unless forced)."""
-        if arm:
-            if self.armed:
-                return CommandOutcome(CommandResult.ACCEPTED)
-            reason = self._prearm_failure(t_s, payload_kg, max_payload_kg) if not force else ""
-            if reason:
-                self._event(t_s, Severity.CRITICAL, f"Arming denied: {reason}")
-                return CommandOutcome(CommandResult.DENIED, reason)
-            self.armed = True
-            self.has_flown = False
-            self.failsafe = False
-            self._t_arm = t_s
-            self._t_landed = t_s
-            self._event(t_s, Severity.INFO, "Armed by external command")
-            return CommandOutcome(CommandResult.ACCEPTED)
-        if not self.armed:
-            return CommandOutcome(CommandResult.ACCEPTED)
-        if not (force or self.landed or self._contact):
-            reason = "not landed"
-            self._event(t_s, Severity.CRITICAL, f"Disarming denied: {reason}")
-            return CommandOutcome(CommandResult.DENIED, reason)
-        self._disarm(t_s, "Disarmed by external command")
-        return CommandOutcome(CommandResult.ACCEPTED)
-
     def _prearm_failure(self, t_s: float, payload_kg: float, max_payload_kg: float) -> str:
         if self._crashed:
             return "vehicle crashed"
