@@ -21,6 +21,7 @@ import pytest
 from pymavlink import mavutil
 
 import link.transport as transport
+import link.transport.signing as transport_signing
 from gcs.fly import FlightOptions, fly_async
 from gcs.scenarios import scenario_from_dict
 from link.session import VehicleSession, VehicleTimeout
@@ -332,7 +333,7 @@ async def test_restart_after_more_than_60s_and_with_a_clock_that_went_back(tmp_p
     since the vehicle never hears a valid frame it never answers: no link until the clock catches up."""
     offset = {"s": 0.0}
     real_now = transport.signing_timestamp_now
-    monkeypatch.setattr(transport, "signing_timestamp_now", lambda: real_now() + int(offset["s"] * S))
+    monkeypatch.setattr(transport_signing, "signing_timestamp_now", lambda: real_now() + int(offset["s"] * S))
     ts_file = str(tmp_path / "gcs.ts")
     vport = free_udp_port()
     server = SimServer(SimServerConfig(mavlink_url=f"udpin:127.0.0.1:{vport}", signing=SigningConfig(KEY)))

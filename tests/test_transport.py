@@ -16,6 +16,7 @@ import time
 import pytest
 
 from link import transport
+from link.transport import signing as transport_signing
 from link.transport import (
     EndpointUrl,
     LinkStats,
@@ -464,7 +465,7 @@ def test_signing_config_validation_and_key_file(tmp_path):
 def test_timestamp_persistence_across_restart(tmp_path, monkeypatch):
     """A sender whose clock is stuck (no RTC) must not reuse timestamps after a restart."""
     stuck = signing_timestamp_now()
-    monkeypatch.setattr(transport, "signing_timestamp_now", lambda: stuck)
+    monkeypatch.setattr(transport_signing, "signing_timestamp_now", lambda: stuck)
     tsfile = str(tmp_path / "ts")
     rx = make_signed_rx()
     url = f"udpout:127.0.0.1:{rx.local_address[1]}"
@@ -501,7 +502,7 @@ def test_outgoing_timestamp_follows_the_clock_after_idle(monkeypatch):
     """pymavlink alone adds +1 per message and ignores the clock; a peer restarted after > 60 s idle
     would then reject us as a too-old new stream."""
     clock = [signing_timestamp_now()]
-    monkeypatch.setattr(transport, "signing_timestamp_now", lambda: clock[0])
+    monkeypatch.setattr(transport_signing, "signing_timestamp_now", lambda: clock[0])
     tx = MavEndpoint("udpout:127.0.0.1:9", source_system=245, source_component=190, signing=SigningConfig(KEY))
     tx.open()
     try:
