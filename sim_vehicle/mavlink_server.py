@@ -154,9 +154,7 @@ class SimServer:
         self._last_sp_wall = -math.inf
         self._next_hb_wall = 0.0
         self._statustext_id = 0
-        self._busy_s = 0.0
-        self._busy_since = time.monotonic()
-        self._load_permille = 0
+        self._load = streams.LoadMeter()
 
     @property
     def _sp(self) -> Any:
@@ -316,7 +314,7 @@ class SimServer:
         d = self.config.duration_s
         if d is not None and t >= d - 1e-9:
             self.request_stop()
-        self._busy_s += time.perf_counter() - w0
+        self._load.add(time.perf_counter() - w0)
 
     # ---- events / STATUSTEXT ---------------------------------------------------------------
     def _event(self, severity: Severity, text: str) -> None:
@@ -391,13 +389,7 @@ class SimServer:
         raise KeyError(mid)
 
     def _sys_status(self) -> Any:
-        now = time.monotonic()
-        span = now - self._busy_since
-        if span >= 0.5:
-            self._load_permille = min(1000, int(1000.0 * self._busy_s / span))
-            self._busy_s = 0.0
-            self._busy_since = now
-        return streams.sys_status(self._load_permille, self.links[0].ep.stats if self.links else None)
+        return streams.sys_status(self._load.permille(), self.links[0].ep.stats if self.links else None)
 
     def _home_position(self) -> Any:
         return streams.home_position(self.config, self.vehicle.t_s)

@@ -4,6 +4,7 @@ clock). Angles rad, positions m NED, time_boot_ms the sim time in ms."""
 from __future__ import annotations
 
 import math
+import time
 from typing import TYPE_CHECKING, Any
 
 from link.transport import mavlink
@@ -13,7 +14,7 @@ if TYPE_CHECKING:
     from controllers.types import StateEstimate
     from sim_vehicle.server_config import SimServerConfig
 
-__all__ = ["attitude", "attitude_quaternion", "local_position", "global_position", "home_position",
+__all__ = ["LoadMeter", "attitude", "attitude_quaternion", "local_position", "global_position", "home_position",
            "sys_status", "statustext_messages", "autopilot_version", "SENSORS"]
 
 SENSORS = (
@@ -27,6 +28,33 @@ SENSORS = (
 _EARTH_RADIUS_M = 6378137.0
 _STATUSTEXT_LEN = 50
 _UID = 0x46585453494D0001  # uid "FXTSIM" + 1
+
+
+class LoadMeter:
+    """The share of wall time the control periods take (SYS_STATUS.load, permille), measured over
+    windows of at least ``window_s``."""
+
+    __slots__ = ("window_s", "_busy_s", "_since", "_permille")
+
+    def __init__(self, window_s: float = 0.5) -> None:
+        self.window_s = window_s
+        self._busy_s = 0.0
+        self._since = time.monotonic()
+        self._permille = 0
+
+    def add(self, busy_s: float) -> None:
+        """Count ``busy_s`` (s) of work."""
+        self._busy_s += busy_s
+
+    def permille(self) -> int:
+        """The load of the last complete window (0..1000)."""
+        now = time.monotonic()
+        span = now - self._since
+        if span >= self.window_s:
+            self._permille = min(1000, int(1000.0 * self._busy_s / span))
+            self._busy_s = 0.0
+            self._since = now
+        return self._permille
 
 
 def attitude(ms: int, est: "StateEstimate") -> Any:
