@@ -324,7 +324,7 @@ async def test_fuzz_on_a_signed_link_delivers_nothing_but_allowed_radio_status()
         assert st.last_rx_monotonic == 0.0  # unauthenticated: no liveness
         assert rx.peers == []  # and no telemetry to the stray host
         assert st.unsigned_rejected > 2000 and st.bad_frames > 2000
-        assert len(rx._sig_streams) <= MAX_SIGNING_STREAMS
+        assert len(rx._signer) <= MAX_SIGNING_STREAMS
     finally:
         s.close()
         rx.close()

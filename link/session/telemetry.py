@@ -57,6 +57,7 @@ class Telemetry:
 
     def __init__(self, session: "VehicleSession") -> None:
         self._s = session
+        self._limits = session._limits
         self.latest_sample: Sample | None = None
         self.sample_count = 0
         self.on_sample: Callable[[Sample], Any] | None = None
@@ -191,8 +192,8 @@ class Telemetry:
 
     def _on_attitude(self, msg, now: float) -> None:
         tbm = msg.time_boot_ms
-        a = self._s._limits.max_angle_rad
-        w = self._s._limits.max_rate_rad_s
+        a = self._limits.max_angle_rad
+        w = self._limits.max_rate_rad_s
         roll, pitch, yaw = msg.roll, msg.pitch, msg.yaw
         p, q, r = msg.rollspeed, msg.pitchspeed, msg.yawspeed
         self._att_tbm = tbm
@@ -204,37 +205,27 @@ class Telemetry:
             return
         self._att_ok = True
         st = self._s.state
-        st.roll = roll
-        st.pitch = pitch
-        st.yaw = yaw
-        st.p = p
-        st.q = q
-        st.r = r
+        st.roll, st.pitch, st.yaw, st.p, st.q, st.r = roll, pitch, yaw, p, q, r
 
     def _on_attitude_quaternion(self, msg, now: float) -> None:
         q1, q2, q3, q4 = msg.q1, msg.q2, msg.q3, msg.q4
         n2 = q1 * q1 + q2 * q2 + q3 * q3 + q4 * q4
-        if not abs(n2 - 1.0) <= 2.0 * self._s._limits.quat_norm_tol:
+        if not abs(n2 - 1.0) <= 2.0 * self._limits.quat_norm_tol:
             self._invalid(msg.time_boot_ms, "ATTITUDE_QUATERNION", now)
             return
         self._s.state.quaternion = (q1, q2, q3, q4)
 
     def _on_local_position(self, msg, now: float) -> None:
         tbm = msg.time_boot_ms
-        pm = self._s._limits.max_pos_m
-        vm = self._s._limits.max_vel_m_s
+        pm = self._limits.max_pos_m
+        vm = self._limits.max_vel_m_s
         x, y, z, vx, vy, vz = msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz
         if not (abs(x) <= pm and abs(y) <= pm and abs(z) <= pm
                 and abs(vx) <= vm and abs(vy) <= vm and abs(vz) <= vm):
             self._invalid(tbm, "LOCAL_POSITION_NED", now)
             return
         st = self._s.state
-        st.x = x
-        st.y = y
-        st.z = z
-        st.vx = vx
-        st.vy = vy
-        st.vz = vz
+        st.x, st.y, st.z, st.vx, st.vy, st.vz = x, y, z, vx, vy, vz
         att = self._att_tbm
         # LOCAL_POSITION_NED closes the sample; it needs a good ATTITUDE of the same period.
         if att is None or not self._att_ok or abs(tbm - att) > SAMPLE_PAIRING_MS:

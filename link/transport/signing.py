@@ -104,6 +104,10 @@ class Signer:
         stored = self._read_timestamp_file()
         sig.timestamp = max(signing_timestamp_now(), stored + 1 if stored is not None else 0)
 
+    def __len__(self) -> int:
+        """Streams in the replay table (bounded by MAX_SIGNING_STREAMS)."""
+        return len(self._sig_streams)
+
     def before_send(self) -> None:
         """Outgoing timestamp = max(clock, last + 1) (the packer adds the + 1)."""
         now = signing_timestamp_now()

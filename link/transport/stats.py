@@ -50,6 +50,10 @@ class SequenceTracker:
         self._stats = stats
         self._seq: dict[tuple[int, int], list[int]] = {}  # (sys, comp) -> [last_seq, gap_bits, rx, lost]
 
+    def __len__(self) -> int:
+        """Streams tracked (bounded by MAX_SEQ_STREAMS)."""
+        return len(self._seq)
+
     def track(self, sysid: int, compid: int, seq: int) -> None:
         """Sequence-gap loss per (sysid, compid): forward gaps count as lost, a late packet filling a counted
         gap un-counts it (gap bitmap over the last 128 seqs), other backward jumps are duplicates."""
