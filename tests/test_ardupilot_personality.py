@@ -495,6 +495,7 @@ async def test_land_descends_and_disarms_after_touchdown():
 
 # ---- with the app's session and the CLI ------------------------------------------------------------
 
+@pytest.mark.realtime
 async def test_vehicle_session_sees_ardupilot_and_needs_requests_for_samples():
     server = SimServer(SimServerConfig(mavlink_url="udpin:127.0.0.1:0", personality="ardupilot",
                                        arming_delay_s=1.0, speed=4.0))

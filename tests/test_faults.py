@@ -152,6 +152,7 @@ async def test_loss_is_seeded_and_the_receiver_reports_it_within_2_percent():
     assert abs(rx.loss_pct() - injected) <= 2.0
 
 
+@pytest.mark.realtime
 async def test_jitter_reordering_and_duplicates_never_inflate_reported_loss():
     # 20 % loss + 5 +- 4 ms jitter at ~12 kmsg/s reorders heavily; 10 % duplicates on top.
     spec = FaultSpec(loss_pct=20.0, latency_ms=5.0, jitter_ms=4.0, duplicate_pct=10.0, reorder_pct=5.0, reorder_ms=3.0)
@@ -164,6 +165,7 @@ async def test_jitter_reordering_and_duplicates_never_inflate_reported_loss():
     assert abs(rx.loss_pct() - true_loss) <= 2.0
 
 
+@pytest.mark.realtime
 async def test_latency_never_delivers_early():
     async with raw_pair(to_target=FaultSpec(latency_ms=40.0, jitter_ms=10.0)) as (proxy, client, target, got):
         loop = asyncio.get_running_loop()
@@ -224,6 +226,7 @@ async def test_nan_poisoning_keeps_a_valid_crc_and_the_session_discards_the_samp
         await session.close()
 
 
+@pytest.mark.realtime
 async def test_cut_drops_one_direction_only_then_traffic_resumes():
     async with raw_pair() as (proxy, client, target, got):
         client.send(client.mav.heartbeat_encode(2, 12, 0, 0, 4))
@@ -243,6 +246,7 @@ async def test_cut_drops_one_direction_only_then_traffic_resumes():
         assert [m.get_type() for m in client.receive()] == ["HEARTBEAT"]
 
 
+@pytest.mark.realtime
 async def test_scheduled_cut_window_from_the_spec():
     async with raw_pair(to_target=FaultSpec(cut_start_s=0.0, cut_duration_s=0.25)) as (proxy, client, target, got):
         await _send_attitudes(client, 10)
@@ -255,6 +259,7 @@ async def test_scheduled_cut_window_from_the_spec():
         assert len(got) == 10
 
 
+@pytest.mark.realtime
 def test_fxt_proxy_cli_forwards_counts_and_rejects_bad_usage(tmp_path):
     bad = subprocess.run([sys.executable, "-m", "gcs.proxy", "--listen", "127.0.0.1:0", "--target", "127.0.0.1:9",
                           "--to-client", "loss=150"], capture_output=True, text=True, timeout=30)
@@ -355,6 +360,7 @@ def lossy_hover():
     return asyncio.run(run())
 
 
+@pytest.mark.realtime
 @pytest.mark.timeout(90)
 def test_20pct_loss_and_jitter_on_setpoints_hover_without_failsafe(lossy_hover):
     out, proxy, vlink, events = lossy_hover
@@ -373,6 +379,7 @@ def test_20pct_loss_and_jitter_on_setpoints_hover_without_failsafe(lossy_hover):
     assert alt["rms_m"] < 0.10 and alt["max_abs_m"] < 0.25  # bounded: no divergence, no crash
 
 
+@pytest.mark.realtime
 @pytest.mark.timeout(90)
 def test_20pct_loss_and_jitter_on_setpoints_hover_altitude_rms_below_5cm(lossy_hover):
     """Met because the vehicle drops a reordered setpoint older than one it applied (the app stamps
@@ -382,6 +389,7 @@ def test_20pct_loss_and_jitter_on_setpoints_hover_altitude_rms_below_5cm(lossy_h
     assert rms < 0.05, rms
 
 
+@pytest.mark.realtime
 @pytest.mark.timeout(60)
 async def test_setpoint_cut_2s_failsafe_lands_disarms_and_the_app_flags_it():
     async with flight_rig(lockstep=True) as rig:
@@ -407,6 +415,7 @@ async def test_setpoint_cut_2s_failsafe_lands_disarms_and_the_app_flags_it():
         assert out.result.outcome == "failed"
 
 
+@pytest.mark.realtime
 @pytest.mark.timeout(60)
 async def test_app_stops_streaming_once_the_vehicle_reports_it_left_offboard():
     """After the failsafe the app must not fly on into a mode that ignores it: its control setpoints stop once
@@ -444,6 +453,7 @@ async def test_app_stops_streaming_once_the_vehicle_reports_it_left_offboard():
         assert "hb" in seen and seen["n"] <= 300
 
 
+@pytest.mark.realtime
 @pytest.mark.timeout(60)
 async def test_app_stops_sending_and_reports_when_the_telemetry_link_is_cut():
     async with flight_rig(lockstep=True) as rig:
@@ -470,6 +480,7 @@ async def test_app_stops_sending_and_reports_when_the_telemetry_link_is_cut():
         assert rig.server.counters["setpoints"] == n
 
 
+@pytest.mark.realtime
 @pytest.mark.timeout(60)
 @pytest.mark.parametrize("crash_at", [
     800,  # 4 s into the flight
@@ -501,6 +512,7 @@ async def test_setpoint_producer_crash_stops_sending_within_one_period(monkeypat
         assert rig.event_t("Auto-disarmed") and not rig.server.vehicle.crashed
 
 
+@pytest.mark.realtime
 @pytest.mark.timeout(90)
 async def test_invalid_telemetry_discarded_output_finite_then_persistent_invalid_triggers_failsafe():
     """5 % of telemetry frames poisoned with NaN/Inf (valid CRC): samples discarded and flagged, commands finite

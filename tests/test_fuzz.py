@@ -188,6 +188,7 @@ class _Errors(logging.Handler):
         self.records.append(record)
 
 
+@pytest.mark.realtime
 @pytest.mark.timeout(150)
 async def test_fuzz_both_ports_during_a_flight(monkeypatch):
     loop = asyncio.get_running_loop()

@@ -58,6 +58,7 @@ class Proxy:
         self._reader.cancel()
 
 
+@pytest.mark.realtime
 async def test_mavproxy_shows_and_sets_payload_arms_and_disarms(tmp_path):
     server = SimServer(SimServerConfig(mavlink_url="udpin:127.0.0.1:0"))
     await server.start()

@@ -57,6 +57,7 @@ class Latest:
             await self._gen.aclose()
 
 
+@pytest.mark.realtime
 async def test_mavsdk_discovers_arms_flies_offboard_stops_lands_and_disarms():
     server = SimServer(SimServerConfig(mavlink_url="udpin:127.0.0.1:0", speed=SPEED))
     await server.start()

@@ -217,6 +217,7 @@ async def test_only_an_autopilot_component_is_taken_as_the_vehicle():
             assert s.target_system is None
 
 
+@pytest.mark.realtime
 async def test_link_loss_and_restore_detected():
     fv, s = await connected_pair(link_timeout_s=0.3)
     try:
@@ -246,6 +247,7 @@ async def test_arm_accepted_and_state_follows(pair):
     assert fv.commands[-1].command == 400 and fv.commands[-1].param1 == 1
 
 
+@pytest.mark.realtime
 async def test_command_retried_when_first_send_ignored(pair):
     fv, s = pair
     fv.ignore[176] = 2
@@ -469,6 +471,7 @@ def test_bytewise_param_roundtrip():
 
 # --------------------------------------------------------------------------------------- MAVSDK backend
 
+@pytest.mark.realtime
 async def test_mavsdk_backend_against_the_fake_vehicle():
     """MAVSDK v4 as an independent client: discovery, state, arm, params, setpoints, watchdog."""
     pytest.importorskip("mavsdk.asyncio")
@@ -582,6 +585,7 @@ async def test_native_session_flies_the_emulator_in_lockstep():
             assert s.state.invalid_samples == 0 and s.refused_setpoints == 0
 
 
+@pytest.mark.realtime
 async def test_mavsdk_backend_watchdog_against_the_emulator():
     """MAVSDK keeps re-sending the last setpoint; our watchdog must still drop the vehicle out of OFFBOARD."""
     pytest.importorskip("mavsdk.asyncio")

@@ -93,6 +93,7 @@ class Scripted:
 
 # ---- profile choice and modes -----------------------------------------------------------------------
 
+@pytest.mark.realtime
 async def test_select_profile_from_heartbeat_sets_modes_and_offboard_mode():
     async with Sim() as (server, s):
         assert s.profile is PX4  # until the app chooses
@@ -146,6 +147,7 @@ async def test_unsupported_vehicle_type_is_refused():
 
 # ---- parameters -----------------------------------------------------------------------------------
 
+@pytest.mark.realtime
 async def test_parameters_use_the_profile_encoding():
     async with Sim() as (server, s):
         # Read as PX4 (bytewise), ArduPilot's C-cast INT8 10 decodes to nonsense ...
@@ -166,6 +168,7 @@ async def test_parameters_use_the_profile_encoding():
         assert s.param_rejections == 1  # only the PX4-encoded write above
 
 
+@pytest.mark.realtime
 async def test_apply_flight_params_and_restore_the_users_values():
     async with Sim() as (server, s):
         s.select_profile()
@@ -188,6 +191,7 @@ async def test_apply_flight_params_and_restore_the_users_values():
         assert await s.apply_flight_params(PX4) == []
 
 
+@pytest.mark.realtime
 async def test_a_failed_flight_param_undoes_the_ones_already_written():
     async with Sim() as (server, s):
         s.select_profile()
@@ -203,6 +207,7 @@ async def test_a_failed_flight_param_undoes_the_ones_already_written():
 
 # ---- telemetry and arming ----------------------------------------------------------------------------
 
+@pytest.mark.realtime
 async def test_request_telemetry_starts_the_ardupilot_streams():
     async with Sim() as (server, s):
         assert await s.request_telemetry(50.0) == {}  # PX4 profile: streams by itself
@@ -223,6 +228,7 @@ async def test_request_telemetry_denied_is_a_clear_error():
             await s.request_telemetry(50.0)
 
 
+@pytest.mark.realtime
 async def test_arm_with_retry_shows_the_prearm_reason_then_arms():
     async with Sim(arming_delay_s=2.0) as (server, s):  # 0.5 s of wall time at speed 4
         s.select_profile()
@@ -235,6 +241,7 @@ async def test_arm_with_retry_shows_the_prearm_reason_then_arms():
         assert shown == ["PreArm: Need Position Estimate"]  # shown once, however many refusals
 
 
+@pytest.mark.realtime
 async def test_arm_with_retry_gives_up_at_the_deadline_with_the_newest_reason():
     async with Sim(arming_delay_s=120.0) as (server, s):
         s.select_profile()
@@ -293,6 +300,7 @@ async def test_torque_setpoints_refused_where_the_profile_has_none():
         await until(lambda: len(fv.of("SET_ACTUATOR_CONTROL_TARGET")) == 1)
 
 
+@pytest.mark.realtime
 async def test_ardupilot_guided_flies_the_mask_0_setpoint():
     """The profile's setpoint form (type_mask 0, all three rates) is accepted by the ArduPilot
     personality in GUIDED with real thrust, and takes off."""

@@ -450,6 +450,7 @@ async def test_setpoints_are_not_applied_outside_offboard():
         await teardown(server, client)
 
 
+@pytest.mark.realtime
 async def test_offboard_loss_lands_and_disarms_within_px4_timing():
     server, client = await make(clock=True, lockstep=True, speed=20.0)
     try:
@@ -563,6 +564,7 @@ async def test_signing_rejects_unsigned_commands_and_signs_replies():
 
 # ---- lifecycle and CLI ------------------------------------------------------------------------
 
+@pytest.mark.realtime
 async def test_duration_stops_the_server_and_realtime_clock_runs():
     server = SimServer(SimServerConfig(mavlink_url="udpin:127.0.0.1:0", speed=50.0, duration_s=0.5))
     await server.start()
@@ -592,6 +594,7 @@ def test_cli_flags_and_usage_errors(capsys):
     assert "error" in capsys.readouterr().err
 
 
+@pytest.mark.realtime
 def test_subprocess_starts_and_stops_cleanly_on_sigterm():
     import subprocess
     import time

@@ -149,6 +149,7 @@ def test_bad_arguments_raise():
         SetpointStreamer(lambda t: True, 100.0, stall_timeout_s=-1.0)
 
 
+@pytest.mark.realtime
 async def test_real_clock_smoke():
     # Real asyncio timers: only structural assertions (no timing thresholds).
     n = 0

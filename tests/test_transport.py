@@ -521,6 +521,7 @@ def test_outgoing_timestamp_follows_the_clock_after_idle(monkeypatch):
 
 
 # ----------------------------------------------------------------------------------------------- peers
+@pytest.mark.realtime
 def test_udpin_peer_table_bounded_expiring_and_allow_list(udp_rx):
     rx, raw, addr = udp_rx
     socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(12)]
@@ -664,6 +665,7 @@ def test_serial_via_pty():
 
 
 # ----------------------------------------------------------------------------------------------- asyncio
+@pytest.mark.realtime
 async def test_attach_delivers_without_blocking_the_loop():
     rx = MavEndpoint("udpin:127.0.0.1:0", source_system=1, source_component=1)
     rx.open()
