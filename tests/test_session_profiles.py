@@ -11,7 +11,15 @@ import math
 import pytest
 
 from link.profiles import ARDUPILOT, PX4, FlightParam, PrearmPolicy, UnsupportedAutopilot, UnsupportedSetup
-from link.session import ArmingRefused, ParamRejected, SavedParam, TelemetryDenied, VehicleSession
+from link.session import (
+    ArmingRefused,
+    AttitudeTarget,
+    ParamRejected,
+    SavedParam,
+    TelemetryDenied,
+    TorqueTarget,
+    VehicleSession,
+)
 from link.transport import MavEndpoint, mavlink
 from link.wire.modes import CopterMode
 from sim_vehicle.mavlink_server import SimServer, SimServerConfig
@@ -289,6 +297,29 @@ async def test_attitude_target_forms_on_the_wire():
         assert all(m.time_boot_ms == 4242 for m in fv.of("SET_ATTITUDE_TARGET"))
         q = fv.of("SET_ATTITUDE_TARGET")[0].q
         assert q[3] == pytest.approx(math.cos(0.05) * math.sin(0.15), abs=1e-6)
+
+
+async def test_offboard_send_applies_the_profiles_yaw_carriage():
+    """session.offboard.send(target) picks the type_mask and rates itself: PX4 mask 3 with
+    body_yaw_rate, ArduPilot mask 0 with the rates (0, 0, r) as feed-forward; torques per profile."""
+    async with Scripted() as (fv, s):
+        target = AttitudeTarget(0.1, -0.05, 0.3, 0.5, yaw_rate_rad_s=0.2)
+        assert s.offboard.send(target)  # the PX4 profile until one is selected
+        assert s.offboard.send(TorqueTarget(0.1, -0.1, 0.05, 0.5))
+        s.select_profile()  # the scripted vehicle is ArduPilot
+        assert s.offboard.send(target)
+        with pytest.raises(UnsupportedSetup, match="does not fly SET_ACTUATOR_CONTROL_TARGET"):
+            s.offboard.send(TorqueTarget(0.0, 0.0, 0.0, 0.5))
+        assert not s.offboard.send(AttitudeTarget(0.1, 0.0, 0.3, 1.5))  # thrust out of range: refused
+        assert s.refused_setpoints == 1 and s.offboard.sent_setpoints == s.sent_setpoints == 3
+        with pytest.raises(TypeError, match="AttitudeTarget or a TorqueTarget"):
+            s.offboard.send((0.1, 0.0, 0.3, 0.5))
+        await until(lambda: len(fv.of("SET_ATTITUDE_TARGET")) == 2 and len(fv.of("SET_ACTUATOR_CONTROL_TARGET")) == 1)
+        got = [(m.type_mask, round(m.body_roll_rate, 6), round(m.body_pitch_rate, 6), round(m.body_yaw_rate, 6),
+                round(m.thrust, 6)) for m in fv.of("SET_ATTITUDE_TARGET")]
+        assert got == [(3, 0.0, 0.0, 0.2, 0.5), (0, 0.0, 0.0, 0.2, 0.5)]
+        controls = fv.of("SET_ACTUATOR_CONTROL_TARGET")[0].controls
+        assert [round(c, 6) for c in controls[:4]] == [0.1, -0.1, 0.05, 0.5]
 
 
 async def test_torque_setpoints_refused_where_the_profile_has_none():
