@@ -1,4 +1,5 @@
-"""The emulator served over MAVLink 2: a PX4-like vehicle (sysid 1, compid 1) on one or two links.
+"""The emulator served over MAVLink 2: one vehicle (sysid 1, compid 1) on one or two links, PX4-like by
+default (its personality, :mod:`sim_vehicle.personality`, says which autopilot it imitates).
 
 ``SimServer`` owns a ``SimVehicle``, its personality (the autopilot imitated: its commander for
 arming, modes, failsafe and land detector, its ``Autopilot`` for TAKEOFF/HOLD/LAND) and the

@@ -26,6 +26,7 @@ without ArduPilot.
 
 from __future__ import annotations
 
+import logging
 import math
 from typing import TYPE_CHECKING, Any, Callable
 
@@ -52,6 +53,8 @@ if TYPE_CHECKING:
     from sim_vehicle.vehicle import SimVehicle
 
 __all__ = ["ArduPilotPersonality", "ClimbRateLoop"]
+
+log = logging.getLogger(__name__)
 
 _FLIGHT_SW_VERSION = (4 << 24) | (7 << 16) | (0 << 8) | 0  # "ArduCopter 4.7.0-dev"
 _BASE_MODE = 0x59  # CUSTOM_MODE_ENABLED | GUIDED_ENABLED | STABILIZE_ENABLED | MANUAL_INPUT_ENABLED
@@ -267,6 +270,7 @@ class ArduPilotPersonality(Personality):
         if reject:
             if self.commander.mode is CopterMode.GUIDED and self.guided.state != _G_HOLD:
                 self.guided.state = _G_HOLD  # mode_guided.init(true): stop, hold position
+            log.debug("SET_ATTITUDE_TARGET rejected: %s", reject)
             return SetpointVerdict.REJECTED
         g = self._pending
         g.roll, g.pitch, g.yaw, g.ff, g.rate_mode, g.type_mask = roll, pitch, yaw, ff, rate_mode, mask

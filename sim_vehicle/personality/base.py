@@ -29,7 +29,7 @@ if TYPE_CHECKING:
     from sim_vehicle.vehicle import SimVehicle
 
 __all__ = ["Personality", "SetpointVerdict", "IDENTITY_Q", "IGN_ROLL_RATE", "IGN_PITCH_RATE", "IGN_YAW_RATE",
-           "IGN_ALL_RATES", "THRUST_BODY_SET", "IGN_THRUST", "IGN_ATTITUDE", "ConfigSetter", "BASE_CAPABILITIES"]
+           "IGN_ALL_RATES", "THRUST_BODY_SET", "IGN_THRUST", "IGN_ATTITUDE", "BASE_CAPABILITIES"]
 
 # SET_ATTITUDE_TARGET / ATTITUDE_TARGET type_mask bits (ATTITUDE_TARGET_TYPEMASK).
 IGN_ROLL_RATE = 1
@@ -45,8 +45,6 @@ BASE_CAPABILITIES = (
     mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mavlink.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
     | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT | mavlink.MAV_PROTOCOL_CAPABILITY_FLIGHT_TERMINATION
 )
-
-ConfigSetter = Callable[..., Callable[[float], None]]  # commander(field=conv) -> applier of that field
 
 
 class SetpointVerdict(enum.Enum):
