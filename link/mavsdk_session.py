@@ -64,7 +64,6 @@ from __future__ import annotations
 import asyncio
 import logging
 import math
-import struct
 import time
 from typing import Any, Callable
 
@@ -77,9 +76,9 @@ from link.session import (
     SampleTimeout,
     SessionClosed,
     VehicleTimeout,
-    _validate_param_name,
-    _validate_param_value,
 )
+from link.session.params import to_float32, validate_param_name, validate_param_value
+from link.session.telemetry import publish_sample
 from link.state import TelemetryLimits, VehicleState
 from link.transport import LinkStats, parse_url
 
@@ -373,20 +372,11 @@ class MavsdkSession:
         st.time_boot_ms = self._att_tbm
         s = Sample(self._att_tbm, x, y, z, vx, vy, vz, st.roll, st.pitch, st.yaw, st.p, st.q, st.r,
                    time.monotonic())
-        self.latest_sample = s
-        self.sample_count += 1
-        if self._sample_waiters:
-            waiters, self._sample_waiters = self._sample_waiters, []
-            for fut in waiters:
-                if not fut.done():
-                    fut.set_result(None)
-        cb = self.on_sample
-        if cb is not None:
-            try:
-                cb(s)
-            except Exception:  # noqa: BLE001
-                self.callback_errors += 1
-                log.exception("on_sample hook raised")
+        publish_sample(self, s, self._hook_failed)
+
+    def _hook_failed(self) -> None:
+        self.callback_errors += 1
+        log.exception("on_sample hook raised")
 
     def _on_armed(self, armed: bool) -> None:
         self.state.armed = bool(armed)
@@ -526,7 +516,7 @@ class MavsdkSession:
 
     async def param_get(self, name: str, timeout_s: float = 1.0, retries: int = 3) -> float:
         """MAVSDK Param get. MAVSDK's own timeout and retries apply (0.5 s x 5), not ours."""
-        _validate_param_name(name)
+        validate_param_name(name)
         self._require_system()
         value, _ = await self._get_typed(name)
         self.state.params[name] = value
@@ -535,8 +525,8 @@ class MavsdkSession:
     async def param_set(self, name: str, value: float, timeout_s: float = 1.0, retries: int = 3, *,
                         param_type: int | None = None) -> float:
         """Validate (ValueError, nothing sent), set through MAVSDK, read back, compare (ParamRejected)."""
-        _validate_param_name(name)
-        value = _validate_param_value(name, value)
+        validate_param_name(name)
+        value = validate_param_value(name, value)
         self._require_system()
         from mavsdk.asyncio.plugins.param import ParamError
 
@@ -555,7 +545,7 @@ class MavsdkSession:
             raise ParamRejected(name, value, current, f"MAVSDK: {e.result.name}") from e
         got, _ = await self._get_typed(name)
         self.state.params[name] = got
-        f32 = struct.unpack("<f", struct.pack("<f", value))[0]
+        f32 = to_float32(value)
         if not (got == f32 or math.isclose(got, f32, rel_tol=2e-7, abs_tol=1e-30)):
             self.param_rejections += 1
             reason = self.state.statustext[-1][2] if self.state.statustext else None
@@ -572,8 +562,8 @@ class MavsdkSession:
 
     def send_param_set_nowait(self, name: str, value: float) -> bool:
         """Validated, then a background MAVSDK set (float); failures are flagged in state.last_flag_text."""
-        _validate_param_name(name)
-        value = _validate_param_value(name, value)
+        validate_param_name(name)
+        value = validate_param_value(name, value)
         self._require_system()
 
         async def job():

@@ -11,9 +11,17 @@ import math
 import pytest
 
 from link.profiles import ARDUPILOT, PX4, FlightParam, PrearmPolicy, UnsupportedAutopilot, UnsupportedSetup
-from link.session import ArmingRefused, ParamRejected, SavedParam, TelemetryDenied, VehicleSession
+from link.session import (
+    ArmingRefused,
+    AttitudeTarget,
+    ParamRejected,
+    SavedParam,
+    TelemetryDenied,
+    TorqueTarget,
+    VehicleSession,
+)
 from link.transport import MavEndpoint, mavlink
-from sim_vehicle.commander import CopterMode
+from link.wire.modes import CopterMode
 from sim_vehicle.mavlink_server import SimServer, SimServerConfig
 
 INT32 = mavlink.MAV_PARAM_TYPE_INT32
@@ -93,6 +101,7 @@ class Scripted:
 
 # ---- profile choice and modes -----------------------------------------------------------------------
 
+@pytest.mark.realtime
 async def test_select_profile_from_heartbeat_sets_modes_and_offboard_mode():
     async with Sim() as (server, s):
         assert s.profile is PX4  # until the app chooses
@@ -146,6 +155,7 @@ async def test_unsupported_vehicle_type_is_refused():
 
 # ---- parameters -----------------------------------------------------------------------------------
 
+@pytest.mark.realtime
 async def test_parameters_use_the_profile_encoding():
     async with Sim() as (server, s):
         # Read as PX4 (bytewise), ArduPilot's C-cast INT8 10 decodes to nonsense ...
@@ -166,6 +176,7 @@ async def test_parameters_use_the_profile_encoding():
         assert s.param_rejections == 1  # only the PX4-encoded write above
 
 
+@pytest.mark.realtime
 async def test_apply_flight_params_and_restore_the_users_values():
     async with Sim() as (server, s):
         s.select_profile()
@@ -188,6 +199,7 @@ async def test_apply_flight_params_and_restore_the_users_values():
         assert await s.apply_flight_params(PX4) == []
 
 
+@pytest.mark.realtime
 async def test_a_failed_flight_param_undoes_the_ones_already_written():
     async with Sim() as (server, s):
         s.select_profile()
@@ -203,6 +215,7 @@ async def test_a_failed_flight_param_undoes_the_ones_already_written():
 
 # ---- telemetry and arming ----------------------------------------------------------------------------
 
+@pytest.mark.realtime
 async def test_request_telemetry_starts_the_ardupilot_streams():
     async with Sim() as (server, s):
         assert await s.request_telemetry(50.0) == {}  # PX4 profile: streams by itself
@@ -223,6 +236,7 @@ async def test_request_telemetry_denied_is_a_clear_error():
             await s.request_telemetry(50.0)
 
 
+@pytest.mark.realtime
 async def test_arm_with_retry_shows_the_prearm_reason_then_arms():
     async with Sim(arming_delay_s=2.0) as (server, s):  # 0.5 s of wall time at speed 4
         s.select_profile()
@@ -235,6 +249,7 @@ async def test_arm_with_retry_shows_the_prearm_reason_then_arms():
         assert shown == ["PreArm: Need Position Estimate"]  # shown once, however many refusals
 
 
+@pytest.mark.realtime
 async def test_arm_with_retry_gives_up_at_the_deadline_with_the_newest_reason():
     async with Sim(arming_delay_s=120.0) as (server, s):
         s.select_profile()
@@ -284,6 +299,29 @@ async def test_attitude_target_forms_on_the_wire():
         assert q[3] == pytest.approx(math.cos(0.05) * math.sin(0.15), abs=1e-6)
 
 
+async def test_offboard_send_applies_the_profiles_yaw_carriage():
+    """session.offboard.send(target) picks the type_mask and rates itself: PX4 mask 3 with
+    body_yaw_rate, ArduPilot mask 0 with the rates (0, 0, r) as feed-forward; torques per profile."""
+    async with Scripted() as (fv, s):
+        target = AttitudeTarget(0.1, -0.05, 0.3, 0.5, yaw_rate_rad_s=0.2)
+        assert s.offboard.send(target)  # the PX4 profile until one is selected
+        assert s.offboard.send(TorqueTarget(0.1, -0.1, 0.05, 0.5))
+        s.select_profile()  # the scripted vehicle is ArduPilot
+        assert s.offboard.send(target)
+        with pytest.raises(UnsupportedSetup, match="does not fly SET_ACTUATOR_CONTROL_TARGET"):
+            s.offboard.send(TorqueTarget(0.0, 0.0, 0.0, 0.5))
+        assert not s.offboard.send(AttitudeTarget(0.1, 0.0, 0.3, 1.5))  # thrust out of range: refused
+        assert s.refused_setpoints == 1 and s.offboard.sent_setpoints == s.sent_setpoints == 3
+        with pytest.raises(TypeError, match="AttitudeTarget or a TorqueTarget"):
+            s.offboard.send((0.1, 0.0, 0.3, 0.5))
+        await until(lambda: len(fv.of("SET_ATTITUDE_TARGET")) == 2 and len(fv.of("SET_ACTUATOR_CONTROL_TARGET")) == 1)
+        got = [(m.type_mask, round(m.body_roll_rate, 6), round(m.body_pitch_rate, 6), round(m.body_yaw_rate, 6),
+                round(m.thrust, 6)) for m in fv.of("SET_ATTITUDE_TARGET")]
+        assert got == [(3, 0.0, 0.0, 0.2, 0.5), (0, 0.0, 0.0, 0.2, 0.5)]
+        controls = fv.of("SET_ACTUATOR_CONTROL_TARGET")[0].controls
+        assert [round(c, 6) for c in controls[:4]] == [0.1, -0.1, 0.05, 0.5]
+
+
 async def test_torque_setpoints_refused_where_the_profile_has_none():
     async with Scripted() as (fv, s):
         assert s.send_actuator_controls(0.0, 0.0, 0.0, 0.5)  # PX4 profile
@@ -293,6 +331,7 @@ async def test_torque_setpoints_refused_where_the_profile_has_none():
         await until(lambda: len(fv.of("SET_ACTUATOR_CONTROL_TARGET")) == 1)
 
 
+@pytest.mark.realtime
 async def test_ardupilot_guided_flies_the_mask_0_setpoint():
     """The profile's setpoint form (type_mask 0, all three rates) is accepted by the ArduPilot
     personality in GUIDED with real thrust, and takes off."""

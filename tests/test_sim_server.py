@@ -9,9 +9,12 @@ import pytest
 
 from link.transport import MavEndpoint, SigningConfig, mavlink
 from sim_vehicle.cli import add_sim_arguments, config_from_args, parse_noise, run_sim, start_sim_subprocess
-from sim_vehicle.commander import FlightMode, LandedState
-from sim_vehicle.mavlink_server import SimServer, SimServerConfig, euler_to_quaternion, quaternion_to_euler
-from sim_vehicle.parameters import ParamType, decode_wire, encode_wire
+from link.wire.frames import euler_to_quaternion, quaternion_to_euler
+from link.wire.params import decode_param_bytewise as decode_wire
+from link.wire.params import encode_param_bytewise as encode_wire
+from sim_vehicle.mavlink_server import SimServer, SimServerConfig
+from sim_vehicle.param_table import ParamType
+from sim_vehicle.personality.common import FlightMode, LandedState
 
 NAN = math.nan
 HOLD = 50593792
@@ -447,6 +450,7 @@ async def test_setpoints_are_not_applied_outside_offboard():
         await teardown(server, client)
 
 
+@pytest.mark.realtime
 async def test_offboard_loss_lands_and_disarms_within_px4_timing():
     server, client = await make(clock=True, lockstep=True, speed=20.0)
     try:
@@ -560,6 +564,7 @@ async def test_signing_rejects_unsigned_commands_and_signs_replies():
 
 # ---- lifecycle and CLI ------------------------------------------------------------------------
 
+@pytest.mark.realtime
 async def test_duration_stops_the_server_and_realtime_clock_runs():
     server = SimServer(SimServerConfig(mavlink_url="udpin:127.0.0.1:0", speed=50.0, duration_s=0.5))
     await server.start()
@@ -589,6 +594,7 @@ def test_cli_flags_and_usage_errors(capsys):
     assert "error" in capsys.readouterr().err
 
 
+@pytest.mark.realtime
 def test_subprocess_starts_and_stops_cleanly_on_sigterm():
     import subprocess
     import time
