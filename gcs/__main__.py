@@ -1,6 +1,6 @@
 """`python -m gcs` is the `fxt` command."""
 import sys
 
-from gcs.cli import main
+from gcs.cli.main import main
 
 sys.exit(main())

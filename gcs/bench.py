@@ -6,7 +6,6 @@ Benchmarks measure; they never decide a test's outcome. Each figure is printed i
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import statistics
@@ -14,14 +13,6 @@ import time
 from typing import Callable
 
 import numpy as np
-
-
-def add_bench_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--quick", action="store_true", help="shorter runs (about 20 s in all)")
-    p.add_argument("--json", action="store_true", help="print one JSON object with every figure")
-    p.add_argument("--only", default=None,
-                   help="comma-separated subset of cascade,sim,codec,loop,lockstep,memory,tui "
-                        "(default: all but tui, which adds a headless dashboard run)")
 
 
 def _percentile(values: list[float], q: float) -> float:
@@ -191,7 +182,7 @@ BENCHES: dict[str, Callable[[bool], dict]] = {
 DEFAULT_BENCHES = ("cascade", "sim", "codec", "loop", "lockstep", "memory")  # tui: on request (--only tui)
 
 
-def _format_table(results: dict) -> str:
+def format_table(results: dict) -> str:
     lines = [f"{'figure':34s} value"]
     for key, value in results.items():
         if isinstance(value, float):
@@ -199,26 +190,3 @@ def _format_table(results: dict) -> str:
         else:
             lines.append(f"{key:34s} {value!s:>12}")
     return "\n".join(lines)
-
-
-def run_bench(args: argparse.Namespace) -> int:
-    selected = list(DEFAULT_BENCHES)
-    if args.only:
-        selected = [s.strip() for s in args.only.split(",") if s.strip()]
-        unknown = [s for s in selected if s not in BENCHES]
-        if unknown:
-            from gcs.cli import UsageError
-
-            raise UsageError(f"unknown benchmark(s) {unknown}; choose from {sorted(BENCHES)}")
-    results: dict = {}
-    for name in selected:
-        results.update(BENCHES[name](args.quick))
-    import os
-    import platform
-
-    results["machine"] = f"{platform.processor() or platform.machine()}, {os.cpu_count()} cpu, Python {platform.python_version()}"
-    if args.json:
-        print(json.dumps(results, indent=2, default=lambda x: None))
-    else:
-        print(_format_table(results))
-    return 0

@@ -96,7 +96,7 @@ def _stop(proc: subprocess.Popen) -> None:
 async def _hover_loop(duration_s: float, *, naive: bool) -> dict:
     """Fly hover on the emulator in real time, OFFBOARD, and time the 200 Hz loop."""
     from controllers.types import StateEstimate
-    from gcs.offboard import OffboardController
+    from gcs.flight.period import ControlPeriod
     from gcs.scenarios import load_scenario
     from link.session import VehicleSession
     from link.streamer import SetpointStreamer
@@ -107,7 +107,7 @@ async def _hover_loop(duration_s: float, *, naive: bool) -> dict:
     try:
         await session.wait_vehicle(15.0)
         scenario = replace(load_scenario("hover"), duration_s=1e6)
-        ctl = OffboardController(scenario)
+        ctl = ControlPeriod.with_cascade(scenario)
         st = StateEstimate()
         latencies: list[float] = []
         times: list[float] = []
@@ -181,7 +181,7 @@ def bench_loop(quick: bool) -> dict:
 
 def bench_lockstep(quick: bool) -> dict:
     """Control periods per second of a lockstep flight (fxt fly --sim --lockstep), in flight only."""
-    from gcs.fly import fly_scenario
+    from gcs.flight.headless import fly_scenario
     from gcs.scenarios import load_scenario
 
     duration = 10.0 if quick else 25.0

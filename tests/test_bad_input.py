@@ -14,7 +14,7 @@ import socket
 
 import pytest
 
-from gcs import cli
+import gcs.cli.main as cli
 from gcs.scenarios import ScenarioError, load_scenario
 from link.session import ParamRejected, ParamTimeout, VehicleSession
 from link.transport import mavlink
@@ -116,7 +116,7 @@ def test_fxt_sim_malformed_signing_key_exits_2(capsys, tmp_path):
     (["--listen", "127.0.0.1:0", "--target", "127.0.0.1:9", "--duration", "nan"], "--duration"),
 ])
 def test_fxt_proxy_bad_flags_exit_2(flags, needle, capsys):
-    from gcs.proxy import main
+    from gcs.cli.proxy import main
 
     code = main(flags)
     err = capsys.readouterr().err
@@ -204,7 +204,7 @@ async def test_payload_out_of_range_rejected_by_the_vehicle_and_unchanged(vehicl
 
 def test_the_payload_field_validator_rejects_before_anything_is_sent():
     """The operator's payload input (dashboard and engine) goes through one validator first."""
-    engine = pytest.importorskip("gcs.engine")
+    engine = pytest.importorskip("gcs.flight.payload")
     parse = engine.parse_payload_g
     limit = engine.max_payload_g()
     for bad, needle in [("-5", "negative"), ("10000", "limit"), ("10 kg", "not a number"), ("nan", "NaN"),

@@ -12,10 +12,10 @@ from dataclasses import replace
 import pytest
 
 from gcs.campaign import report as R
-from gcs.campaign.cli import add_campaign_arguments, run_campaign
+from gcs.cli.campaign import add_campaign_arguments, run_campaign
 from gcs.campaign.evidence import comparison_reaching
 from gcs.campaign.presets import CONTROLLER_LABELS, FlightTask, build_preset, monte_carlo_tasks
-from gcs.campaign.tasks import build_plant, run_task, simulate_with_model
+from gcs.campaign.tasks import build_plant, run_task
 
 
 def _args(*argv):
@@ -190,7 +190,7 @@ def test_mavlink_flag_flies_every_flight_through_fly_scenario(tmp_path, monkeypa
         return run_simulation(replace(scenario, duration_s=min(scenario.duration_s, 6.0)), controller=controller,
                               setpoint=setpoint)
 
-    monkeypatch.setattr("gcs.fly.fly_scenario", fly_scenario)
+    monkeypatch.setattr("gcs.flight.headless.fly_scenario", fly_scenario)
     code = run_campaign(_args("--preset", "smoke", "--mavlink", "--out", str(tmp_path), "--workers", "1",
                               "--no-figures", "--progress"))
     assert code == 0
@@ -230,7 +230,7 @@ def test_explicit_model_runner_equals_run_simulation_on_the_nominal_plant():
 
     sc = replace(load_scenario("payload-attach"), duration_s=7.0)
     p, c = VehicleParams.mambo(), SimConfig()
-    ours = simulate_with_model(sc, controller="fxt", setpoint="attitude", params=p, config=c, model=p.nominal())
+    ours = run_simulation(sc, controller="fxt", setpoint="attitude", params=p, config=c, model=p.nominal())
     ref = run_simulation(sc, controller="fxt", setpoint="attitude", params=p, config=c)
     assert ours.outcome == ref.outcome == "ok"
     assert ours.metrics == ref.metrics and ours.bounds == ref.bounds

@@ -9,7 +9,9 @@ import time
 import pytest
 from pymavlink import mavutil
 
-from gcs.engine import FlightEngine, FlightOptions, parse_payload_g
+from gcs.engine.thread import ThreadFlightEngine as FlightEngine
+from gcs.flight.options import FlightOptions
+from gcs.flight.payload import parse_payload_g
 
 PARAM_SET_ID = 23
 

@@ -13,8 +13,9 @@ import time
 import pytest
 from pymavlink import mavutil
 
-from gcs.engine import ActionResult, FlightOptions
-from gcs.engine_process import EngineProcessDied, ProcessFlightEngine
+from gcs.flight.options import FlightOptions
+from gcs.flight.phases import ActionResult
+from gcs.engine.process import EngineProcessDied, ProcessFlightEngine
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -166,8 +167,8 @@ def test_the_child_lands_and_exits_when_the_parent_dies_without_closing(tmp_path
     script = tmp_path / "parent.py"
     script.write_text(textwrap.dedent(f"""
         import os, sys
-        from gcs.engine import FlightOptions
-        from gcs.engine_process import ProcessFlightEngine
+        from gcs.flight.options import FlightOptions
+        from gcs.engine.process import ProcessFlightEngine
 
         if __name__ == "__main__":
             eng = ProcessFlightEngine(FlightOptions(sim_in_process=True, lockstep=True, verbose=False,

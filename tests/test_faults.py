@@ -22,7 +22,8 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 import pytest
 
-from gcs.fly import FlightOptions, fly_async
+from gcs.flight.headless import fly_async
+from gcs.flight.options import FlightOptions
 from gcs.scenarios import scenario_from_dict
 from link.faults import TO_CLIENT, TO_TARGET, FaultProxy, FaultSpec, parse_address
 from link.session import VehicleSession

@@ -12,7 +12,7 @@ import pytest
 from pymavlink import mavutil
 
 from gcs.control_log import read_csv
-from gcs.fly import fly_scenario
+from gcs.flight.headless import fly_scenario
 from gcs.scenarios import load_scenario
 from gcs.simulate import run_simulation
 

@@ -14,8 +14,10 @@ import sys
 
 import pytest
 
-from gcs.engine import FlightEngine, FlightOptions
-from gcs.fly import EXIT_INTERRUPTED, SetupFailed, fly_async
+from gcs.engine.thread import ThreadFlightEngine as FlightEngine
+from gcs.flight.options import FlightOptions
+from gcs.exit_codes import INTERRUPTED as EXIT_INTERRUPTED
+from gcs.flight.headless import SetupFailed, fly_async
 from gcs.scenarios import load_scenario
 from link.transport import MavEndpoint, mavlink
 from sim_vehicle.mavlink_server import SimServer, SimServerConfig

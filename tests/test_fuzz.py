@@ -24,7 +24,8 @@ import sys
 
 import pytest
 
-from gcs.fly import FlightOptions, fly_async
+from gcs.flight.headless import fly_async
+from gcs.flight.options import FlightOptions
 from gcs.scenarios import scenario_from_dict
 from link.session import VehicleSession
 from link.transport import (

@@ -21,7 +21,8 @@ import pytest
 from pymavlink import mavutil
 
 import link.transport as transport
-from gcs.fly import FlightOptions, fly_async
+from gcs.flight.headless import fly_async
+from gcs.flight.options import FlightOptions
 from gcs.scenarios import scenario_from_dict
 from link.session import VehicleSession, VehicleTimeout
 from link.transport import SigningConfig, mavlink, signing_timestamp_now

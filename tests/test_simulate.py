@@ -9,7 +9,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from gcs.cli import main
+from gcs.cli.main import main
 from gcs.control_log import read_csv
 from gcs.scenarios import builtin_names, load_scenario
 from gcs.simulate import run_simulation

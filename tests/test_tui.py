@@ -14,8 +14,11 @@ import time
 import pytest
 from textual import events
 
-from gcs.engine import ActionResult, EngineSnapshot, FlightEngine, FlightOptions
-from gcs.engine_process import ProcessFlightEngine
+from gcs.engine.thread import ThreadFlightEngine as FlightEngine
+from gcs.flight.board import EngineSnapshot
+from gcs.flight.options import FlightOptions
+from gcs.flight.phases import ActionResult
+from gcs.engine.process import ProcessFlightEngine
 from gcs.tui.app import ConfirmScreen, FxtApp, HelpScreen, QuitScreen, ScenarioScreen
 from gcs.tui.widgets import ChangeStatic, TrackingTable, render_plot
 

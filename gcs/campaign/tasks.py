@@ -10,14 +10,22 @@ deg, s, N/s), so that report.md formats the very numbers that metrics.csv holds.
 
 from __future__ import annotations
 
-import inspect
 import json
 import math
 from dataclasses import dataclass, replace
 
 import numpy as np
 
+from controllers import metrics as M
+from controllers.cascade import CascadeGains
+from controllers.fixed_time import FixedTimeGains
+from controllers.pid import PidGains
+from gcs.campaign.evidence import comparison_reaching
 from gcs.campaign.presets import CONTROLLER_LABELS, FlightTask, ReachingTask
+from gcs.flight import headless
+from gcs.scenarios import load_scenario, scenario_from_dict
+from gcs.simulate import run_simulation
+from sim_vehicle.params import NoiseConfig, SimConfig, VehicleParams
 
 __all__ = ["TaskResult", "run_task", "resolve_scenario", "build_plant", "TRACE_COLUMNS", "FLIGHT_METRIC_COLUMNS"]
 
@@ -66,8 +74,6 @@ def _scaled(x, k: float) -> float | None:
 
 def resolve_scenario(task: FlightTask):
     """The Scenario a flight task flies: built-in or JSON, with the task's payload schedule and duration."""
-    from gcs.scenarios import load_scenario, scenario_from_dict
-
     if task.scenario.lstrip().startswith("{"):
         sc = scenario_from_dict(json.loads(task.scenario), source=f"task {task.task_id}")
     else:
@@ -97,8 +103,6 @@ def build_plant(task: FlightTask):
     only learns the wire scales the vehicle publishes (its thrust and torque at 1.0), as a GCS
     reading the emulator's parameters would (DESIGN.md: the controller never reads the truth).
     """
-    from sim_vehicle.params import NoiseConfig, SimConfig, VehicleParams
-
     base = VehicleParams.mambo()
     p = task.plant_dict
     changes: dict = {}
@@ -132,102 +136,17 @@ def build_plant(task: FlightTask):
 def _gains(task: FlightTask):
     if task.pid_pole is None:
         return None
-    from controllers.cascade import CascadeGains
-    from controllers.pid import PidGains
-
     p = float(task.pid_pole)
     return CascadeGains(altitude_pid=PidGains.from_poles(p, p, p))
 
 
-def _run_simulation_takes(name: str) -> bool:
-    from gcs.simulate import run_simulation
-
-    return name in inspect.signature(run_simulation).parameters
-
-
-def simulate_with_model(scenario, *, controller, setpoint, params, config, model, gains=None):
-    """``gcs.simulate.run_simulation`` with the controller's model (and gains) given explicitly.
-
-    run_simulation hands the controller ``params.nominal()``, which would tell it a perturbed
-    plant's true inertia; the robustness runs need the nominal model on a perturbed plant. Same
-    loop, same vehicle, same metrics (tests/test_campaign.py checks it equals run_simulation for
-    the nominal plant). Delegates to run_simulation once that accepts ``model=``/``gains=``.
-    """
-    from gcs.simulate import run_simulation
-
-    if (model is None or _run_simulation_takes("model")) and (gains is None or _run_simulation_takes("gains")):
-        kw = {}
-        if model is not None:
-            kw["model"] = model
-        if gains is not None:
-            kw["gains"] = gains
-        return run_simulation(scenario, controller=controller, setpoint=setpoint, params=params, config=config, **kw)
-
-    from controllers.cascade import ControllerKind
-    from controllers.types import SetpointMode
-    from gcs.control_log import ControlLog
-    from gcs.flight_metrics import compute_flight_metrics
-    from gcs.offboard import OffboardController
-    from gcs.report import bounds_summary
-    from gcs.simulate import SimulationResult, apply_setpoint
-    from sim_vehicle.vehicle import SimVehicle
-
-    kind = ControllerKind(controller)
-    log = ControlLog(None)
-    ctl = OffboardController(scenario, model=model, kind=kind, mode=setpoint, gains=gains,
-                             rate_hz=config.control_rate_hz, log=log)
-    # gcs.simulate.make_vehicle, with the controller's belief of hover from ``model``
-    vehicle = SimVehicle(params, config, payload_kg=scenario.payload_g_at(0.0) / 1000.0)
-    if scenario.start == "air":
-        ref0 = scenario.references.sample(0.0)
-        vehicle.place_in_air(ref0.x.pos, ref0.y.pos, ref0.h.pos, ref0.yaw.pos,
-                             rotor_thrust_total_n=min(model.hover_thrust_n, params.max_thrust_n))
-    vehicle.armed = True
-    dt = 1.0 / config.control_rate_hz
-    n_periods = int(round(scenario.duration_s / dt))
-    schedule = list(scenario.payload_schedule)
-    next_event = 1 if schedule and schedule[0][0] <= 0.0 else 0
-    outcome = "ok"
-    for k in range(n_periods):
-        t = k * dt
-        while next_event < len(schedule) and schedule[next_event][0] <= t + 1e-9:
-            grams = schedule[next_event][1]
-            vehicle.payload_kg = grams / 1000.0
-            ctl.payload_g = grams
-            next_event += 1
-        sp = ctl.tick(t, vehicle.measure())
-        apply_setpoint(vehicle, sp)
-        vehicle.step(dt)
-        if vehicle.crashed:
-            outcome = "crashed"
-            break
-        if ctl.diverged:
-            outcome = "diverged"
-            break
-    columns = log.columns()
-    return SimulationResult(
-        scenario=scenario, controller=kind.value, setpoint_mode=SetpointMode(setpoint).value, outcome=outcome,
-        columns=columns, metrics=compute_flight_metrics(columns, scenario),
-        bounds=bounds_summary(kind, ctl.cascade.gains, model, scenario),
-    )
-
-
 def _fly(task: FlightTask, scenario):
     if task.transport == "mavlink":
-        from gcs.campaign.cli import load_fly_scenario
-
-        fly_scenario = load_fly_scenario()
-        return fly_scenario(scenario, controller=task.controller, setpoint=task.setpoint, seed=task.seed,
+        return headless.fly_scenario(scenario, controller=task.controller, setpoint=task.setpoint, seed=task.seed,
                             lockstep=True)
-    from gcs.simulate import run_simulation
-
     params, config, model = build_plant(task)
-    gains = _gains(task)
-    if model == params.nominal() and gains is None:
-        return run_simulation(scenario, controller=task.controller, setpoint=task.setpoint, params=params,
-                              config=config)
-    return simulate_with_model(scenario, controller=task.controller, setpoint=task.setpoint, params=params,
-                               config=config, model=model, gains=gains)
+    return run_simulation(scenario, controller=task.controller, setpoint=task.setpoint, params=params,
+                          config=config, model=model, gains=_gains(task))
 
 
 # ---- rows ----------------------------------------------------------------------------------------
@@ -257,8 +176,6 @@ def _base_row(task) -> dict:
 
 
 def _chatter(columns: dict, t0: float) -> dict:
-    from controllers import metrics as M
-
     t = np.asarray(columns["t_s"], dtype=float)
     w = t >= t0
     thrust = np.asarray(columns["thrust_n"], dtype=float)[w]
@@ -330,9 +247,6 @@ def _failure(row: dict) -> tuple[bool, str]:
 def _reach_on_plant(result, scenario, row: dict) -> dict:
     """Full-plant evidence: s0 at the step, first arrival (|s| <= eps, or a zero crossing for the
     literal sgn), thrust saturation before arrival, and the separate error settling time."""
-    from controllers import metrics as M
-    from controllers.fixed_time import FixedTimeGains
-
     cols = result.columns
     t = np.asarray(cols["t_s"], dtype=float)
     s = np.asarray(cols["s_h"], dtype=float)
@@ -382,8 +296,6 @@ def run_flight(task: FlightTask) -> TaskResult:
 
 
 def run_reaching(task: ReachingTask) -> TaskResult:
-    from gcs.campaign.evidence import comparison_reaching
-
     row = _base_row(task)
     row.update(comparison_reaching(task.law, task.switching, task.s0, payload_g=task.payload_g, ts_s=task.ts_s,
                                    tau_s=task.tau_s, t_max_s=task.t_max_s))

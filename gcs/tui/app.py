@@ -1,8 +1,8 @@
 """The dashboard App: panels, key bindings (shown in the footer), help, confirmations.
 
 The App never touches the vehicle: every action is a command queued to the flight engine
-(:class:`~gcs.engine_process.ProcessFlightEngine`, a child process, by default; or
-:class:`~gcs.engine.FlightEngine`, a thread of this process) and awaited with
+(:class:`~gcs.engine.process.ProcessFlightEngine`, a child process, by default; or
+:class:`~gcs.engine.thread.ThreadFlightEngine`, a thread of this process) and awaited with
 ``asyncio.wrap_future`` in a worker, so the UI stays live while the vehicle answers. The screen
 polls ``engine.snapshot()`` at ``poll_hz`` (10 Hz) and redraws the plots from
 ``engine.history()`` at ``plot_hz`` (2 Hz). With the thread engine every frame Textual renders
@@ -28,7 +28,8 @@ from textual.widgets import Button, Footer, Input, OptionList, Static
 from textual.widgets.option_list import Option
 
 from controllers.types import wrap_angle
-from gcs.engine import LAND_TIMEOUT_S, ActionResult
+from gcs.flight.actions import LAND_TIMEOUT_S
+from gcs.flight.phases import ActionResult
 from gcs.tui.widgets import (
     DEG,
     CommandsPanel,
@@ -160,7 +161,7 @@ class HelpScreen(ModalScreen[None]):
 
 class FxtApp(App[int]):
     """The operator's screen during a flight. ``engine``: a started ProcessFlightEngine or
-    FlightEngine (or anything with their snapshot/history/drain_events and command methods)."""
+    ThreadFlightEngine (anything answering the gcs.engine.FlightEngine protocol)."""
 
     CSS_PATH = "styles.tcss"
     TITLE = "fxt"

@@ -1,10 +1,10 @@
 """Benchmark (not a test): does the dashboard disturb the 200 Hz control loop?
 
 ``bench_tui_loop(quick)`` flies the bundled emulator (a subprocess, real time) three times in the
-same run: through a :class:`~gcs.engine_process.ProcessFlightEngine` (the engine in a child
+same run: through a :class:`~gcs.engine.process.ProcessFlightEngine` (the engine in a child
 process, ``fxt tui``'s default) at the CPU priority ``fxt tui`` asks for ("process": SCHED_FIFO
 when permitted, see ``loop_priority_process``), through one at normal priority ("process_normal":
-what an unprivileged user gets), and through a :class:`~gcs.engine.FlightEngine` (a thread of this
+what an unprivileged user gets), and through a :class:`~gcs.engine.thread.ThreadFlightEngine` (a thread of this
 process, ``fxt tui --engine thread``). Each flight takes off, hovers, and measures the loop's period error
 (|actual - nominal| interval between control periods, ms) and missed periods over equal windows:
 without the TUI, then with the TUI running headless (``App.run_test``: polling at 10 Hz, plots at
@@ -22,7 +22,8 @@ import math
 import sys
 import time
 
-from gcs.engine import FlightEngine, FlightOptions
+from gcs.engine.thread import ThreadFlightEngine
+from gcs.flight.options import FlightOptions
 
 P95_TARGET_MS = 0.5  # the issue: p95 period error grows by at most this with the TUI running
 # name -> (engine kind, child CPU priority)
@@ -95,10 +96,10 @@ def _make_engine(name: str):
     kind, priority = ENGINE_KINDS[name]
     opts = FlightOptions(sim=True, lockstep=False, verbose=False)
     if kind == "process":
-        from gcs.engine_process import ProcessFlightEngine
+        from gcs.engine.process import ProcessFlightEngine
 
         return ProcessFlightEngine(opts, priority=priority).start()
-    return FlightEngine(opts, capture_logging=True).start()
+    return ThreadFlightEngine(opts, capture_logging=True).start()
 
 
 def _fly(kind: str, window_s: float) -> tuple[dict, dict, bool, str]:
@@ -165,7 +166,7 @@ def save_flight_screenshot(path: str = "docs/tui.svg", *, size: tuple[int, int] 
 
     from gcs.tui.app import FxtApp
 
-    engine = FlightEngine(FlightOptions(sim_in_process=True, lockstep=True, verbose=False), capture_logging=True).start()
+    engine = ThreadFlightEngine(FlightOptions(sim_in_process=True, lockstep=True, verbose=False), capture_logging=True).start()
 
     async def main() -> None:
         app = FxtApp(engine)

@@ -1,4 +1,4 @@
-"""The dashboard's panels. Each takes an :class:`~gcs.engine.EngineSnapshot` (or the decimated
+"""The dashboard's panels. Each takes an :class:`~gcs.flight.board.EngineSnapshot` (or the decimated
 history) in ``show(...)`` and repaints only when its text changed. Colours are theme variables
 ($text-accent, $text-primary, $text-success, ...) so dark and light themes both read well.
 
@@ -16,7 +16,7 @@ from textual.app import ComposeResult
 from textual.containers import Horizontal, Vertical, VerticalScroll
 from textual.widgets import Button, DataTable, Input, Static
 
-from gcs.engine import EngineEvent, EngineSnapshot
+from gcs.flight.board import EngineEvent, EngineSnapshot
 
 DEG = 180.0 / math.pi
 DASH = "—"

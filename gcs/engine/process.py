@@ -1,19 +1,19 @@
-"""The flight engine in a child process, behind the FlightEngine API (the dashboard's default).
+"""The flight engine in a child process, behind the ThreadFlightEngine API (the dashboard's default).
 
-Why: a :class:`~gcs.engine.FlightEngine` runs its 200 Hz loop in a thread of the dashboard's
+Why: a :class:`~gcs.engine.thread.ThreadFlightEngine` runs its 200 Hz loop in a thread of the dashboard's
 process, so every frame Textual renders and every GC pass of its heap holds the GIL the control
-period needs (gcs.tui.bench: p95 period error +1.4..2.9 ms with the TUI). Here a real FlightEngine
+period needs (gcs.tui.bench: p95 period error +1.4..2.9 ms with the TUI). Here a real ThreadFlightEngine
 runs in a process of its own (multiprocessing, 'spawn' context) and the dashboard talks to it over
 a Pipe with pickled plain data:
 
 * the child's main thread publishes, at ``publish_hz`` (20 Hz, never per period), one message with
-  the latest :class:`~gcs.engine.EngineSnapshot`, the history points added since the last message
+  the latest :class:`~gcs.flight.board.EngineSnapshot`, the history points added since the last message
   and the events drained meanwhile; it also publishes right before each command's result, so once a
   command's future is done the snapshot is at least as new as the result;
 * the parent's reader thread (I/O only, never Textual) keeps the latest copies, so
   :meth:`ProcessFlightEngine.snapshot`, :meth:`~ProcessFlightEngine.history` and
   :meth:`~ProcessFlightEngine.drain_events` never block on the child;
-* commands return ``concurrent.futures.Future[ActionResult]`` as FlightEngine's do; the payload
+* commands return ``concurrent.futures.Future[ActionResult]`` as ThreadFlightEngine's do; the payload
   is validated in the parent (bad input: a done future, nothing sent to the child);
 * the child asks the OS for a better CPU priority than the dashboard for its control thread and
   its I/O thread (``priority="auto"``, real time only: SCHED_FIFO at a low real-time priority when
@@ -43,6 +43,7 @@ child dies), never to the dashboard's terminal.
 
 from __future__ import annotations
 
+import asyncio
 import atexit
 import collections
 import concurrent.futures
@@ -62,21 +63,14 @@ import threading
 import time
 from typing import Any, Callable
 
-from gcs.engine import (
-    EVENTS_MAX,
-    HISTORY_KEYS,
-    HISTORY_RATE_HZ,
-    HISTORY_S,
-    HOVER_ALT_M,
-    LAND_TIMEOUT_S,
-    ActionResult,
-    EngineEvent,
-    EngineSnapshot,
-    FlightEngine,
-    FlightOptions,
-    max_payload_g,
-    parse_payload_g,
-)
+from gcs.engine.thread import ThreadFlightEngine
+from gcs.flight.actions import LAND_TIMEOUT_S
+from gcs.flight.board import EVENTS_MAX, HISTORY_KEYS, HISTORY_RATE_HZ, HISTORY_S, EngineEvent, EngineSnapshot
+from gcs.flight.options import FlightOptions
+from gcs.flight.payload import max_payload_g, parse_payload_g
+from gcs.flight.phases import ActionResult
+from gcs.flight.segments import HOVER_ALT_M
+
 
 __all__ = ["ProcessFlightEngine", "EngineProcessDied", "PUBLISH_HZ", "PRIORITIES", "raise_priority"]
 
@@ -87,7 +81,7 @@ CHILD_NICE = -10
 CLOSE_GRACE_S = 10.0  # beyond the child's own close bound, before SIGTERM
 TERMINATE_WAIT_S = 3.0  # after SIGTERM, before SIGKILL
 
-# Commands the child accepts (FlightEngine methods returning Future[ActionResult], plus the
+# Commands the child accepts (ThreadFlightEngine methods returning Future[ActionResult], plus the
 # generic ``submit``/``call`` of a picklable function of the FlightCore).
 _COMMANDS = frozenset({"arm", "takeoff", "start_scenario", "stop_scenario", "switch_controller", "land",
                        "emergency_disarm", "set_recording", "set_payload", "submit", "call"})
@@ -101,9 +95,9 @@ class EngineProcessDied(RuntimeError):
 
 
 class _ChildServer:
-    """The child's main thread: the pipe to the parent, in front of a FlightEngine (own thread)."""
+    """The child's main thread: the pipe to the parent, in front of a ThreadFlightEngine (own thread)."""
 
-    def __init__(self, conn, engine: FlightEngine, publish_hz: float) -> None:
+    def __init__(self, conn, engine: ThreadFlightEngine, publish_hz: float) -> None:
         self.conn = conn
         self.engine = engine
         self.period_s = 1.0 / publish_hz
@@ -175,7 +169,7 @@ class _ChildServer:
 
         fut.add_done_callback(done)
 
-    def _call_engine(self, cid: int, fn: Callable[[FlightEngine], Any]) -> None:
+    def _call_engine(self, cid: int, fn: Callable[[ThreadFlightEngine], Any]) -> None:
         try:
             self.results.append((cid, True, fn(self.engine)))
         except Exception as exc:  # noqa: BLE001 - returned to the caller
@@ -274,9 +268,9 @@ def raise_priority(mode: str = "auto") -> str:
     return "normal: " + "; ".join(why)
 
 
-class _ChildFlightEngine(FlightEngine):
-    """The child's FlightEngine: its control thread takes the CPU priority itself, first thing,
-    so nothing it starts (the emulator subprocess) ever ran with it. Hooks FlightEngine's thread
+class _ChildFlightEngine(ThreadFlightEngine):
+    """The child's ThreadFlightEngine: its control thread takes the CPU priority itself, first thing,
+    so nothing it starts (the emulator subprocess) ever ran with it. Hooks ThreadFlightEngine's thread
     entry point (``_thread_main``); if that hook went away the priority is reported as not set."""
 
     priority_mode = "normal"
@@ -366,22 +360,22 @@ def _is_emulator(pid: int) -> bool:
 
 
 class ProcessFlightEngine:
-    """A :class:`~gcs.engine.FlightEngine` in a child process, with the same API as the dashboard
+    """A :class:`~gcs.engine.thread.ThreadFlightEngine` in a child process, with the same API as the dashboard
     uses it: ``start()``, ``close()``, ``aclose()``, ``closed``, ``error``, ``snapshot()``,
     ``history()``, ``drain_events()``, ``wait_until()``, the commands (``arm``, ``takeoff``,
     ``start_scenario``, ``stop_scenario``, ``switch_controller``, ``land``, ``emergency_disarm``,
     ``set_recording``, ``set_payload``) returning ``concurrent.futures.Future[ActionResult]``, and
     ``submit``/``call`` for picklable functions of the child's FlightCore (module-level functions,
     ``operator.attrgetter``...). ``call_engine(fn)`` runs a picklable ``fn(engine)`` on the child's
-    FlightEngine, in the child's I/O thread: read-only diagnostics (tests, benchmarks).
+    ThreadFlightEngine, in the child's I/O thread: read-only diagnostics (tests, benchmarks).
 
     ``priority``: the child's CPU priority (:func:`raise_priority`: auto / fifo / nice / normal;
-    what it got is an event). ``engine_kwargs``: passed to the child's FlightEngine (default ``capture_logging=True``: Python
+    what it got is an event). ``engine_kwargs``: passed to the child's ThreadFlightEngine (default ``capture_logging=True``: Python
     warnings become events). ``publish_hz``: child -> parent update rate. ``freeze_gc``: freeze the
     child's heap after start-up (shorter GC pauses of its control thread). ``child_log_path``: the
     child's stdout/stderr (default: a temporary file, removed on a clean close).
 
-    ``link`` does not exist here (the VehicleLink lives in the child): use FlightEngine for
+    ``link`` does not exist here (the VehicleLink lives in the child): use ThreadFlightEngine for
     in-process access to ``engine.link.server``; ``sim_pid`` and ``url`` are mirrored.
     """
 
@@ -422,8 +416,8 @@ class ProcessFlightEngine:
         snap = EngineSnapshot()
         snap.sim = opts.sim or opts.sim_in_process
         snap.lockstep = opts.lockstep
-        snap.controller = opts.controller
-        snap.setpoint_mode = opts.setpoint
+        snap.controller = opts.controller.value
+        snap.setpoint_mode = opts.setpoint.value
         snap.max_payload_g = self.max_payload_g
         self._snap = snap
 
@@ -471,7 +465,7 @@ class ProcessFlightEngine:
 
     @property
     def link(self):
-        raise AttributeError("the VehicleLink lives in the engine's child process: use gcs.engine.FlightEngine "
+        raise AttributeError("the VehicleLink lives in the engine's child process: use gcs.engine.thread.ThreadFlightEngine "
                              "(fxt tui --engine thread) for engine.link; ProcessFlightEngine mirrors sim_pid and url")
 
     def _read(self) -> None:
@@ -718,7 +712,7 @@ class ProcessFlightEngine:
         return self._request("cmd", "call", (fn,), {}, action=False)
 
     def call_engine(self, fn: Callable) -> concurrent.futures.Future:
-        """Run a picklable ``fn(engine)`` on the child's FlightEngine in the child's I/O thread
+        """Run a picklable ``fn(engine)`` on the child's ThreadFlightEngine in the child's I/O thread
         (read-only diagnostics: e.g. ``operator.attrgetter("link.server.vehicle.payload_kg")``)."""
         return self._request("engine", fn, action=False)
 

@@ -1,0 +1,111 @@
+"""What a campaign writes: the output folder, metrics.csv/json, figures and report.md; its progress bar."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+from gcs.campaign import figures as F
+from gcs.campaign import report as R
+
+
+class CampaignUsageError(ValueError):
+    """Bad usage found before any work (exit status 2)."""
+
+
+def prepare_out(path: str | None, preset: str) -> Path:
+    out = Path(path if path else f"campaign-{preset}").expanduser()
+    if out.exists() and not out.is_dir():
+        raise CampaignUsageError(f"--out {out} exists and is not a directory")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / ".fxt-write-test"
+        probe.write_text("")
+        probe.unlink()
+    except OSError as exc:
+        raise CampaignUsageError(f"cannot write to --out {out}: {exc}") from None
+    return out
+
+
+class ProgressBar:
+    """A rich progress bar on stderr (or nothing)."""
+
+    def __init__(self, enabled: bool, total: int, description: str) -> None:
+        self._bar = None
+        if enabled:
+            from rich.console import Console
+            from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, \
+                TimeRemainingColumn
+
+            self._bar = Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
+                                 TimeElapsedColumn(), TextColumn("eta"), TimeRemainingColumn(),
+                                 console=Console(stderr=True), transient=False)
+            self._task = self._bar.add_task(description, total=total)
+
+    def __enter__(self):
+        if self._bar is not None:
+            self._bar.start()
+        return self
+
+    def advance(self, n: int = 1) -> None:
+        if self._bar is not None:
+            self._bar.advance(self._task, n)
+
+    def __exit__(self, *exc) -> None:
+        if self._bar is not None:
+            self._bar.stop()
+
+
+def _traces(tasks, results) -> dict:
+    out = {}
+    for t, r in zip(tasks, results):
+        if r.trace is not None and getattr(t, "group", "") == "matrix":
+            out[(t.family, t.controller, float(t.payload_g))] = r.trace
+    return out
+
+
+def write_outputs(out: Path, preset, tasks, results, info: dict, figures: bool = True) -> dict:
+    """metrics.csv, metrics.json, figures and report.md; returns the paths and timings."""
+    t0 = time.perf_counter()
+    rows = [r.row for r in results]
+    csv_path, json_path, md_path = out / "metrics.csv", out / "metrics.json", out / "report.md"
+    R.write_csv(csv_path, rows)
+    rows_back = R.read_csv(csv_path)  # the report formats exactly what the CSV holds
+    names: list[str] = []
+    if figures:
+        names = make_figures(out, rows_back, _traces(tasks, results), info.get("setpoint", "attitude"))
+    info = dict(info, figures_wall_s=time.perf_counter() - t0)
+    R.write_json(json_path, info, rows)
+    md_path.write_text(R.build_report(rows_back, info, names), encoding="utf-8")
+    info["figures_wall_s"] = time.perf_counter() - t0
+    return {"csv": str(csv_path), "json": str(json_path), "report": str(md_path), "figures": names, "info": info}
+
+
+def make_figures(out: Path, rows: list[dict], traces: dict, setpoint: str = "attitude") -> list[str]:
+    names: list[str] = []
+    matrix = [r for r in rows if r.get("group") == "matrix"]
+    controllers = list(dict.fromkeys(r["controller"] for r in matrix))
+    payloads = sorted({r["payload_g"] for r in matrix})
+    for p in payloads:
+        paper = {c: traces[("paper", c, p)] for c in controllers if ("paper", c, p) in traces}
+        if paper and ("fxt" in paper or "pid" in paper):
+            names.append(F.paper_figure(out, p, paper, setpoint))
+    if matrix:
+        names.append(F.summary_figure(out, rows, controllers, payloads))
+        names.append(F.steps_figure(out, traces, controllers, payloads))
+        heavy = max(payloads)
+        chatter = {c: traces[("paper", c, heavy)] for c in controllers if ("paper", c, heavy) in traces}
+        names.append(F.chattering_figure(out, rows, chatter, controllers))
+    if any(r.get("group") == "evidence" for r in rows):
+        names.append(F.evidence_figure(out, rows))
+    costs = R.tuning_costs(rows)
+    if costs:
+        names.append(F.tuning_figure(out, costs))
+    robust_controllers = list(dict.fromkeys(r["controller"] for r in rows if r.get("group") in ("sweep", "montecarlo")))
+    for fn in (F.robustness_figure, F.monte_carlo_figure):
+        name = fn(out, rows, robust_controllers)
+        if name:
+            names.append(name)
+    return names
+
+

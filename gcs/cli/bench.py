@@ -1,0 +1,38 @@
+"""``fxt bench``: flags and entry point (the benchmarks: :mod:`gcs.bench`)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+
+from gcs import exit_codes
+from gcs.bench import BENCHES, DEFAULT_BENCHES, format_table
+from gcs.cli.common import UsageError
+
+
+def add_bench_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--quick", action="store_true", help="shorter runs (about 20 s in all)")
+    p.add_argument("--json", action="store_true", help="print one JSON object with every figure")
+    p.add_argument("--only", default=None,
+                   help="comma-separated subset of cascade,sim,codec,loop,lockstep,memory,tui "
+                        "(default: all but tui, which adds a headless dashboard run)")
+
+
+def run_bench(args: argparse.Namespace) -> int:
+    selected = list(DEFAULT_BENCHES)
+    if args.only:
+        selected = [s.strip() for s in args.only.split(",") if s.strip()]
+        unknown = [s for s in selected if s not in BENCHES]
+        if unknown:
+            raise UsageError(f"unknown benchmark(s) {unknown}; choose from {sorted(BENCHES)}")
+    results: dict = {}
+    for name in selected:
+        results.update(BENCHES[name](args.quick))
+    results["machine"] = f"{platform.processor() or platform.machine()}, {os.cpu_count()} cpu, Python {platform.python_version()}"
+    if args.json:
+        print(json.dumps(results, indent=2, default=lambda x: None))
+    else:
+        print(format_table(results))
+    return exit_codes.OK

@@ -1,0 +1,81 @@
+"""``fxt fly``: its flags and entry point (the flight itself: :mod:`gcs.flight.headless`)."""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import json
+import signal
+import sys
+
+from gcs import exit_codes
+from gcs.cli.common import UsageError, options_from_args, positive_float, scenario_from_args
+from gcs.flight.headless import SetupFailed, fly_async
+from gcs.report import format_summary
+from link.session import VehicleTimeout
+
+
+def add_fly_arguments(p: argparse.ArgumentParser) -> None:
+    """``fly``'s own flags (the shared ones come from common.flight_flags and common.link_flags)."""
+    p.add_argument("--log", default=None, metavar="DIR", help="write DIR/flight.tlog and DIR/control.csv")
+    p.add_argument("--vehicle-timeout", type=positive_float, default=15.0, metavar="S",
+                   help="how long to wait for the vehicle's heartbeat (default 15 s)")
+    p.add_argument("--autopilot", choices=("auto", "px4", "ardupilot"), default="auto",
+                   help="autopilot profile: auto (default: from HEARTBEAT.autopilot), px4, ardupilot (forcing one "
+                        "is refused if the vehicle reports the other)")
+    p.add_argument("--max-thrust", type=positive_float, default=None, metavar="N",
+                   help="the vehicle's collective thrust at full throttle, N (default: read from the vehicle: "
+                        "SIM_THR_MAX_N, else MPC_THR_HOVER / MOT_THST_HOVER with the nominal 69 g)")
+    p.add_argument("--personality", choices=("px4", "ardupilot"), default="px4",
+                   help="with --sim: the bundled emulator behaves like PX4 (default) or ArduPilot Copter")
+
+
+def _check_fly_args(args: argparse.Namespace) -> None:
+    if args.payload_schedule and not args.sim:
+        raise UsageError("--payload-schedule needs --sim (on a real vehicle the payload is physical)")
+    if args.personality != "px4" and not args.sim:
+        raise UsageError("--personality needs --sim (it chooses the bundled emulator's autopilot)")
+    if args.setpoint == "torque" and "ardupilot" in (args.autopilot, args.personality if args.sim else ""):
+        raise UsageError("--setpoint torque: ArduPilot does not fly SET_ACTUATOR_CONTROL_TARGET; use attitude")
+
+
+def run_fly(args: argparse.Namespace) -> int:
+    scenario = scenario_from_args(args)
+    opts = options_from_args(args, vehicle_timeout_s=args.vehicle_timeout, autopilot=args.autopilot,
+                             max_thrust_n=args.max_thrust, personality=args.personality)
+    _check_fly_args(args)
+    loop = asyncio.new_event_loop()
+    task = loop.create_task(fly_async(scenario, opts))
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        with contextlib.suppress(NotImplementedError, RuntimeError):
+            loop.add_signal_handler(sig, task.cancel)
+    try:
+        outcome = loop.run_until_complete(_shielded(task))
+    except VehicleTimeout as exc:
+        print(f"fxt fly: error: {exc}", file=sys.stderr)
+        return exit_codes.FAILED
+    except SetupFailed as exc:
+        print(f"fxt fly: error: {exc}", file=sys.stderr)
+        return exc.exit_code
+    except asyncio.CancelledError:
+        print("fxt fly: interrupted before the flight started", file=sys.stderr)
+        return exit_codes.INTERRUPTED
+    except OSError as exc:
+        print(f"fxt fly: error: cannot open {opts.connect_url}: {exc}", file=sys.stderr)
+        return exit_codes.FAILED
+    finally:
+        loop.close()
+    summary = outcome.result.summary()
+    if args.json:
+        print(json.dumps(summary, indent=2, allow_nan=False))
+    else:
+        print(format_summary(summary))
+        if opts.log_dir:
+            print(f"logs: {opts.log_dir}/flight.tlog, {opts.log_dir}/control.csv")
+    return outcome.exit_code
+
+
+async def _shielded(task: asyncio.Task):
+    """Await the flight; a cancel (Ctrl-C) reaches the flight, which lands before returning."""
+    return await task

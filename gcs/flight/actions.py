@@ -1,0 +1,448 @@
+"""The operator's commands of a flight (arm, take off, fly a scenario, switch controller, land,
+disarm, payload, recording), as a mixin of :class:`gcs.flight.core.FlightCore`.
+
+Error style: a step that cannot go on raises :class:`FlightError`; a command (what the UI sends)
+returns an :class:`ActionResult`, converting FlightError once, in :func:`gcs.flight.phases.command`;
+the engines turn any other exception of a command into ``ActionResult(False, ...)``."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import math
+import os
+import time
+from typing import Any, Callable
+
+from controllers.cascade import ControllerKind
+from controllers.types import AxisRef, Reference
+from gcs.control_log import ControlLog
+from gcs.flight.payload import PAYLOAD_PARAM, parse_payload_g
+from gcs.flight.phases import CONTROLLED, IN_AIR_STATES, ActionResult, FlightError, Phase
+from gcs.flight.phases import command
+from gcs.flight.segments import (
+    HOVER_ALT_M,
+    TAKEOFF_S,
+    move_references,
+    takeoff_references,
+    takeoff_scenario,
+    transition_time_s,
+)
+from gcs.scenarios import Scenario, load_scenario
+from gcs.tlog import TlogWriter
+from link.session import ArmingRefused, ParamRejected, ParamTimeout, SessionClosed
+
+
+OFFBOARD_WAIT_S = 3.0  # HEARTBEAT is 1 Hz: the mode change shows within about a second
+LAND_TIMEOUT_S = 60.0
+
+
+async def wait_for(predicate: Callable[[], bool], timeout_s: float, poll_s: float = 0.02) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        await asyncio.sleep(poll_s)
+    return predicate()
+
+
+
+class FlightActions:
+    """The commands of :class:`gcs.flight.core.FlightCore` (which holds the state they use)."""
+
+    async def _wait_prestream(self) -> None:
+        t_start = self.t
+        self._set_phase(Phase.PRESTREAM)
+        prestream_s = self.profile.prestream_s
+        ok = await wait_for(lambda: self.t - t_start >= prestream_s or not self.driver_running, 10.0)
+        if not self.driver_running:
+            raise FlightError(f"setpoint stream stopped: {self.driver.failed or self.driver.stop_reason}")
+        if not ok:
+            raise FlightError("could not stream setpoints before the mode switch")
+
+    async def enter_offboard(self) -> None:
+        """Reach the profile's offboard mode armed, and see the vehicle report it (FlightError).
+
+        PX4: stream proof of life for ``prestream_s`` (> 1 s), arm, switch to OFFBOARD. ArduPilot
+        (``mode_before_arming``): switch to GUIDED while disarmed, then arm with the pre-arm retry
+        (its reasons shown as they come), then fly at once (it disarms itself 10 s after arming
+        without a take-off). Idle setpoints stream meanwhile (the lockstep clock keeps running)."""
+        session = self.session
+        prof = self.profile
+        off = prof.offboard_mode
+        if self.phase in CONTROLLED:
+            raise FlightError("already flying under the controller")
+        if not session.state.connected:
+            raise FlightError("no vehicle link")
+        self.failure = None
+        self._landing_requested = False
+        self.offboard_confirmed = False
+        self._yaw_q.reset()
+        epoch = self._epoch
+        try:
+            if prof.mode_before_arming:
+                self._set_phase(Phase.PRESTREAM)
+                await self._switch_to_offboard(epoch)
+                if not session.state.armed:
+                    await self._arm_with_retry(epoch)
+            else:
+                await self._wait_prestream()
+                self._check_epoch(epoch)
+                if not session.state.armed:
+                    res = await session.arm()
+                    self._check_epoch(epoch)
+                    if not res.accepted:
+                        why = session.state.last_flag_text or (self.statustexts[-1] if self.statustexts else "")
+                        raise FlightError(f"arm refused ({res.result_name}){': ' + why if why else ''}")
+                    self._say("armed")
+                await self._switch_to_offboard(epoch)
+        except BaseException:
+            if self.phase is Phase.PRESTREAM and epoch == self._epoch:
+                self._set_phase(Phase.IDLE)
+            raise
+        if session.state.mode_name != off:
+            raise FlightError(f"vehicle left {off} while arming (mode {session.state.mode_name})")
+        self.offboard_confirmed = True
+
+    async def _switch_to_offboard(self, epoch: int) -> None:
+        session = self.session
+        off = self.profile.offboard_mode
+        if session.state.mode_name == off:
+            return
+        res = await session.start_offboard()
+        self._check_epoch(epoch)
+        if not res.accepted:
+            raise FlightError(f"{off} mode rejected ({res.result_name})")
+        if not await wait_for(lambda: session.state.mode_name == off, OFFBOARD_WAIT_S):
+            raise FlightError(f"vehicle did not report {off} (mode {session.state.mode_name})")
+        self._check_epoch(epoch)
+        self._say(f"mode {off}")
+
+    async def _arm_with_retry(self, epoch: int) -> None:
+        policy = self.profile.prearm
+
+        def show(text: str) -> None:
+            self._say(f"arming refused: {text} (retrying for up to {policy.deadline_s:g} s)")
+            self._event("warning", f"arming refused: {text}")
+
+        try:
+            await self.session.arm_with_retry(policy, on_reason=show)
+        except ArmingRefused as exc:
+            raise FlightError(str(exc)) from None
+        self._check_epoch(epoch)
+        self._say("armed")
+
+    def _on_ground_ready(self) -> str | None:
+        """Why a flight cannot start from here (None: it can)."""
+        st = self.session.state
+        if self.phase in CONTROLLED:
+            return None
+        if self.phase is Phase.LANDING:
+            return "landing: wait until the vehicle is on the ground"
+        if self.phase is Phase.PRESTREAM:
+            return "already preparing a flight"
+        if st.armed and st.landed_state in IN_AIR_STATES:
+            return f"the vehicle is airborne under its own control (mode {st.mode_name}): land it first"
+        return None
+
+    def _current_pose_ref(self, h: float | None = None) -> Reference:
+        s = self.session.latest_sample
+        if s is None:
+            return Reference(h=AxisRef(0.0 if h is None else h))
+        return Reference(AxisRef(s.x), AxisRef(s.y), AxisRef(-s.z if h is None else h), AxisRef(s.yaw))
+
+    async def arm(self) -> ActionResult:
+        st = self.session.state
+        if not st.connected:
+            return ActionResult(False, "no vehicle link")
+        if st.armed:
+            return ActionResult(True, "already armed")
+        res = await self.session.arm()
+        if res.accepted:
+            return ActionResult(True, "armed (take off within 10 s or the vehicle disarms)")
+        why = st.last_flag_text or (self.statustexts[-1] if self.statustexts else "")
+        return ActionResult(False, f"arm refused ({res.result_name}){': ' + why if why else ''}")
+
+    @command
+    async def takeoff(self, alt_m: float = HOVER_ALT_M) -> ActionResult:
+        """Arm if needed, OFFBOARD, quintic climb to ``alt_m`` over TAKEOFF_S, then hover there."""
+        if not (isinstance(alt_m, (int, float)) and math.isfinite(alt_m) and 0.2 <= alt_m <= 5.0):
+            return ActionResult(False, f"take-off altitude must be in [0.2, 5] m, got {alt_m!r}")
+        if self.phase in CONTROLLED:
+            return ActionResult(False, f"already flying ({self.phase.value})")
+        why = self._on_ground_ready()
+        if why:
+            return ActionResult(False, why)
+        await self.enter_offboard()
+        refs = takeoff_references(self._current_pose_ref(), float(alt_m), TAKEOFF_S)
+        self.cascade.reset()
+        self._start_segment(refs, TAKEOFF_S, Phase.TAKEOFF, None)
+        return ActionResult(True, f"taking off to {alt_m:g} m")
+
+    async def _set_payload_for(self, grams: float) -> None:
+        """Make the emulator carry ``grams`` before a scenario (FlightError when it does not)."""
+        if not self.payload_via_param or not self.payload_supported:
+            return
+        confirmed = self.session.state.params.get(PAYLOAD_PARAM)
+        if confirmed is not None and abs(confirmed - grams) < 1e-6:
+            return
+        res = await self.set_payload(grams)
+        if not res.ok:
+            raise FlightError(res.message)
+
+    async def fly_from_ground(self, scenario: Scenario, *, announce: Callable[[], None] | None = None) -> None:
+        """``fxt fly``'s flight: OFFBOARD from the ground, then the scenario from t = 0 (an air-start
+        one after a climb to its h(0) and a settle), with fresh laws as ``fxt simulate`` starts
+        them. FlightError if it cannot start."""
+        why = self._on_ground_ready()
+        if why or self.phase in CONTROLLED:
+            raise FlightError(why or f"already flying ({self.phase.value})")
+        await self._set_payload_for(scenario.payload_g_at(0.0))
+        await self.enter_offboard()
+        if announce is not None:
+            announce()
+        self.cascade.reset()
+        if scenario.start == "air":
+            climb = takeoff_scenario(scenario)
+
+            def then(t: float) -> None:
+                self.cascade.reset()  # an air start begins with fresh laws, as in fxt simulate
+                self._begin_scenario(scenario, 0.0, t)
+
+            self._start_segment(climb.references, climb.duration_s, Phase.TAKEOFF, then)
+        else:
+            self._begin_scenario(scenario, 0.0)
+
+    @command
+    async def start_scenario(self, scenario: Scenario | str) -> ActionResult:
+        """Fly a scenario: from the ground as ``fxt fly`` does, or from the current hover (air-start
+        ones at t = 0, ground-start ones at their metrics_from_s), after a transition; bumpless."""
+        if isinstance(scenario, str):
+            try:
+                scenario = load_scenario(scenario)
+            except ValueError as exc:
+                raise FlightError(str(exc)) from None
+        if self.phase is Phase.TAKEOFF:
+            return ActionResult(False, "taking off: start the scenario once hovering")
+        if self.phase not in CONTROLLED:
+            await self.fly_from_ground(scenario)
+            return ActionResult(True, f"flying {scenario.name} from the ground ({scenario.duration_s:g} s)")
+        if self.phase is Phase.SCENARIO or self.phase is Phase.TRANSITION:
+            self.stop_scenario()
+        offset = 0.0 if scenario.start == "air" else scenario.metrics_from_s
+        await self._set_payload_for(scenario.payload_g_at(offset))
+        if self.phase is not Phase.HOVER:
+            return ActionResult(False, f"no longer hovering ({self.phase.value})")
+        target = scenario.references.sample(offset)
+        start = self._hold
+        duration = transition_time_s(start, target)
+
+        def then(t: float) -> None:
+            self._begin_scenario(scenario, offset, t)
+
+        self._start_segment(move_references(start, target, duration), duration, Phase.TRANSITION, then)
+        where = "t = 0" if offset == 0 else f"t = {offset:g} s (after its take-off)"
+        return ActionResult(True, f"flying {scenario.name} from {where} after a {duration:.1f} s transition")
+
+    def stop_scenario(self) -> ActionResult:
+        """Hold at the current reference (positions), under the controller."""
+        if self.phase not in (Phase.SCENARIO, Phase.TRANSITION):
+            return ActionResult(False, "no scenario running")
+        run = self.run
+        if run is not None:
+            run.log.flush()
+            self.last_run = run
+            self.run = None
+            self.board.scenario(None, 0.0)
+            msg = f"scenario {run.scenario.name} stopped at t = {run.flown_s:.2f} s; holding"
+        else:
+            msg = "transition stopped; holding"
+        self._enter_hover(self._ref if self._ref is not None else self._hold)
+        self._event("info", msg)
+        return ActionResult(True, msg)
+
+    def switch_controller(self, kind: ControllerKind | str | None = None) -> ActionResult:
+        """Swap the altitude/yaw laws live (Cascade.switch_controller: bumpless). None toggles FxT <-> PID."""
+        old = self.cascade.kind
+        if kind is None:
+            kind = ControllerKind.PID if old.is_fixed_time else self.fxt_kind
+        try:
+            kind = ControllerKind(kind)
+        except ValueError:
+            return ActionResult(False, f"unknown controller {kind!r}")
+        if kind is old:
+            return ActionResult(True, f"already flying {kind.value}")
+        last = self.cascade.last_setpoint
+        ref = self._ref if self._ref is not None else self._hold
+        if self.phase in CONTROLLED and last is not None:
+            self._switch_probe = last.thrust_n
+        self.cascade.switch_controller(kind, self._st, ref)
+        if kind.is_fixed_time:
+            self.fxt_kind = kind
+        self._set_controller_info()
+        if self.live_bounds:
+            self._refresh_bounds()
+        return ActionResult(True, f"controller {old.value} -> {kind.value}")
+
+    async def land(self) -> ActionResult:
+        """Hold, then LAND while still streaming (OFFBOARD never rests on a stale setpoint); once
+        accepted, stop sending: the vehicle lands itself."""
+        st = self.session.state
+        if self.phase is Phase.LANDING:
+            return ActionResult(True, "already landing")
+        self._epoch += 1
+        if self.phase is Phase.PRESTREAM:
+            self._set_phase(Phase.IDLE)
+        if self.phase not in CONTROLLED and not (st.armed and st.landed_state in IN_AIR_STATES):
+            return ActionResult(True, "on the ground")
+        if not st.connected:
+            return ActionResult(False, "no vehicle link")
+        if self.phase in (Phase.SCENARIO, Phase.TRANSITION):
+            self.stop_scenario()
+        elif self.phase is Phase.TAKEOFF:
+            self._enter_hover(self._ref if self._ref is not None else self._hold)
+        self._landing_requested = True
+        res = await self.session.land()
+        if not res.accepted:
+            self._landing_requested = False
+            return ActionResult(False, f"LAND refused ({res.result_name})")
+        self._set_phase(Phase.LANDING)
+        self._say("landing")
+        return ActionResult(True, "landing")
+
+    async def land_and_disarm(self, *, airborne: bool = True, timeout_s: float = LAND_TIMEOUT_S) -> bool:
+        """Land (when ``airborne``), wait for the vehicle to be on the ground and disarmed (disarming it
+        there if it does not itself). True when disarmed."""
+        session = self.session
+        with contextlib.suppress(Exception):
+            if airborne and session.state.connected:
+                await self.land()
+        if self.phase is not Phase.LANDING:
+            self._set_phase(Phase.IDLE)
+        if not session.state.connected:
+            return not session.state.armed
+        with contextlib.suppress(Exception):
+            if session.state.armed:
+                landed = await wait_for(lambda: not session.state.armed or session.state.landed_state == "ON_GROUND",
+                                         timeout_s, poll_s=0.05)
+                if landed and session.state.armed:
+                    await wait_for(lambda: not session.state.armed, 3.0, poll_s=0.05)
+                if session.state.armed and session.state.landed_state == "ON_GROUND":
+                    await session.disarm()
+        if self.phase is Phase.LANDING and not session.state.armed:
+            self._set_phase(Phase.IDLE)
+        self._say(f"{'disarmed' if not session.state.armed else 'still armed!'} ({session.state.landed_state})")
+        return not session.state.armed
+
+    async def emergency_disarm(self) -> ActionResult:
+        """Force disarm at once (MAV_CMD_COMPONENT_ARM_DISARM with 21196): the motors stop."""
+        self._epoch += 1
+        if self.run is not None:
+            self.last_run = self.run
+            self.run.log.flush()
+            self.run = None
+            self.board.scenario(None, 0.0)
+        self._set_phase(Phase.IDLE)
+        self._event("error", "EMERGENCY DISARM (forced)")
+        if not self.session.state.connected:
+            return ActionResult(False, "no vehicle link: cannot disarm")
+        res = await self.session.disarm(force=True)
+        return ActionResult(res.accepted, "disarmed (forced)" if res.accepted
+                            else f"forced disarm refused ({res.result_name})")
+
+    async def set_payload(self, grams: Any) -> ActionResult:
+        """Validated (nothing sent on bad input), written, shown only once the vehicle echoes it."""
+        try:
+            grams = parse_payload_g(grams, self.max_payload_g)
+        except ValueError as exc:
+            return ActionResult(False, str(exc))
+        if not self.payload_supported:
+            return ActionResult(False, f"the vehicle has no {PAYLOAD_PARAM} parameter: its payload is physical")
+        if not self.session.state.connected:
+            return ActionResult(False, "no vehicle link")
+        self.payload_pending_g = grams
+        try:
+            got = await self.session.param_set(PAYLOAD_PARAM, grams, timeout_s=0.5, retries=3)
+        except ParamRejected as exc:
+            return ActionResult(False, f"vehicle refused {grams:g} g"
+                                + (f": {exc.reason_statustext}" if exc.reason_statustext else f" (kept {exc.got:g} g)"))
+        except ParamTimeout:
+            return ActionResult(False, f"no confirmation from the vehicle for {grams:g} g")
+        except (SessionClosed, RuntimeError, ValueError) as exc:
+            return ActionResult(False, f"payload not set: {exc}")
+        finally:
+            self.payload_pending_g = None
+        self.board.payload_g = got
+        if self.run is not None:
+            self.run.payload_g = got
+        self._event("info", f"payload {got:g} g confirmed by the vehicle")
+        return ActionResult(True, f"payload {got:g} g confirmed")
+
+    def set_recording(self, on: bool | None = None) -> ActionResult:
+        """Record ``DIR/tui-<time>/flight.tlog`` (every frame) and ``control.csv`` (every period)."""
+        if on is None:
+            on = self._rec_log is None
+        if not on:
+            if self._rec_log is None:
+                return ActionResult(True, "not recording")
+            where = self.recording_dir
+            self._stop_recording()
+            self._event("info", f"recording stopped: {where}")
+            return ActionResult(True, f"recording saved in {where}")
+        if self._rec_log is not None:
+            return ActionResult(True, f"already recording to {self.recording_dir}")
+        base = self.opts.log_dir or "fxt-logs"
+        stamp = time.strftime("%Y%m%d-%H%M%S")
+        path = os.path.join(base, f"tui-{stamp}")
+        n = 1
+        while os.path.exists(path):
+            n += 1
+            path = os.path.join(base, f"tui-{stamp}-{n}")
+        try:
+            os.makedirs(path)
+            tlog = TlogWriter(os.path.join(path, "flight.tlog"))
+            rec = ControlLog(os.path.join(path, "control.csv"), keep_rows=False)
+        except OSError as exc:
+            return ActionResult(False, f"cannot record in {path}: {exc}")
+        self._rec_tlog, self._rec_log, self.recording_dir = tlog, rec, path
+        self.session.endpoint.tap = tlog.tap
+        self.board.recording(True, path)
+        self._event("info", f"recording to {path}")
+        return ActionResult(True, f"recording to {path}")
+
+    def _stop_recording(self) -> None:
+        if self._rec_tlog is not None:
+            if self.session.endpoint.tap == self._rec_tlog.tap:
+                self.session.endpoint.tap = None
+            self._rec_tlog.close()
+        if self._rec_log is not None:
+            self._rec_log.close()
+        self._rec_tlog = self._rec_log = None
+        self.board.recording(False, self.recording_dir)
+
+    async def wait_scenario_end(self) -> None:
+        """Until the scenario in flight ends (return) or the flight fails (FlightError)."""
+        session = self.session
+        lost = asyncio.ensure_future(session.link_lost.wait())
+        try:
+            while True:
+                if self.failure:
+                    raise FlightError(self.failure)
+                if lost.done() or not session.state.connected:
+                    raise FlightError("vehicle link lost: stopped sending setpoints")
+                if not self.driver_running:
+                    d = self.driver
+                    raise FlightError(f"setpoint stream stopped: {d.failed or d.stop_reason}")
+                if self.last_run is not None and self.last_run.done and self.run is None \
+                        and self.phase is Phase.HOVER:
+                    return
+                if self.phase not in CONTROLLED:
+                    raise FlightError(f"control ended ({self.phase.value})")
+                self.changed.clear()
+                changed = asyncio.ensure_future(self.changed.wait())
+                try:
+                    await asyncio.wait({changed, lost}, timeout=0.25, return_when=asyncio.FIRST_COMPLETED)
+                finally:
+                    changed.cancel()
+        finally:
+            lost.cancel()

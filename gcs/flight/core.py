@@ -1,0 +1,602 @@
+"""One flight of one connected vehicle, on the running asyncio loop: :class:`FlightCore`.
+
+It owns the one setpoint driver of the session (``link.streamer``: absolute deadlines in real time,
+one period per telemetry sample in lockstep) and the one :class:`~controllers.cascade.Cascade`
+every phase flies with, so a phase change or a controller switch never resets what the laws have
+learnt. ``fxt fly`` runs it in its main loop (:mod:`gcs.flight.headless`), the dashboard in an
+engine (:mod:`gcs.engine`); its scenario period is :class:`gcs.flight.period.ControlPeriod`, the
+one ``fxt simulate`` runs.
+
+Phases (:class:`~gcs.flight.phases.Phase`): IDLE (nothing sent) -> PRESTREAM (level zero-thrust
+setpoints: PX4 needs a stream > 1 s before OFFBOARD) -> TAKEOFF (quintic climb under the
+controller) -> HOVER (hold a reference) <-> TRANSITION (quintic move to a scenario's start) ->
+SCENARIO -> HOVER ... -> LANDING (LAND accepted: the vehicle lands itself, nothing sent) -> IDLE
+once disarmed. A scenario started from the ground flies from t = 0 exactly as ``fxt fly`` does (an
+air-start one after a climb to its h(0)); started while hovering, an air-start scenario begins at
+t = 0 and a ground-start one at its ``metrics_from_s`` (the end of its take-off), each after a
+transition from the current hold."""
+
+from __future__ import annotations
+
+import asyncio
+import collections
+import contextlib
+import math
+import time
+from typing import Callable
+
+from controllers.cascade import Cascade, ControllerKind
+from controllers.model import NominalModel
+from controllers.references import ReferenceTrajectory
+from controllers.types import Reference, Setpoint, SetpointMode, StateEstimate
+from gcs.control_log import ControlLog
+from gcs.flight.actions import FlightActions
+from gcs.flight.board import Board
+from gcs.flight.controller_info import boundary_layers, gains_table
+from gcs.flight.options import FlightOptions
+from gcs.flight.payload import PAYLOAD_PARAM, PayloadCursor, max_payload_g
+from gcs.flight.period import ControlPeriod
+from gcs.flight.phases import CONTROLLED, IN_AIR_STATES, FlightError, Phase
+from gcs.flight.segments import hold_reference
+from gcs.flight.wire import fill_state, send_idle, send_setpoint, statustext_text
+from gcs.flight_metrics import compute_flight_metrics
+from gcs.report import bounds_summary
+from gcs.scenarios import Scenario, scenario_from_dict
+from gcs.tlog import TlogWriter
+from link.profiles import PX4, AutopilotProfile, ThrustScale, YawTargetIntegrator, thrust_scale
+from link.session import ParamTimeout, SessionClosed, VehicleSession
+from link.streamer import LockstepDriver, SetpointStreamer
+
+
+PRESTREAM_S = 1.2  # PX4 enables OFFBOARD only after > 1 s of setpoints (link.profiles.PX4.prestream_s)
+STALE_SAMPLE_S = 0.5  # no fresh telemetry for this long while flying -> stop sending, fail
+HOUSEKEEPING_HZ = 10.0
+ENGINE_STALL_TIMEOUT_S = 0.1  # the engine tolerates a 100 ms hiccup; the vehicle's failsafe is 1 s
+_NAN = math.nan
+
+
+class ScenarioRun:
+    """One scenario being flown from its time ``offset_s``: its control period (on the core's
+    cascade; the log has the columns of ``fxt simulate``) and its payload schedule."""
+
+    __slots__ = ("scenario", "period", "offset_s", "t0", "payload", "flown_s", "done")
+
+    def __init__(self, scenario: Scenario, period: ControlPeriod, offset_s: float, t0: float | None) -> None:
+        self.scenario = scenario
+        self.period = period
+        self.offset_s = offset_s
+        self.t0 = t0  # driver time of the scenario's first period (None until it runs)
+        self.payload = PayloadCursor(scenario.payload_schedule, after_s=offset_s)
+        self.flown_s = 0.0
+        self.done = False
+
+    @property
+    def log(self) -> ControlLog:
+        return self.period.log
+
+    @property
+    def diverged(self) -> bool:
+        return self.period.diverged
+
+    @property
+    def payload_g(self) -> float:
+        return self.period.payload_g
+
+    @payload_g.setter
+    def payload_g(self, grams: float) -> None:
+        self.period.payload_g = grams
+
+
+class FlightCore(FlightActions):
+    """The flight state machine of one connected vehicle, on the running asyncio loop.
+
+    ``model`` is the controller's nominal copy (never the payload). ``payload_via_param``: the
+    vehicle is the bundled emulator, whose SIM_PAYLOAD_G carries scenario payload changes.
+    ``scenario_csv``: also stream the scenario log to this CSV (``fxt fly --log``).
+    ``restart_driver``: restart the setpoint driver after it stops on a failure (the dashboard),
+    instead of leaving it stopped (``fxt fly``, whose flight then fails). ``land_on_failure``:
+    command LAND when control stops on a failure while airborne (the dashboard; ``fxt fly`` lands
+    in its own ``finally``). ``live_bounds``: keep T* / eq. 13 in the snapshot for the payload on
+    board (computed off the control loop). ``say``: progress lines (``fxt fly``'s stderr).
+    The autopilot profile is the session's (``session.profile``, set by :func:`prepare_vehicle`):
+    start-up order, offboard mode, setpoint form; ``thrust_scale`` is shown in the snapshot.
+    """
+
+    def __init__(self, session: VehicleSession, opts: FlightOptions, model: NominalModel, *,
+                 payload_via_param: bool, scenario_csv: str | None = None, restart_driver: bool = False,
+                 land_on_failure: bool = False, live_bounds: bool = False, driver_stall_timeout_s: float | None = None,
+                 say: Callable[[str], None] | None = None, board: "Board | None" = None,
+                 max_payload_g_value: float | None = None, thrust_scale: ThrustScale | None = None) -> None:
+        self.session = session
+        self.opts = opts
+        self.model = model
+        self.payload_via_param = payload_via_param
+        self.scenario_csv = scenario_csv
+        self.restart_driver = restart_driver
+        self.land_on_failure = land_on_failure
+        self.live_bounds = live_bounds
+        self.driver_stall_timeout_s = driver_stall_timeout_s
+        self.say = say
+        self.board = board if board is not None else Board()
+        self.max_payload_g = max_payload_g() if max_payload_g_value is None else float(max_payload_g_value)
+        self.mode = SetpointMode(opts.setpoint)
+        kind = ControllerKind(opts.controller)
+        self.fxt_kind = kind if kind.is_fixed_time else ControllerKind.FXT  # what "switch" returns to
+        self.cascade = Cascade(model, kind, self.mode)
+        self.profile: AutopilotProfile = getattr(session, "profile", PX4)
+        self.thrust_scale = thrust_scale  # where model.max_thrust_n came from (shown in the snapshot)
+        self._yaw_q = YawTargetIntegrator()  # q's yaw: the integral of the yaw law's rate command
+        self.dt = 1.0 / opts.rate_hz
+        self.lockstep = opts.lockstep
+        self.phase = Phase.IDLE
+        self.t = 0.0  # driver time of the last period (s)
+        self._st = StateEstimate()
+        self._ref: Reference | None = None  # the reference of the last controlled period
+        self._hold = Reference()
+        self._seg_refs: ReferenceTrajectory | None = None
+        self._seg_t0: float | None = None
+        self._seg_duration = 0.0
+        self._seg_then: Callable[[float], None] | None = None
+        self.run: ScenarioRun | None = None
+        self.last_run: ScenarioRun | None = None
+        self.failure: str | None = None
+        self.crashed = False
+        self.statustexts: collections.deque[str] = collections.deque(maxlen=1000)
+        self.changed = asyncio.Event()  # set on every phase change, failure or scenario end
+        self.driver: SetpointStreamer | LockstepDriver | None = None
+        self.loop_restarts = 0
+        self.payload_supported: bool | None = None
+        self.payload_pending_g: float | None = None
+        self.offboard_confirmed = False
+        self._landing_requested = False
+        self._switch_probe: float | None = None
+        self._epoch = 0  # bumped by land / emergency disarm: pending take-offs give up
+        self.last_switch_jump_n = _NAN
+        self._rec_log: ControlLog | None = None
+        self._rec_tlog: TlogWriter | None = None
+        self.recording_dir: str | None = None
+        self._stopping = False
+        self._tasks: list[asyncio.Task] = []
+        self._driver_task: asyncio.Task | None = None
+        self._unsub: Callable[[], None] | None = None
+        self._next_hist_t = -math.inf
+        self._prev = {"armed": None, "mode": None, "landed": None, "connected": None}
+        self._rate_mark = (time.monotonic(), 0, 0, 0)
+        self._bounds_key: tuple | None = None
+        self._eps = boundary_layers(self.cascade.kind, self.cascade)
+        self._set_controller_info()
+
+    # ------------------------------------------------------------------ lifecycle
+
+    def start(self) -> None:
+        """Subscribe to STATUSTEXT, start the driver (for the whole session) and housekeeping."""
+        loop = asyncio.get_running_loop()
+        self._unsub = self.session.subscribe("STATUSTEXT", self._on_statustext)
+        self._driver_task = loop.create_task(self._drive(), name="fxt-driver")
+        self._tasks = [self._driver_task, loop.create_task(self._housekeeping(), name="fxt-housekeeping")]
+        with self.board.lock:
+            s = self.board.snap
+            s.setpoint_mode = self.mode.value
+            s.max_thrust_n = self.model.max_thrust_n
+            s.autopilot_profile = self.profile.title
+            if self.thrust_scale is not None:
+                s.thrust_scale_source = self.thrust_scale.source
+            s.max_payload_g = self.max_payload_g
+            s.lockstep = self.lockstep
+
+    async def probe_payload(self) -> None:
+        """Learn whether the vehicle has SIM_PAYLOAD_G (and its value)."""
+        if not self.payload_via_param:
+            self.payload_supported = False
+            return
+        try:
+            await self.session.param_get(PAYLOAD_PARAM, timeout_s=0.5, retries=2)
+            self.payload_supported = True
+        except (ParamTimeout, SessionClosed, RuntimeError):
+            self.payload_supported = False
+
+    async def stop(self) -> None:
+        """Stop the driver and the housekeeping (no landing: see :meth:`land_and_disarm`)."""
+        self._stopping = True
+        if self.driver is not None:
+            self.driver.stop()
+        if self._driver_task is not None:
+            with contextlib.suppress(Exception, asyncio.CancelledError):
+                await asyncio.wait_for(asyncio.shield(self._driver_task), 3.0)
+        for t in self._tasks:
+            if not t.done():
+                t.cancel()
+        for t in self._tasks:
+            with contextlib.suppress(BaseException):
+                await t
+        if self._unsub is not None:
+            self._unsub()
+        with contextlib.suppress(Exception):
+            self._tick_housekeeping()  # the final state, for whoever reads the snapshot after
+        self._stop_recording()
+        if self.run is not None:
+            self.run.log.close()
+
+    # ------------------------------------------------------------------ state
+
+    @property
+    def controlling(self) -> bool:
+        return self.phase in CONTROLLED
+
+    @property
+    def airborne(self) -> bool:
+        st = self.session.state
+        return (self.phase in CONTROLLED or self.phase is Phase.LANDING
+                or (st.armed and st.landed_state in IN_AIR_STATES))
+
+    def _set_phase(self, phase: Phase) -> None:
+        self.phase = phase
+        self.changed.set()
+        self.board.phase(phase, phase in CONTROLLED, self.airborne)
+
+    def _check_epoch(self, epoch: int) -> None:
+        """An action awaiting the vehicle gives up once land / emergency disarm superseded it."""
+        if epoch != self._epoch:
+            raise FlightError("cancelled by a later land or disarm command")
+
+    def _event(self, level: str, text: str) -> None:
+        self.board.event(level, text)
+
+    def _say(self, text: str) -> None:
+        if self.say is not None:
+            self.say(text)
+
+    # ------------------------------------------------------------------ the control period
+
+    def _produce(self, t: float) -> bool:
+        """One period (the driver's produce): never raises on expected conditions, never blocks."""
+        self.t = t
+        ph = self.phase
+        if ph is Phase.IDLE:
+            return True
+        session = self.session
+        sample = session.latest_sample
+        if ph is Phase.LANDING:
+            # The vehicle lands itself and ignores offboard setpoints outside OFFBOARD; in lockstep
+            # these level zero-thrust ones only keep its clock running at lockstep speed.
+            if self.lockstep:
+                send_idle(session, self.mode, sample.yaw if sample is not None else 0.0, profile=self.profile)
+            return True
+        if ph is Phase.PRESTREAM or sample is None:
+            if ph is Phase.PRESTREAM:
+                send_idle(session, self.mode, sample.yaw if sample is not None else 0.0, profile=self.profile)
+            return True
+        if not self.lockstep and time.monotonic() - sample.rx_monotonic > STALE_SAMPLE_S:
+            self._fail_control(f"no fresh telemetry for {STALE_SAMPLE_S:g} s: stopped sending setpoints")
+            return True
+        st = fill_state(self._st, sample)
+        cascade = self.cascade
+        if ph is Phase.TAKEOFF or ph is Phase.TRANSITION:
+            if self._seg_t0 is None:
+                self._seg_t0 = t  # a segment's time starts at its first period
+            ts = t - self._seg_t0
+            if ts >= self._seg_duration - 1e-9:
+                then = self._seg_then
+                if then is not None:
+                    then(t)
+                else:
+                    self._enter_hover(self._seg_refs.sample(self._seg_duration))
+                ph = self.phase
+            else:
+                ref = self._seg_refs.sample(ts)
+        if ph is Phase.SCENARIO:
+            run = self.run
+            if run.t0 is None:
+                run.t0 = t  # the scenario's first period is its t = offset_s
+            ts = t - run.t0 + run.offset_s
+            if ts >= run.scenario.duration_s - 1e-9:
+                self._end_scenario()
+                ph = self.phase
+            else:
+                run.flown_s = ts
+                if run.payload.pending:
+                    self._apply_payload(run, ts)
+                sp = run.period.tick(ts, st)  # the control period every path flies
+                if run.period.diverged:
+                    self._fail_control("altitude error beyond 3 m: diverged")
+                    return True
+                ref = run.period.last_ref
+        if ph is Phase.HOVER:
+            ref = self._hold
+        elif ph not in CONTROLLED:
+            return True  # a transition above left control (e.g. failed)
+        if ph is not Phase.SCENARIO:
+            sp = cascade.step(st, ref, self.dt)
+        self._ref = ref
+        send_setpoint(session, self.mode, sp, profile=self.profile,
+                      yaw_q_rad=self._yaw_q.step(st.yaw_rad, sp.yaw_rate_rad_s, self.dt))
+        if self._switch_probe is not None:
+            self._report_switch(sp)
+        rec = self._rec_log
+        if rec is not None:
+            rec.append(t, ref, st, sp, self.board.payload_g)
+        run = self.run
+        self.board.publish(t, ref, st, sp, None if run is None or run.t0 is None else t - run.t0 + run.offset_s)
+        return True
+
+    def _apply_payload(self, run: ScenarioRun, ts: float) -> None:
+        grams = run.payload.due(ts)
+        if grams is None:
+            return
+        if self.payload_via_param:
+            self.session.send_param_set_nowait(PAYLOAD_PARAM, grams)
+        run.payload_g = grams
+
+    def _enter_hover(self, ref: Reference) -> None:
+        self._hold = hold_reference(ref)
+        self._seg_then = None
+        self._set_phase(Phase.HOVER)
+
+    def _start_segment(self, refs: ReferenceTrajectory, duration_s: float, phase: Phase,
+                       then: Callable[[float], None] | None) -> None:
+        self._seg_refs = refs
+        self._seg_t0 = None  # set by the segment's first period
+        self._seg_duration = duration_s
+        self._seg_then = then
+        self._set_phase(phase)
+
+    def _begin_scenario(self, scenario: Scenario, offset_s: float, t0: float | None = None) -> None:
+        if self.run is not None:
+            self.run.log.close()
+        # rows spill to disk (the CSV, or a temporary one): a long flight's memory stays flat
+        period = ControlPeriod(scenario, self.cascade, rate_hz=self.opts.rate_hz,
+                               log=ControlLog(self.scenario_csv, keep_rows=False),
+                               payload_g=scenario.payload_g_at(offset_s))
+        self.run = ScenarioRun(scenario, period, offset_s, t0)
+        self.board.payload_g = self.run.payload_g
+        self.board.scenario(scenario, offset_s)
+        self._set_phase(Phase.SCENARIO)
+
+    def _end_scenario(self) -> None:
+        run = self.run
+        run.done = True
+        self.last_run = run
+        self.run = None
+        self._enter_hover(run.scenario.references.sample(run.scenario.duration_s))
+        self.board.scenario(None, 0.0, finished=True)
+        self._event("info", f"scenario {run.scenario.name} finished; holding")
+        run.log.flush()
+        asyncio.get_running_loop().call_soon(self._report_metrics, run)
+
+    def _report_metrics(self, run: ScenarioRun) -> None:
+        async def report() -> None:
+            from gcs.flight_metrics import compute_flight_metrics
+
+            def metrics() -> dict:
+                return compute_flight_metrics(run.log.columns(), run.scenario)
+
+            try:
+                m = await asyncio.get_running_loop().run_in_executor(None, metrics)
+            except Exception as exc:  # noqa: BLE001 - a report, never a reason to stop
+                self._event("warning", f"{run.scenario.name}: metrics failed: {exc}")
+                return
+            alt, yaw = m.get("altitude", {}), m.get("yaw", {})
+
+            def mm(v):
+                return "n/a" if v is None else f"{v * 1e3:.2f}"
+
+            def deg(v):
+                return "n/a" if v is None else f"{v:.2f}"
+
+            self._event("info", f"{run.scenario.name}: altitude rms {mm(alt.get('rms_m'))} mm, max "
+                                f"{mm(alt.get('max_abs_m'))} mm; yaw rms {deg(yaw.get('rms_deg'))} deg")
+
+        if not self._stopping:
+            self._tasks.append(asyncio.get_running_loop().create_task(report()))
+
+    def _fail_control(self, reason: str) -> None:
+        """Stop sending (the vehicle's offboard-loss failsafe takes over), record why."""
+        was_airborne = self.phase in CONTROLLED
+        self.failure = reason
+        if self.run is not None:
+            self.last_run = self.run
+            self.run.log.flush()
+            self.run = None
+            self.board.scenario(None, 0.0)
+        self._set_phase(Phase.IDLE)
+        self._event("error", f"control stopped: {reason}")
+        if self.land_on_failure and was_airborne and not self._stopping:
+            self._tasks.append(asyncio.get_running_loop().create_task(self._land_after_failure()))
+
+    async def _land_after_failure(self) -> None:
+        with contextlib.suppress(Exception):
+            if self.session.state.connected:
+                res = await self.session.land()
+                self._event("warning" if res.accepted else "error",
+                            "LAND commanded after the failure" if res.accepted
+                            else f"LAND after the failure refused ({res.result_name})")
+                if res.accepted:
+                    self._set_phase(Phase.LANDING)
+
+    def _report_switch(self, sp: Setpoint) -> None:
+        before = self._switch_probe
+        self._switch_probe = None
+        jump = sp.thrust_n - before
+        self.last_switch_jump_n = jump
+        self.board.switch_jump(jump)
+        self._event("info", f"controller now {self.cascade.kind.value}: thrust {before:.4f} -> {sp.thrust_n:.4f} N "
+                            f"({jump * 1e3:+.2f} mN)")
+
+    # ------------------------------------------------------------------ driver and housekeeping
+
+    def _make_driver(self, produce: Callable[[float], bool]):
+        if self.lockstep:
+            return LockstepDriver(self.session, produce, timeout_s=2.0)
+        # A stall longer than this stops the stream (the vehicle's 1 s failsafe then acts); two periods,
+        # the streamer's own default, aborted flights on a loaded VM's ordinary 10-30 ms hiccups.
+        stall = self.driver_stall_timeout_s if self.driver_stall_timeout_s is not None else ENGINE_STALL_TIMEOUT_S
+        session = self.session
+
+        def last_arrival() -> float | None:  # phase-lock the deadlines to the telemetry's arrivals
+            latest = session.latest_sample
+            return latest.rx_monotonic if latest is not None else None
+
+        return SetpointStreamer(produce, rate_hz=self.opts.rate_hz, stall_timeout_s=stall, phase_ref=last_arrival)
+
+    async def _drive(self) -> None:
+        """The one driver of the session; restarted after a failure when ``restart_driver``."""
+        t_base = 0.0
+        while not self._stopping:
+            if t_base == 0.0:
+                produce = self._produce
+            else:
+                def produce(t: float, _base=t_base, _produce=self._produce) -> bool:
+                    return _produce(t + _base)  # flight time stays monotonic across restarts
+            driver = self._make_driver(produce)
+            self.driver = driver
+            await driver.run()
+            if self._stopping:
+                return
+            t_base = self.t + self.dt
+            reason = driver.failed or driver.stop_reason
+            if self.phase in CONTROLLED or self.phase is Phase.PRESTREAM:
+                self._fail_control(f"setpoint stream stopped: {reason}")
+            if not self.restart_driver:
+                self.changed.set()
+                return
+            self.loop_restarts += 1
+            if self.loop_restarts <= 3 or self.loop_restarts % 100 == 0:
+                self._event("warning", f"control loop stopped ({reason}); restarting")
+            with contextlib.suppress(Exception):
+                await self.session.next_sample(1.0)
+            await asyncio.sleep(0)
+
+    @property
+    def driver_running(self) -> bool:
+        return self._driver_task is not None and not self._driver_task.done()
+
+    def _on_statustext(self, msg) -> None:
+        text = statustext_text(msg)
+        self.statustexts.append(text)
+        if "crash" in text.lower():
+            self.crashed = True
+        sev = getattr(msg, "severity", 6)
+        self._event("error" if sev <= 3 else "warning" if sev == 4 else "info", f"vehicle: {text}")
+
+    async def _housekeeping(self) -> None:
+        period = 1.0 / HOUSEKEEPING_HZ
+        if self.live_bounds:
+            self._refresh_bounds()
+        while True:
+            with contextlib.suppress(Exception):
+                self._tick_housekeeping()
+            await asyncio.sleep(period)
+
+    def _tick_housekeeping(self) -> None:
+        now = time.monotonic()
+        session = self.session
+        st = session.state
+        prev = self._prev
+        # Vehicle state changes -> events.
+        if prev["connected"] is not None and st.connected != prev["connected"]:
+            self._event("info" if st.connected else "error", "link restored" if st.connected
+                        else f"link lost: no HEARTBEAT for {session.link_timeout_s:g} s")
+        if prev["armed"] is not None and st.armed != prev["armed"]:
+            self._event("info", "armed" if st.armed else "disarmed")
+        if prev["mode"] is not None and st.mode_name != prev["mode"]:
+            self._event("info", f"mode {st.mode_name}")
+        if prev["landed"] is not None and st.landed_state != prev["landed"]:
+            self._event("info", f"landed state {st.landed_state}")
+        prev.update(connected=st.connected, armed=st.armed, mode=st.mode_name, landed=st.landed_state)
+        # Conditions that end our control.
+        if self.phase in CONTROLLED:
+            if not st.connected:
+                self._fail_control("vehicle link lost: stopped sending setpoints")
+            elif (self.offboard_confirmed and st.mode_name != self.profile.offboard_mode
+                  and not self._landing_requested):
+                self._fail_control(f"vehicle left {self.profile.offboard_mode} (now {st.mode_name})")
+        if self.phase is Phase.LANDING and not st.armed:
+            self._set_phase(Phase.IDLE)
+        if self.live_bounds:
+            self._refresh_bounds()
+        self._publish_vehicle_state(now)
+
+    def _publish_vehicle_state(self, now: float) -> None:
+        """Vehicle, link and loop fields (10 Hz; rates over about 1 s)."""
+        session = self.session
+        st = session.state
+        ls = session.stats
+        t0, rx0, tx0, n0 = self._rate_mark
+        dt = now - t0
+        rates = None
+        if dt >= 1.0:
+            rates = ((ls.rx_msgs - rx0) / dt, (ls.tx_msgs - tx0) / dt, (session.sample_count - n0) / dt)
+            self._rate_mark = (now, ls.rx_msgs, ls.tx_msgs, session.sample_count)
+        driver = self.driver
+        board = self.board
+        with board.lock:
+            s = board.snap
+            s.phase = self.phase.value
+            s.controlling = self.phase in CONTROLLED
+            s.airborne = self.airborne
+            s.connected = st.connected
+            s.system_id = st.system_id
+            s.heartbeat_age_s = st.heartbeat_age_s(now)
+            s.armed = st.armed
+            s.mode = st.mode_name
+            s.landed_state = st.landed_state
+            s.rx_msgs = ls.rx_msgs
+            s.tx_msgs = ls.tx_msgs
+            s.lost = ls.lost
+            s.loss_pct = ls.loss_pct()
+            s.bad_frames = ls.bad_frames
+            s.signing = bool(session.endpoint.signing_enabled)
+            s.signing_rejected = ls.signing_rejected
+            s.unsigned_rejected = ls.unsigned_rejected
+            s.refused_setpoints = session.refused_setpoints
+            if rates is not None:
+                s.rx_rate_hz, s.tx_rate_hz, s.sample_rate_hz = rates
+                s.loop_rate_hz = rates[2] if self.lockstep else (1.0 / self.dt if self.driver_running else 0.0)
+            s.loop_missed = getattr(driver, "missed", getattr(driver, "skipped_samples", 0)) if driver else 0
+            s.loop_restarts = self.loop_restarts
+            s.payload_supported = self.payload_supported
+            s.payload_confirmed_g = st.params.get(PAYLOAD_PARAM) if self.payload_supported else None
+            s.payload_pending_g = self.payload_pending_g
+            if not s.controlling:
+                # Not flying under the controller: show the telemetry, no references.
+                s.h_m, s.vh_m_s, s.yaw_rad, s.x_m, s.y_m = -st.z, -st.vz, st.yaw, st.x, st.y
+                s.roll_rad, s.pitch_rad = st.roll, st.pitch
+                s.h_ref_m = s.yaw_ref_rad = s.x_ref_m = s.y_ref_m = _NAN
+                s.e_h_m = s.e_yaw_rad = s.e_x_m = s.e_y_m = _NAN
+                s.s_h = s.s_yaw = _NAN
+                s.thrust_n = s.thrust_norm = s.roll_sp_rad = s.pitch_sp_rad = s.yaw_rate_sp_rad_s = _NAN
+                s.torque_roll_nm = s.torque_pitch_nm = s.torque_yaw_nm = _NAN
+                s.t_s = self.t
+                board._history(self.t, s)
+
+    def _refresh_bounds(self) -> None:
+        payload = self.board.snap.payload_confirmed_g
+        key = (self.cascade.kind, round(payload if payload is not None else 0.0, 3))
+        if key == self._bounds_key:
+            return
+        self._bounds_key = key
+        kind, grams = key
+        cascade_gains, model = self.cascade.gains, self.model
+
+        def compute() -> dict:
+            from gcs.report import bounds_summary
+
+            sc = scenario_from_dict({"name": "payload-on-board", "duration_s": 1.0, "start": "ground",
+                                     "payload_schedule": [[0.0, grams]], "references": {}})
+            return bounds_summary(kind, cascade_gains, model, sc)
+
+        async def run() -> None:
+            try:
+                b = await asyncio.get_running_loop().run_in_executor(None, compute)
+            except Exception as exc:  # noqa: BLE001
+                b = {"message": f"bounds unavailable: {exc}"}
+            if self._bounds_key == key:
+                self.board.set_bounds(b)
+
+        self._tasks.append(asyncio.get_running_loop().create_task(run()))
+        self._tasks = [t for t in self._tasks if not t.done()]
+
+    def _set_controller_info(self) -> None:
+        kind = self.cascade.kind
+        self._eps = boundary_layers(kind, self.cascade)
+        self.board.controller(kind.value, gains_table(kind, self.cascade), self._eps)

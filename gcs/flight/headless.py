@@ -1,0 +1,149 @@
+"""The headless flight of ``fxt fly`` over MAVLink (no argparse: :mod:`gcs.cli.fly` parses the flags).
+
+The flight: wait for the vehicle, choose its autopilot profile (``--autopilot``, default from
+HEARTBEAT.autopilot: ``link.profiles``) and say why, ask for the telemetry it needs, read its thrust
+scale, set the parameters the flight needs (ArduPilot: GUID_OPTIONS bit 3, ATC_ANGLE_BOOST 0), reach
+the offboard mode armed (PX4: stream setpoints > 1 s, arm, OFFBOARD; ArduPilot: GUIDED, then arm with
+the pre-arm retry), take off under the controller, fly the scenario, land, disarm, restore the
+parameters. Ctrl-C at any point lands first (and still restores). The flight itself is
+``gcs.flight.core.FlightCore`` (the same phases, driver and cascade the dashboard flies, here on this
+process's main loop); its control period is the one ``fxt simulate`` runs (``Cascade.step`` on the
+scenario's references, logged by ``ControlLog``). Pacing is ``link.streamer`` (absolute deadlines in
+real time, or one setpoint per telemetry sample in lockstep)."""
+
+from __future__ import annotations
+
+import asyncio
+import os
+import sys
+import time
+
+from controllers.types import SetpointMode
+from gcs import exit_codes
+from gcs.flight.core import FlightCore
+from gcs.flight.launch import open_vehicle_link
+from gcs.flight.options import FlightOptions
+from gcs.flight.phases import FlightError
+from gcs.flight.result import FlightOutcome, SimulationResult, result_from_core
+from gcs.flight.setup import apply_flight_params, prepare_vehicle, restore_flight_params
+from gcs.scenarios import Scenario
+from link.profiles import UnsupportedAutopilot, UnsupportedSetup
+from link.session import ParamRejected, ParamTimeout, SampleTimeout, TelemetryDenied, VehicleSession
+
+
+class SetupFailed(Exception):
+    """The flight could not be prepared (unsupported autopilot or setup, telemetry refused, no
+    position estimate, a flight parameter not written); ``exit_code`` 1, or 2 for a flag the vehicle
+    cannot fly (``--setpoint torque`` on ArduPilot)."""
+
+    def __init__(self, message: str, exit_code: int = 1) -> None:
+        super().__init__(message)
+        self.exit_code = exit_code
+
+
+def _say(opts: FlightOptions, text: str) -> None:
+    if opts.verbose:
+        print(f"fxt fly: {text}", file=sys.stderr, flush=True)
+
+
+async def _fly_with_session(session: VehicleSession, scenario: Scenario, opts: FlightOptions,
+                            *, payload_via_param: bool) -> FlightOutcome:
+    state = await session.wait_vehicle(opts.vehicle_timeout_s)
+    _say(opts, f"vehicle {state.system_id} found (autopilot {state.autopilot}, type {state.vehicle_type}, "
+               f"mode {state.mode_name})")
+    say = lambda text: _say(opts, text)  # noqa: E731
+    try:
+        setup = await prepare_vehicle(session, opts, say)
+    except UnsupportedSetup as exc:
+        # A flag the chosen autopilot cannot fly (--setpoint torque on ArduPilot) is bad usage.
+        bad_flag = opts.setpoint == SetpointMode.TORQUE.value and not session.profile.torque_setpoints
+        raise SetupFailed(str(exc), exit_codes.USAGE if bad_flag else exit_codes.FAILED) from None
+    except (UnsupportedAutopilot, TelemetryDenied) as exc:
+        raise SetupFailed(str(exc)) from None
+    profile = setup.profile
+    if session.sample_count == 0:
+        wait_s = profile.prearm.deadline_s
+        say(f"waiting up to {wait_s:g} s for the vehicle's position estimate (LOCAL_POSITION_NED)")
+        try:
+            await session.next_sample(wait_s, after=0)
+        except SampleTimeout as exc:
+            raise SetupFailed(f"{exc}: no position estimate (LOCAL_POSITION_NED with ATTITUDE)") from None
+    try:
+        saved = await apply_flight_params(session, profile, say)
+    except (UnsupportedSetup, ParamRejected, ParamTimeout) as exc:
+        raise SetupFailed(str(exc)) from None
+    try:
+        return await _fly_prepared(session, scenario, opts, setup, payload_via_param=payload_via_param)
+    finally:
+        # After the disarm (the flight's own finally), on success, failure or interrupt.
+        restored = await restore_flight_params(session, saved, say)
+        if saved and any(p.changed for p in saved) and not restored:
+            say("warning: some parameters were not restored (see above)")
+
+
+async def _fly_prepared(session: VehicleSession, scenario: Scenario, opts: FlightOptions, setup,
+                        *, payload_via_param: bool) -> FlightOutcome:
+    model = setup.model
+    profile = setup.profile
+    csv_path = os.path.join(opts.log_dir, "control.csv") if opts.log_dir else None
+    core = FlightCore(session, opts, model, payload_via_param=payload_via_param and setup.is_emulator,
+                      scenario_csv=csv_path, say=lambda text: _say(opts, text), thrust_scale=setup.scale)
+    if core.payload_via_param:
+        await core.probe_payload()
+    # One driver for the whole flight: proof of life, take-off, the scenario, the hold before LAND.
+    core.start()
+    wall0 = time.monotonic()
+    reason = ""
+    exit_code = exit_codes.OK
+
+    def announce() -> None:
+        _say(opts, f"{profile.offboard_mode}: flying {scenario.name} for {scenario.duration_s:g} s "
+                   f"({opts.controller}, {opts.setpoint} setpoints, {'lockstep' if opts.lockstep else 'real time'})")
+
+    try:
+        await core.fly_from_ground(scenario, announce=announce)
+        await core.wait_scenario_end()
+    except FlightError as exc:
+        reason = str(exc)
+        exit_code = exit_codes.FAILED
+        _say(opts, f"error: {reason}")
+    except asyncio.CancelledError:
+        # Ctrl-C / SIGTERM: land first. Consume the cancel so the landing's awaits run.
+        task = asyncio.current_task()
+        if task is not None:
+            task.uncancel()
+        reason = "interrupted"
+        exit_code = exit_codes.INTERRUPTED
+        _say(opts, "interrupted: landing")
+    finally:
+        flight_wall_s = time.monotonic() - wall0
+        await core.land_and_disarm(airborne=core.offboard_confirmed)
+        await core.stop()
+
+    if core.crashed and exit_code == exit_codes.OK:
+        exit_code, reason = exit_codes.FAILED, "vehicle reported a crash"
+    result = result_from_core(core, scenario, model, session, flight_wall_s, exit_code, reason)
+    result.extra["vehicle"] = {
+        "autopilot_profile": profile.name, "profile_reason": setup.reason,
+        "max_thrust_n": setup.scale.max_thrust_n, "thrust_scale_source": setup.scale.source,
+        "offboard_mode": profile.offboard_mode, "setpoint_timeout_param": profile.setpoint_timeout_param,
+    }
+    return FlightOutcome(result, exit_code, reason, list(core.statustexts))
+
+
+async def fly_async(scenario: Scenario, opts: FlightOptions) -> FlightOutcome:
+    """Connect (or start the bundled emulator), fly, land; always clean up what was started."""
+    async with open_vehicle_link(opts, sim_payload_g=scenario.payload_g_at(0.0),
+                                 say=lambda text: _say(opts, text)) as link:
+        return await _fly_with_session(link.session, scenario, opts,
+                                       payload_via_param=opts.sim or opts.sim_in_process)
+
+
+def fly_scenario(scenario: Scenario, *, controller: str = "fxt", setpoint: str = "attitude", seed: int = 0,
+                 lockstep: bool = True, noise: float = 0.0, log_dir: str | None = None,
+                 personality: str = "px4") -> SimulationResult:
+    """Fly ``scenario`` against the bundled emulator over loopback MAVLink (for campaigns and tests),
+    as PX4 (default) or ArduPilot (``personality``)."""
+    opts = FlightOptions(sim=True, lockstep=lockstep, controller=controller, setpoint=setpoint, seed=seed,
+                         noise=noise, log_dir=log_dir, verbose=False, personality=personality)
+    return asyncio.run(fly_async(scenario, opts)).result

@@ -1,0 +1,130 @@
+"""Preparing a connected vehicle for a flight: its autopilot profile, telemetry, thrust scale,
+the flight parameters (written, then restored), and the signing key."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Callable
+
+from controllers.model import NominalModel
+from controllers.types import SetpointMode
+from gcs.flight.options import FlightOptions
+from link.profiles import AutopilotProfile, ThrustScale, UnsupportedSetup, thrust_scale
+from link.session import ParamTimeout, SavedParam, VehicleSession
+from link.transport import SigningConfig
+
+
+THRUST_PARAM = "SIM_THR_MAX_N"  # the bundled emulator's collective thrust at full throttle, N
+
+
+async def model_from_vehicle(session: VehicleSession, profile: AutopilotProfile | None = None, *,
+                             override_max_thrust_n: float | None = None) -> tuple[NominalModel, ThrustScale, bool]:
+    """The controller's nominal model with the vehicle's thrust scale (:func:`link.profiles.thrust_scale`:
+    the override, else the profile's max-thrust parameter (the emulator's SIM_THR_MAX_N), else its
+    hover-thrust parameter (PX4 MPC_THR_HOVER, ArduPilot MOT_THST_HOVER) with the nominal mass), the
+    scale, and whether the vehicle is the bundled emulator (it has SIM_THR_MAX_N). UnsupportedSetup
+    when no scale can be found (pass --max-thrust)."""
+    profile = profile if profile is not None else session.profile
+    model = NominalModel()
+    params: dict[str, float] = {}
+    for name in dict.fromkeys((THRUST_PARAM, *profile.max_thrust_params, profile.hover_thrust_param)):
+        try:
+            params[name] = await session.param_get(name, timeout_s=0.5, retries=1)
+        except (ParamTimeout, ValueError):  # no such parameter on this vehicle
+            pass
+    scale = thrust_scale(profile, params, mass_kg=model.mass_kg, gravity_m_s2=model.gravity_m_s2,
+                         override_max_thrust_n=override_max_thrust_n)
+    return dataclasses.replace(model, max_thrust_n=scale.max_thrust_n), scale, THRUST_PARAM in params
+
+
+async def nominal_model_from_vehicle(session: VehicleSession) -> tuple[NominalModel, bool]:
+    """The controller's nominal model with the vehicle's thrust scale when it tells one (else the
+    nominal 1.31 N); the flag says it is the bundled emulator (with its SIM_* parameters)."""
+    try:
+        model, _, is_emulator = await model_from_vehicle(session)
+    except ValueError:  # UnsupportedSetup: no usable thrust parameter
+        return NominalModel(), False
+    return model, is_emulator
+
+
+@dataclass
+class VehicleSetup:
+    """What :func:`prepare_vehicle` learnt: the profile (and why), the controller's nominal model
+    with the vehicle's thrust scale, and whether the vehicle is the bundled emulator."""
+
+    profile: AutopilotProfile
+    reason: str
+    model: NominalModel
+    scale: ThrustScale
+    is_emulator: bool
+
+
+async def prepare_vehicle(session: VehicleSession, opts: FlightOptions,
+                          say: Callable[[str], None] | None = None) -> VehicleSetup:
+    """After the first HEARTBEAT: choose the profile (``opts.autopilot``; sets ``session.profile``),
+    ask for the telemetry it needs (ArduPilot streams only on request), read the thrust scale
+    (``opts.max_thrust_n`` overrides). Raises UnsupportedAutopilot / UnsupportedSetup (ValueError),
+    TelemetryDenied, with messages for the user."""
+    say = say or (lambda text: None)
+    profile, reason = session.select_profile(opts.autopilot)
+    say(reason)
+    if SetpointMode(opts.setpoint) is SetpointMode.TORQUE and not profile.torque_setpoints:
+        raise UnsupportedSetup(f"{profile.title} does not fly torque setpoints (SET_ACTUATOR_CONTROL_TARGET): "
+                               f"use --setpoint attitude")
+    if profile.telemetry_requests:
+        n = len(profile.telemetry_requests)
+        await session.request_telemetry(opts.rate_hz)
+        say(f"requested {n} telemetry streams (SET_MESSAGE_INTERVAL; control rate {opts.rate_hz:g} Hz)")
+    model, scale, is_emulator = await model_from_vehicle(session, profile, override_max_thrust_n=opts.max_thrust_n)
+    say(f"thrust scale {scale.max_thrust_n:.4g} N: {scale.source}")
+    say(f"if setpoints stop: {profile.failsafe}")
+    return VehicleSetup(profile, reason, model, scale, is_emulator)
+
+
+async def apply_flight_params(session: VehicleSession, profile: AutopilotProfile,
+                              say: Callable[[str], None] | None = None) -> list[SavedParam]:
+    """Write the profile's flight parameters (ArduPilot: GUID_OPTIONS |= 8, ATC_ANGLE_BOOST = 0),
+    then require real thrust semantics; on any failure the ones written are restored and the
+    error (ParamRejected, ParamTimeout, UnsupportedSetup...) raised. Returns what to restore."""
+    say = say or (lambda text: None)
+    saved = await session.apply_flight_params(profile)
+    for p in saved:
+        if p.changed:
+            say(f"set {p.name} {p.previous:g} -> {p.flight:g} for the flight, restored afterwards ({p.why})")
+    opt = profile.thrust_option
+    if opt is not None:
+        try:
+            profile.require_real_thrust(session.state.params.get(opt.param))
+        except ValueError:
+            for problem in await session.restore_params(saved):
+                say(f"warning: {problem}")
+            raise
+    return saved
+
+
+async def restore_flight_params(session: VehicleSession, saved: list[SavedParam],
+                                say: Callable[[str], None] | None = None) -> bool:
+    """Restore what :func:`apply_flight_params` changed; True when all were restored (each problem
+    said, with the value to set by hand)."""
+    say = say or (lambda text: None)
+    changed = [p for p in saved if p.changed]
+    if not changed:
+        return True
+    problems = await session.restore_params(saved)
+    for problem in problems:
+        say(f"warning: {problem}")
+    if not problems:
+        say("restored " + ", ".join(f"{p.name} = {p.previous:g}" for p in changed))
+    return not problems
+
+
+
+def signing_config(key_file: str | None):
+    """MAVLink 2 signing from a key file (64 hex chars or 32 raw bytes), with the outgoing timestamp
+    persisted beside it so a restart after more than 60 s still links. None: signing off."""
+    if not key_file:
+        return None
+    from link.transport import SigningConfig
+
+    return SigningConfig.from_key_file(key_file, timestamp_file=key_file + ".gcs-timestamp")
