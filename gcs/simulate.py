@@ -17,7 +17,7 @@ from gcs.flight.payload import PayloadCursor
 from gcs.flight.period import ControlPeriod
 from gcs.flight.result import SimulationResult
 from gcs.flight_metrics import compute_flight_metrics
-from gcs.report import bounds_summary
+from gcs.flight.summary import bounds_summary
 from gcs.scenarios import Scenario
 from sim_vehicle.params import SimConfig, VehicleParams
 from sim_vehicle.vehicle import SimVehicle

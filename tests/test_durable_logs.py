@@ -184,7 +184,7 @@ def test_csv_cut_inside_a_line_still_reads(killed_flight, tmp_path):
 @pytest.mark.timeout(60)
 async def test_a_slow_disk_does_not_abort_a_logged_flight(tmp_path, monkeypatch):
     from gcs.flight.headless import fly_async
-from gcs.flight.options import FlightOptions
+    from gcs.flight.options import FlightOptions
     from gcs.scenarios import scenario_from_dict
 
     real_fsync = os.fsync

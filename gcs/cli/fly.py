@@ -12,7 +12,7 @@ import sys
 from gcs import exit_codes
 from gcs.cli.common import UsageError, options_from_args, positive_float, scenario_from_args
 from gcs.flight.headless import SetupFailed, fly_async
-from gcs.report import format_summary
+from gcs.flight.summary import format_summary
 from link.session import VehicleTimeout
 
 

@@ -7,7 +7,7 @@ import json
 
 from gcs import exit_codes
 from gcs.cli.common import rate_flag, scenario_from_args, sim_config_from_args
-from gcs.report import format_summary
+from gcs.flight.summary import format_summary
 from gcs.scenarios import builtin_names, load_scenario
 from gcs.simulate import run_simulation
 

@@ -100,7 +100,7 @@ class EngineSnapshot:
     # controller
     controller: str = ""
     gains: tuple = ()  # (("altitude", (("kp", 12.0), ...)), ("yaw", (...)))
-    bounds: dict | None = None  # gcs.report.bounds_summary for the confirmed payload
+    bounds: dict | None = None  # gcs.flight.summary.bounds_summary for the confirmed payload
     switch_thrust_jump_n: float = _NAN  # thrust change across the last live controller switch
     # vehicle and link
     connected: bool = False

@@ -40,7 +40,7 @@ from gcs.flight.phases import CONTROLLED, IN_AIR_STATES, FlightError, Phase
 from gcs.flight.segments import hold_reference
 from gcs.flight.wire import fill_state, send_idle, send_setpoint, statustext_text
 from gcs.flight_metrics import compute_flight_metrics
-from gcs.report import bounds_summary
+from gcs.flight.summary import bounds_summary
 from gcs.scenarios import Scenario, scenario_from_dict
 from gcs.tlog import TlogWriter
 from link.profiles import PX4, AutopilotProfile, ThrustScale, YawTargetIntegrator, thrust_scale
@@ -579,7 +579,7 @@ class FlightCore(FlightActions):
         cascade_gains, model = self.cascade.gains, self.model
 
         def compute() -> dict:
-            from gcs.report import bounds_summary
+            from gcs.flight.summary import bounds_summary
 
             sc = scenario_from_dict({"name": "payload-on-board", "duration_s": 1.0, "start": "ground",
                                      "payload_schedule": [[0.0, grams]], "references": {}})

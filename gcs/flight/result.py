@@ -13,7 +13,7 @@ from controllers.model import NominalModel
 from gcs.control_log import ControlLog
 from gcs.flight.core import FlightCore
 from gcs.flight_metrics import compute_flight_metrics
-from gcs.report import bounds_summary
+from gcs.flight.summary import bounds_summary
 from gcs.scenarios import Scenario
 from link.streamer import SetpointStreamer
 

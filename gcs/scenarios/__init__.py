@@ -1,6 +1,6 @@
 """Flight scenarios: references, payload schedule and metric events, loaded from JSON data.
 
-Built-ins live in ``gcs/scenarios/*.json`` (package data, one file per scenario; DESIGN.md
+Built-ins live in ``gcs/scenarios/builtin/*.json`` (package data, one file per scenario; DESIGN.md
 "Scenarios"). Users add their own by passing a path: ``load_scenario("my.json")``. File format::
 
     {
@@ -283,7 +283,7 @@ def scenario_from_dict(d: Any, source: str = "<dict>", default_name: str | None 
 
 
 def _builtin_dir():
-    return resources.files("gcs").joinpath("scenarios")
+    return resources.files("gcs.scenarios").joinpath("builtin")
 
 
 def builtin_names() -> list[str]:
