@@ -6,13 +6,21 @@ Benchmarks measure; they never decide a test's outcome. Each figure is printed i
 
 from __future__ import annotations
 
-import json
 import math
 import statistics
 import time
+from dataclasses import replace
 from typing import Callable
 
 import numpy as np
+
+from controllers.cascade import Cascade
+from controllers.types import AxisRef, Reference, StateEstimate
+from gcs.bench_link import bench_codec, bench_lockstep, bench_loop, bench_memory
+from gcs.scenarios import load_scenario
+from gcs.simulate import run_simulation
+from sim_vehicle.params import VehicleParams
+from sim_vehicle.physics import RigidBody
 
 
 def _percentile(values: list[float], q: float) -> float:
@@ -37,9 +45,6 @@ def _time_calls(fn: Callable[[], object], n: int, repeats: int = 5) -> list[floa
 def bench_cascade(quick: bool) -> dict:
     """One cascade step (FxT altitude + yaw + position PID -> attitude setpoint), and the same
     altitude law written with numpy on scalars, to show why the hot path avoids it."""
-    from controllers.cascade import Cascade
-    from controllers.types import AxisRef, Reference, StateEstimate
-
     cascade = Cascade()
     st = StateEstimate(z_m=-0.98, vz_m_s=0.01, roll_rad=0.01, pitch_rad=-0.02, yaw_rad=0.1, p_rad_s=0.01, r_rad_s=0.02)
     ref = Reference(h=AxisRef(1.0, 0.0, 0.0), yaw=AxisRef(0.1, 0.0, 0.0))
@@ -90,11 +95,6 @@ def bench_cascade(quick: bool) -> dict:
 def bench_sim(quick: bool) -> dict:
     """In-process closed loop (1 kHz physics, 200 Hz control) real-time factor, beside the bare
     physics-step ceiling (physics alone at 1 kHz with constant rotor commands)."""
-    from gcs.scenarios import load_scenario
-    from gcs.simulate import run_simulation
-    from sim_vehicle.params import VehicleParams
-    from sim_vehicle.physics import RigidBody
-
     from dataclasses import replace
 
     def shortened(sc, duration_s: float):
@@ -141,26 +141,18 @@ def bench_sim(quick: bool) -> dict:
 
 
 def _bench_codec(quick: bool) -> dict:
-    from gcs.bench_link import bench_codec
-
     return bench_codec(quick)
 
 
 def _bench_loop(quick: bool) -> dict:
-    from gcs.bench_link import bench_loop
-
     return bench_loop(quick)
 
 
 def _bench_lockstep(quick: bool) -> dict:
-    from gcs.bench_link import bench_lockstep
-
     return bench_lockstep(quick)
 
 
 def _bench_memory(quick: bool) -> dict:
-    from gcs.bench_link import bench_memory
-
     return bench_memory(quick)
 
 

@@ -7,13 +7,21 @@ from __future__ import annotations
 
 import asyncio
 import math
-import os
 import subprocess
 import sys
 import time
 from dataclasses import replace
 
 import numpy as np
+
+from controllers.types import StateEstimate
+from gcs.flight.headless import fly_scenario
+from gcs.flight.period import ControlPeriod
+from gcs.scenarios import load_scenario
+from link.session import VehicleSession
+from link.streamer import SetpointStreamer
+from link.transport import MavEndpoint, mavlink
+from sim_vehicle.cli import start_sim_subprocess
 
 
 def _pct(values, q) -> float:
@@ -25,9 +33,6 @@ def _pct(values, q) -> float:
 def bench_codec(quick: bool) -> dict:
     """pymavlink's encode+decode ceiling (msgs/s) beside our link's end-to-end telemetry handling:
     datagrams through a real udp socket pair into ``VehicleSession``'s reader (state + samples)."""
-    from link.session import VehicleSession
-    from link.transport import MavEndpoint, mavlink
-
     n = 5000 if quick else 20000
     mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
     msgs = [mavlink.MAVLink_attitude_message(i, 0.01, -0.02, 0.3, 0.0, 0.0, 0.1) for i in range(200)]
@@ -76,8 +81,6 @@ def bench_codec(quick: bool) -> dict:
 
 
 def _start_sim(port: int, *, lockstep: bool) -> subprocess.Popen:
-    from sim_vehicle.cli import start_sim_subprocess
-
     argv = ["--mavlink", f"udpout:127.0.0.1:{port}", "--quiet"]
     if lockstep:
         argv.append("--lockstep")
@@ -95,12 +98,6 @@ def _stop(proc: subprocess.Popen) -> None:
 
 async def _hover_loop(duration_s: float, *, naive: bool) -> dict:
     """Fly hover on the emulator in real time, OFFBOARD, and time the 200 Hz loop."""
-    from controllers.types import StateEstimate
-    from gcs.flight.period import ControlPeriod
-    from gcs.scenarios import load_scenario
-    from link.session import VehicleSession
-    from link.streamer import SetpointStreamer
-
     session = VehicleSession("udpin:127.0.0.1:0")
     await session.start()
     proc = _start_sim(session.endpoint.local_address[1], lockstep=False)
@@ -181,9 +178,6 @@ def bench_loop(quick: bool) -> dict:
 
 def bench_lockstep(quick: bool) -> dict:
     """Control periods per second of a lockstep flight (fxt fly --sim --lockstep), in flight only."""
-    from gcs.flight.headless import fly_scenario
-    from gcs.scenarios import load_scenario
-
     duration = 10.0 if quick else 25.0
     scenario = replace(load_scenario("paper-30g"), duration_s=duration)
     t0 = time.perf_counter()

@@ -25,7 +25,6 @@ from link.faults import DIRECTIONS, TO_CLIENT, TO_TARGET, FaultProxy, FaultSpec
 __all__ = ["serve_proxy", "counters_line"]
 
 
-
 def counters_line(proxy: FaultProxy) -> str:
     parts = []
     for d in DIRECTIONS:

@@ -124,6 +124,7 @@ def killed_flight(tmp_path_factory):
     return log_dir, marks
 
 
+@pytest.mark.realtime  # wall-clock timing
 def test_kill_9_loses_at_most_about_a_second_of_tlog(killed_flight):
     log_dir, marks = killed_flight
     recs = tlog_records(str(log_dir / "flight.tlog"))
@@ -136,6 +137,7 @@ def test_kill_9_loses_at_most_about_a_second_of_tlog(killed_flight):
     assert {0, 30, 32, 82} <= types  # heartbeats, telemetry and our own SET_ATTITUDE_TARGET
 
 
+@pytest.mark.realtime  # wall-clock timing
 def test_kill_9_loses_at_most_about_a_second_of_control_csv(killed_flight):
     log_dir, marks = killed_flight
     cols = read_csv(log_dir / "control.csv")
@@ -152,6 +154,7 @@ def test_kill_9_loses_at_most_about_a_second_of_control_csv(killed_flight):
     assert all(b > a for a, b in zip(t, t[1:]))  # whole rows, in order
 
 
+@pytest.mark.realtime  # wall-clock timing
 def test_partial_tlog_reads_with_mavlogdump_even_cut_inside_a_record(killed_flight, tmp_path):
     log_dir, _ = killed_flight
     src = log_dir / "flight.tlog"
@@ -172,6 +175,7 @@ def test_partial_tlog_reads_with_mavlogdump_even_cut_inside_a_record(killed_flig
         assert n >= n_expected - 1  # pymavlink reads every complete record
 
 
+@pytest.mark.realtime  # wall-clock timing
 def test_csv_cut_inside_a_line_still_reads(killed_flight, tmp_path):
     log_dir, _ = killed_flight
     text = (log_dir / "control.csv").read_text()
@@ -181,6 +185,7 @@ def test_csv_cut_inside_a_line_still_reads(killed_flight, tmp_path):
     assert len(part["t_s"]) == len(full["t_s"]) - 1
 
 
+@pytest.mark.realtime  # wall-clock timing
 @pytest.mark.timeout(60)
 async def test_a_slow_disk_does_not_abort_a_logged_flight(tmp_path, monkeypatch):
     from gcs.flight.headless import fly_async

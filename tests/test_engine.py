@@ -134,6 +134,7 @@ def test_scenario_from_the_hover_runs_then_holds(engine):
     assert engine.start_scenario("no-such-scenario").result(5).ok is False
 
 
+@pytest.mark.realtime  # wall-clock timing
 def test_recording_writes_a_tlog_and_the_control_csv(engine):
     hovering(engine)
     res = engine.set_recording(True).result(5)

@@ -120,6 +120,7 @@ def test_commands_return_futures_and_bad_payloads_never_reach_the_child(engine):
         engine.link
 
 
+@pytest.mark.realtime  # wall-clock timing
 def test_sigint_does_not_kill_the_child_and_close_lands_first(engine):
     hover(engine)
     os.kill(engine.pid, signal.SIGINT)  # as Ctrl-C in the terminal would
@@ -211,6 +212,7 @@ def priority_event(events) -> str:
     return texts[0].split("CPU priority ", 1)[1]
 
 
+@pytest.mark.realtime  # wall-clock timing
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="per-thread scheduling is Linux's")
 def test_a_real_time_child_takes_the_cpu_priority_and_its_emulator_does_not():
     eng = ProcessFlightEngine(FlightOptions(sim=True, lockstep=False, verbose=False)).start()

@@ -153,6 +153,7 @@ async def test_loss_is_seeded_and_the_receiver_reports_it_within_2_percent():
     assert abs(rx.loss_pct() - injected) <= 2.0
 
 
+@pytest.mark.realtime  # wall-clock timing
 async def test_jitter_reordering_and_duplicates_never_inflate_reported_loss():
     # 20 % loss + 5 +- 4 ms jitter at ~12 kmsg/s reorders heavily; 10 % duplicates on top.
     spec = FaultSpec(loss_pct=20.0, latency_ms=5.0, jitter_ms=4.0, duplicate_pct=10.0, reorder_pct=5.0, reorder_ms=3.0)
@@ -165,6 +166,7 @@ async def test_jitter_reordering_and_duplicates_never_inflate_reported_loss():
     assert abs(rx.loss_pct() - true_loss) <= 2.0
 
 
+@pytest.mark.realtime  # wall-clock timing
 async def test_latency_never_delivers_early():
     async with raw_pair(to_target=FaultSpec(latency_ms=40.0, jitter_ms=10.0)) as (proxy, client, target, got):
         loop = asyncio.get_running_loop()
@@ -225,6 +227,7 @@ async def test_nan_poisoning_keeps_a_valid_crc_and_the_session_discards_the_samp
         await session.close()
 
 
+@pytest.mark.realtime  # wall-clock timing
 async def test_cut_drops_one_direction_only_then_traffic_resumes():
     async with raw_pair() as (proxy, client, target, got):
         client.send(client.mav.heartbeat_encode(2, 12, 0, 0, 4))
@@ -244,6 +247,7 @@ async def test_cut_drops_one_direction_only_then_traffic_resumes():
         assert [m.get_type() for m in client.receive()] == ["HEARTBEAT"]
 
 
+@pytest.mark.realtime  # wall-clock timing
 async def test_scheduled_cut_window_from_the_spec():
     async with raw_pair(to_target=FaultSpec(cut_start_s=0.0, cut_duration_s=0.25)) as (proxy, client, target, got):
         await _send_attitudes(client, 10)
@@ -256,11 +260,12 @@ async def test_scheduled_cut_window_from_the_spec():
         assert len(got) == 10
 
 
+@pytest.mark.realtime  # wall-clock timing
 def test_fxt_proxy_cli_forwards_counts_and_rejects_bad_usage(tmp_path):
-    bad = subprocess.run([sys.executable, "-m", "gcs.proxy", "--listen", "127.0.0.1:0", "--target", "127.0.0.1:9",
+    bad = subprocess.run([sys.executable, "-m", "gcs", "proxy", "--listen", "127.0.0.1:0", "--target", "127.0.0.1:9",
                           "--to-client", "loss=150"], capture_output=True, text=True, timeout=30)
     assert bad.returncode == 2 and "--to-client" in bad.stderr and "percentage" in bad.stderr
-    bad = subprocess.run([sys.executable, "-m", "gcs.proxy", "--listen", "127.0.0.1:0", "--target", "nowhere"],
+    bad = subprocess.run([sys.executable, "-m", "gcs", "proxy", "--listen", "127.0.0.1:0", "--target", "nowhere"],
                          capture_output=True, text=True, timeout=30)
     assert bad.returncode == 2 and "--target" in bad.stderr
 
@@ -268,7 +273,7 @@ def test_fxt_proxy_cli_forwards_counts_and_rejects_bad_usage(tmp_path):
     rx.bind(("127.0.0.1", 0))
     rx.settimeout(0.2)
     listen = free_udp_port()
-    proc = subprocess.Popen([sys.executable, "-m", "gcs.proxy", "--listen", f"127.0.0.1:{listen}", "--target",
+    proc = subprocess.Popen([sys.executable, "-m", "gcs", "proxy", "--listen", f"127.0.0.1:{listen}", "--target",
                              f"127.0.0.1:{rx.getsockname()[1]}", "--to-target", "dup=100", "--duration", "3",
                              "--json", "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
@@ -356,6 +361,7 @@ def lossy_hover():
     return asyncio.run(run())
 
 
+@pytest.mark.realtime  # wall-clock timing
 @pytest.mark.timeout(90)
 def test_20pct_loss_and_jitter_on_setpoints_hover_without_failsafe(lossy_hover):
     out, proxy, vlink, events = lossy_hover
@@ -374,6 +380,7 @@ def test_20pct_loss_and_jitter_on_setpoints_hover_without_failsafe(lossy_hover):
     assert alt["rms_m"] < 0.10 and alt["max_abs_m"] < 0.25  # bounded: no divergence, no crash
 
 
+@pytest.mark.realtime  # wall-clock timing
 @pytest.mark.timeout(90)
 def test_20pct_loss_and_jitter_on_setpoints_hover_altitude_rms_below_5cm(lossy_hover):
     """Met because the vehicle drops a reordered setpoint older than one it applied (the app stamps
@@ -383,6 +390,7 @@ def test_20pct_loss_and_jitter_on_setpoints_hover_altitude_rms_below_5cm(lossy_h
     assert rms < 0.05, rms
 
 
+@pytest.mark.realtime  # wall-clock timing
 @pytest.mark.timeout(60)
 async def test_setpoint_cut_2s_failsafe_lands_disarms_and_the_app_flags_it():
     async with flight_rig(lockstep=True) as rig:
@@ -445,6 +453,7 @@ async def test_app_stops_streaming_once_the_vehicle_reports_it_left_offboard():
         assert "hb" in seen and seen["n"] <= 300
 
 
+@pytest.mark.realtime  # wall-clock timing
 @pytest.mark.timeout(60)
 async def test_app_stops_sending_and_reports_when_the_telemetry_link_is_cut():
     async with flight_rig(lockstep=True) as rig:
@@ -502,6 +511,7 @@ async def test_setpoint_producer_crash_stops_sending_within_one_period(monkeypat
         assert rig.event_t("Auto-disarmed") and not rig.server.vehicle.crashed
 
 
+@pytest.mark.realtime  # wall-clock timing
 @pytest.mark.timeout(90)
 async def test_invalid_telemetry_discarded_output_finite_then_persistent_invalid_triggers_failsafe():
     """5 % of telemetry frames poisoned with NaN/Inf (valid CRC): samples discarded and flagged, commands finite

@@ -101,6 +101,7 @@ def test_fly_bad_usage_exits_2(argv, needle):
     assert needle in proc.stderr
 
 
+@pytest.mark.realtime  # wall-clock timing
 def test_ctrl_c_mid_flight_lands_and_disarms_first():
     proc = subprocess.Popen([*FXT, "fly", "--sim", "--scenario", "hover", "--duration", "30"],
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)

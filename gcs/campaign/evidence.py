@@ -23,6 +23,10 @@ from __future__ import annotations
 import math
 from dataclasses import replace
 
+from controllers.bounds import altitude_uncertainty, reaching_bounds, simulate_reaching
+from controllers.fixed_time import FixedTimeGains, FixedTimeSMC, SwitchingFunction
+
+
 __all__ = ["comparison_reaching", "law_gains", "sampled_lagged_reaching"]
 
 POST_ARRIVAL_WINDOW_S = 1.0  # how long s is watched after the first arrival (lag-limited check)
@@ -31,8 +35,6 @@ SUBSTEPS = 50  # plant integration steps per control period (as in the property 
 
 def law_gains(law: str, switching: str):
     """The altitude gains of control-spec §4 reduced to ``law`` ("fxt", "linear", "finite")."""
-    from controllers.fixed_time import FixedTimeGains
-
     g = FixedTimeGains.altitude_default().with_switching(switching)
     if law == "linear":
         return replace(g, k2=0.0, k3=0.0)
@@ -48,8 +50,6 @@ def sampled_lagged_reaching(gains, s0: float, rho: float, d_sup: float, *, targe
     """(first arrival time s, max |s| over the POST_ARRIVAL_WINDOW_S after it) of the comparison
     system from s(0) = s0 > 0; arrival: s <= target (target 0: the zero crossing). (inf, nan) if
     not reached within t_max_s. Explicit Euler at ts/50 with a backward-Euler lag, as the test."""
-    from controllers.fixed_time import FixedTimeSMC
-
     law = FixedTimeSMC(gains)
     s, u, t = float(s0), 0.0, 0.0
     h = ts_s / SUBSTEPS
@@ -78,9 +78,6 @@ def comparison_reaching(law: str, switching: str, s0: float, *, payload_g: float
                         tau_s: float = 0.020, t_max_s: float = 400.0) -> dict:
     """One point of the evidence: measured (sampled, lagged) and ideal (continuous) reaching time,
     the post-arrival excursion, and T*/eq. 13 of the full law for the same uncertainty."""
-    from controllers.bounds import altitude_uncertainty, reaching_bounds, simulate_reaching
-    from controllers.fixed_time import SwitchingFunction
-
     gains = law_gains(law, switching)
     rho, d_sup = altitude_uncertainty(0.069, payload_g / 1000.0)
     full = reaching_bounds(law_gains("fxt", switching), rho, d_sup)

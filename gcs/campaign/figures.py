@@ -11,7 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
-from gcs.campaign.presets import CONTROLLER_LABELS
+from gcs.campaign.presets import CONTROLLER_LABELS, NOMINAL_PLANT
+
 
 COLORS = {"fxt": "#1f5fbf", "fxt-sgn": "#d62728", "pid": "#e08a00", "pid-matched": "#2ca02c", "fxt-sigmoid": "#9467bd"}
 DPI = 110
@@ -58,6 +59,7 @@ def _save(fig, out: Path, name: str) -> str:
 
 
 # ---- the paper's four panels -----------------------------------------------------------------------
+
 
 def paper_figure(out: Path, payload_g: float, traces: dict[str, dict], setpoint: str = "attitude") -> str:
     """Position, attitude, tracking errors and control inputs of the paper protocol at one payload,
@@ -120,6 +122,7 @@ def paper_figure(out: Path, payload_g: float, traces: dict[str, dict], setpoint:
 
 
 # ---- summary, chattering, steps -----------------------------------------------------------------
+
 
 def summary_figure(out: Path, rows: list[dict], controllers: list[str], payloads: list[float]) -> str:
     plt = _plt()
@@ -328,7 +331,6 @@ def robustness_figure(out: Path, rows: list[dict], controllers: list[str]) -> st
         return None
     plt = _plt()
     nominal = {(r["family"], r["controller"]): r for r in sweep if r["sweep_param"] == "nominal"}
-    from gcs.campaign.presets import NOMINAL_PLANT
 
     fig, axes = plt.subplots(len(params), len(ROBUST_METRICS), figsize=(4.2 * len(ROBUST_METRICS), 2.8 * len(params)),
                              squeeze=False)

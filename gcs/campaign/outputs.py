@@ -107,5 +107,3 @@ def make_figures(out: Path, rows: list[dict], traces: dict, setpoint: str = "att
         if name:
             names.append(name)
     return names
-
-

@@ -192,6 +192,7 @@ class Preset:
 
 # ---- scenario variants -------------------------------------------------------------------------
 
+
 def _sine_scenario(freq_hz: float, amplitude_m: float) -> str:
     name = f"sine-{freq_hz:g}hz"
     return json.dumps({
@@ -228,6 +229,7 @@ def _g(p: float) -> str:
 
 
 # ---- the paper preset --------------------------------------------------------------------------
+
 
 def _matrix(controllers, payloads, *, durations: dict | None = None, families=None, mavlink=False,
             setpoint="attitude") -> list[FlightTask]:
@@ -401,6 +403,7 @@ def monte_carlo_tasks(n: int, *, seed: int = 0, controllers=PAPER_CONTROLLERS,
 
 
 # ---- entry point ---------------------------------------------------------------------------------
+
 
 def build_preset(name: str, *, monte_carlo: int | None = None, seed: int = 0, mavlink: bool = False,
                  setpoint: str = "attitude") -> Preset:

@@ -14,7 +14,11 @@ import math
 import statistics
 from pathlib import Path
 
+from controllers.cascade import CascadeGains
+from controllers.fixed_time import FixedTimeGains
 from gcs.campaign.presets import CONTROLLER_LABELS, NOMINAL_PLANT, PLANT_KEYS, ROBUSTNESS_RANGES
+from sim_vehicle.params import NoiseConfig, SimConfig, VehicleParams
+
 
 LEADING_COLUMNS = ("task_id", "group", "kind", "family", "controller", "controller_label", "payload_g", "outcome",
                    "failed", "failure_reason")
@@ -87,6 +91,7 @@ ROBUST_TABLE = (
 
 # ---- CSV / JSON -------------------------------------------------------------------------------------
 
+
 def _cell(v) -> str:
     if v is None:
         return ""
@@ -152,6 +157,7 @@ def write_json(path: Path, info: dict, rows: list[dict]) -> None:
 
 # ---- formatting ------------------------------------------------------------------------------------
 
+
 def fmt(v, digits: int) -> str:
     """One number as the report prints it; None (undefined) as a dash."""
     if v is None or isinstance(v, str):
@@ -199,6 +205,7 @@ def matrix_table_rows(rows: list[dict], spec) -> tuple[list[str], list[list[str]
 
 
 # ---- analyses ----------------------------------------------------------------------------------------
+
 
 def compare(a, b, resolution: float) -> str | None:
     """'win' if a (FxT) is lower than b by more than 5 % and the resolution, 'loss' for the
@@ -289,9 +296,6 @@ ERRATA_APPLIED = (
 
 
 def _gains_lines() -> list[str]:
-    from controllers.cascade import CascadeGains
-    from controllers.fixed_time import FixedTimeGains
-
     g = CascadeGains()
     lines = []
     for name, fx in (("altitude", g.altitude_fxt), ("yaw", g.yaw_fxt)):
@@ -314,8 +318,6 @@ def _gains_lines() -> list[str]:
 
 
 def _assumption_lines() -> list[str]:
-    from sim_vehicle.params import NoiseConfig, SimConfig, VehicleParams
-
     p = VehicleParams.mambo()
     c = SimConfig()
     n1 = NoiseConfig.scaled(1.0)

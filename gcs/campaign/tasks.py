@@ -72,6 +72,7 @@ def _scaled(x, k: float) -> float | None:
 
 # ---- scenario and plant ----------------------------------------------------------------------------
 
+
 def resolve_scenario(task: FlightTask):
     """The Scenario a flight task flies: built-in or JSON, with the task's payload schedule and duration."""
     if task.scenario.lstrip().startswith("{"):
@@ -150,6 +151,7 @@ def _fly(task: FlightTask, scenario):
 
 
 # ---- rows ----------------------------------------------------------------------------------------
+
 
 def _base_row(task) -> dict:
     row = {"task_id": task.task_id, "group": task.group}

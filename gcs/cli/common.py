@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 from dataclasses import replace
 
 from controllers.cascade import ControllerKind
@@ -11,6 +12,7 @@ from controllers.types import SetpointMode
 from gcs.flight.options import FlightOptions, check_control_rate
 from gcs.flight.payload import max_payload_g
 from gcs.flight.setup import signing_config
+from gcs.flight.summary import format_summary
 from gcs.scenarios import Scenario, load_scenario, parse_payload_schedule
 from link.transport import parse_url
 from sim_vehicle.cli import (  # the project's one set of argparse value types
@@ -24,7 +26,8 @@ from sim_vehicle.params import NoiseConfig, SimConfig
 
 __all__ = ["UsageError", "CONTROLLERS", "SETPOINT_MODES", "finite_float", "nonnegative_float", "nonnegative_int",
            "positive_float", "positive_int", "flight_flags", "link_flags", "scenario_from_args",
-           "check_link_args", "control_rate_from_args", "sim_config_from_args", "options_from_args"]
+           "check_link_args", "control_rate_from_args", "sim_config_from_args", "options_from_args",
+           "print_summary"]
 
 CONTROLLERS = tuple(k.value for k in ControllerKind)
 SETPOINT_MODES = tuple(m.value for m in SetpointMode)
@@ -149,3 +152,13 @@ def options_from_args(args: argparse.Namespace, **extra) -> FlightOptions:
                          controller=args.controller, setpoint=args.setpoint, rate_hz=args.rate, seed=args.seed,
                          noise=args.noise, log_dir=args.log, baud=args.baud,
                          signing_key_file=args.signing_key_file, **extra)
+
+
+def print_summary(summary: dict, as_json: bool, *notes: str) -> None:
+    """A flight's summary on stdout: one JSON object (``--json``), or the readable form and ``notes``."""
+    if as_json:
+        print(json.dumps(summary, indent=2, allow_nan=False))
+        return
+    print(format_summary(summary))
+    for note in notes:
+        print(note)

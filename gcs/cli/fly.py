@@ -5,14 +5,12 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
-import json
 import signal
 import sys
 
 from gcs import exit_codes
-from gcs.cli.common import UsageError, options_from_args, positive_float, scenario_from_args
+from gcs.cli.common import UsageError, options_from_args, positive_float, print_summary, scenario_from_args
 from gcs.flight.headless import SetupFailed, fly_async
-from gcs.flight.summary import format_summary
 from link.session import VehicleTimeout
 
 
@@ -66,13 +64,8 @@ def run_fly(args: argparse.Namespace) -> int:
         return exit_codes.FAILED
     finally:
         loop.close()
-    summary = outcome.result.summary()
-    if args.json:
-        print(json.dumps(summary, indent=2, allow_nan=False))
-    else:
-        print(format_summary(summary))
-        if opts.log_dir:
-            print(f"logs: {opts.log_dir}/flight.tlog, {opts.log_dir}/control.csv")
+    notes = [f"logs: {opts.log_dir}/flight.tlog, {opts.log_dir}/control.csv"] if opts.log_dir else []
+    print_summary(outcome.result.summary(), args.json, *notes)
     return outcome.exit_code
 
 

@@ -3,11 +3,9 @@
 from __future__ import annotations
 
 import argparse
-import json
 
 from gcs import exit_codes
-from gcs.cli.common import rate_flag, scenario_from_args, sim_config_from_args
-from gcs.flight.summary import format_summary
+from gcs.cli.common import print_summary, rate_flag, scenario_from_args, sim_config_from_args
 from gcs.scenarios import builtin_names, load_scenario
 from gcs.simulate import run_simulation
 
@@ -23,13 +21,7 @@ def run_simulate(args: argparse.Namespace) -> int:
     config = sim_config_from_args(args)
     result = run_simulation(scenario, controller=args.controller, setpoint=args.setpoint,
                             config=config, csv_path=args.csv)
-    summary = result.summary()
-    if args.json:
-        print(json.dumps(summary, indent=2, allow_nan=False))
-    else:
-        print(format_summary(summary))
-        if args.csv:
-            print(f"control-loop log: {args.csv}")
+    print_summary(result.summary(), args.json, *([f"control-loop log: {args.csv}"] if args.csv else []))
     return exit_codes.OK if result.outcome == "ok" else exit_codes.FAILED
 
 

@@ -9,12 +9,13 @@ Two hosts answer the same :class:`FlightEngine` protocol: :class:`gcs.engine.thr
 from __future__ import annotations
 
 import concurrent.futures
+import time
 from typing import Any, Callable, Protocol
 
 from gcs.flight.board import EngineEvent, EngineSnapshot
 from gcs.scenarios import Scenario
 
-__all__ = ["FlightEngine"]
+__all__ = ["FlightEngine", "poll_snapshot"]
 
 
 class FlightEngine(Protocol):
@@ -62,3 +63,15 @@ class FlightEngine(Protocol):
     def set_recording(self, on: bool | None = None) -> concurrent.futures.Future: ...
 
     def set_payload(self, value: Any) -> concurrent.futures.Future: ...
+
+
+def poll_snapshot(snapshot: Callable[[], EngineSnapshot], predicate: Callable[[EngineSnapshot], bool],
+                  timeout_s: float, poll_s: float = 0.02) -> bool:
+    """Poll ``snapshot()`` every ``poll_s`` s until ``predicate`` holds or ``timeout_s`` s pass
+    (blocking); whether it held."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate(snapshot()):
+            return True
+        time.sleep(poll_s)
+    return predicate(snapshot())

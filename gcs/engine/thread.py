@@ -15,6 +15,7 @@ import threading
 import time
 from typing import Any, Awaitable, Callable
 
+from gcs.engine import poll_snapshot
 from gcs.flight.actions import LAND_TIMEOUT_S
 from gcs.flight.board import Board, EngineEvent, EngineSnapshot
 from gcs.flight.core import ENGINE_STALL_TIMEOUT_S, FlightCore
@@ -263,12 +264,7 @@ class ThreadFlightEngine:
 
     def wait_until(self, predicate: Callable[[EngineSnapshot], bool], timeout_s: float, poll_s: float = 0.02) -> bool:
         """Poll the snapshot until ``predicate`` holds (blocking; for scripts and tests)."""
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            if predicate(self.snapshot()):
-                return True
-            time.sleep(poll_s)
-        return predicate(self.snapshot())
+        return poll_snapshot(self.snapshot, predicate, timeout_s, poll_s)
 
     # ------------------------------------------------------------------ commands
 

@@ -46,7 +46,6 @@ async def wait_for(predicate: Callable[[], bool], timeout_s: float, poll_s: floa
     return predicate()
 
 
-
 class FlightActions:
     """The commands of :class:`gcs.flight.core.FlightCore` (which holds the state they use)."""
 
@@ -248,12 +247,8 @@ class FlightActions:
         """Hold at the current reference (positions), under the controller."""
         if self.phase not in (Phase.SCENARIO, Phase.TRANSITION):
             return ActionResult(False, "no scenario running")
-        run = self.run
+        run = self._retire_run()
         if run is not None:
-            run.log.flush()
-            self.last_run = run
-            self.run = None
-            self.board.scenario(None, 0.0)
             msg = f"scenario {run.scenario.name} stopped at t = {run.flown_s:.2f} s; holding"
         else:
             msg = "transition stopped; holding"
@@ -337,11 +332,7 @@ class FlightActions:
     async def emergency_disarm(self) -> ActionResult:
         """Force disarm at once (MAV_CMD_COMPONENT_ARM_DISARM with 21196): the motors stop."""
         self._epoch += 1
-        if self.run is not None:
-            self.last_run = self.run
-            self.run.log.flush()
-            self.run = None
-            self.board.scenario(None, 0.0)
+        self._retire_run()
         self._set_phase(Phase.IDLE)
         self._event("error", "EMERGENCY DISARM (forced)")
         if not self.session.state.connected:

@@ -38,9 +38,9 @@ from gcs.flight.payload import PAYLOAD_PARAM, PayloadCursor, max_payload_g
 from gcs.flight.period import ControlPeriod
 from gcs.flight.phases import CONTROLLED, IN_AIR_STATES, FlightError, Phase
 from gcs.flight.segments import hold_reference
+from gcs.flight.summary import bounds_summary
 from gcs.flight.wire import fill_state, send_idle, send_setpoint, statustext_text
 from gcs.flight_metrics import compute_flight_metrics
-from gcs.flight.summary import bounds_summary
 from gcs.scenarios import Scenario, scenario_from_dict
 from gcs.tlog import TlogWriter
 from link.profiles import PX4, AutopilotProfile, ThrustScale, YawTargetIntegrator, thrust_scale
@@ -48,7 +48,6 @@ from link.session import ParamTimeout, SessionClosed, VehicleSession
 from link.streamer import LockstepDriver, SetpointStreamer
 
 
-PRESTREAM_S = 1.2  # PX4 enables OFFBOARD only after > 1 s of setpoints (link.profiles.PX4.prestream_s)
 STALE_SAMPLE_S = 0.5  # no fresh telemetry for this long while flying -> stop sending, fail
 HOUSEKEEPING_HZ = 10.0
 ENGINE_STALL_TIMEOUT_S = 0.1  # the engine tolerates a 100 ms hiccup; the vehicle's failsafe is 1 s
@@ -365,8 +364,6 @@ class FlightCore(FlightActions):
 
     def _report_metrics(self, run: ScenarioRun) -> None:
         async def report() -> None:
-            from gcs.flight_metrics import compute_flight_metrics
-
             def metrics() -> dict:
                 return compute_flight_metrics(run.log.columns(), run.scenario)
 
@@ -389,15 +386,21 @@ class FlightCore(FlightActions):
         if not self._stopping:
             self._tasks.append(asyncio.get_running_loop().create_task(report()))
 
+    def _retire_run(self) -> ScenarioRun | None:
+        """Stop the scenario in flight (if any), its log flushed; it becomes ``last_run``."""
+        run = self.run
+        if run is not None:
+            run.log.flush()
+            self.last_run = run
+            self.run = None
+            self.board.scenario(None, 0.0)
+        return run
+
     def _fail_control(self, reason: str) -> None:
         """Stop sending (the vehicle's offboard-loss failsafe takes over), record why."""
         was_airborne = self.phase in CONTROLLED
         self.failure = reason
-        if self.run is not None:
-            self.last_run = self.run
-            self.run.log.flush()
-            self.run = None
-            self.board.scenario(None, 0.0)
+        self._retire_run()
         self._set_phase(Phase.IDLE)
         self._event("error", f"control stopped: {reason}")
         if self.land_on_failure and was_airborne and not self._stopping:
@@ -579,8 +582,6 @@ class FlightCore(FlightActions):
         cascade_gains, model = self.cascade.gains, self.model
 
         def compute() -> dict:
-            from gcs.flight.summary import bounds_summary
-
             sc = scenario_from_dict({"name": "payload-on-board", "duration_s": 1.0, "start": "ground",
                                      "payload_schedule": [[0.0, grams]], "references": {}})
             return bounds_summary(kind, cascade_gains, model, sc)

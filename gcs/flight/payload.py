@@ -14,8 +14,6 @@ PAYLOAD_PARAM = "SIM_PAYLOAD_G"  # the bundled emulator's payload parameter, gra
 
 def max_payload_g() -> float:
     """The bundled vehicle's payload limit (g), the bound of its SIM_PAYLOAD_G parameter."""
-    from sim_vehicle.params import VehicleParams
-
     return VehicleParams.mambo().max_payload_kg * 1e3
 
 
@@ -47,7 +45,6 @@ def parse_payload_g(value: Any, limit_g: float) -> float:
     if grams > limit_g:
         raise ValueError(f"{grams:g} g is above the vehicle's limit of {limit_g:g} g")
     return grams
-
 
 
 class PayloadCursor:

@@ -11,7 +11,6 @@ class FlightError(Exception):
     """The flight could not go on (no vehicle, arm refused, mode rejected, link lost...)."""
 
 
-
 class ActionResult(NamedTuple):
     """Outcome of an engine command: ``ok`` and a message for the operator."""
 

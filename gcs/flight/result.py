@@ -4,13 +4,12 @@ of ``fxt simulate`` and ``fxt fly``), and its construction from a flown :class:`
 from __future__ import annotations
 
 import dataclasses
-import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from controllers.model import NominalModel
-from gcs.control_log import ControlLog
+from gcs.control_log import ControlLog, finite_or_none
 from gcs.flight.core import FlightCore
 from gcs.flight_metrics import compute_flight_metrics
 from gcs.flight.summary import bounds_summary
@@ -85,8 +84,8 @@ def result_from_core(core: FlightCore, scenario: Scenario, model: NominalModel, 
     st = driver.stats()
     if isinstance(driver, SetpointStreamer):
         loop = {"mode": "realtime", "rate_hz": st.periods / wall_s if wall_s > 0 else None,
-                "period_p50_ms": _num(st.period_err_p50_ms), "period_p95_ms": _num(st.period_err_p95_ms),
-                "period_p99_ms": _num(st.period_err_p99_ms), "period_max_ms": _num(st.period_err_max_ms),
+                "period_p50_ms": finite_or_none(st.period_err_p50_ms), "period_p95_ms": finite_or_none(st.period_err_p95_ms),
+                "period_p99_ms": finite_or_none(st.period_err_p99_ms), "period_max_ms": finite_or_none(st.period_err_max_ms),
                 "missed": st.missed, "periods": st.periods}
     else:
         loop = {"mode": "lockstep", "rate_hz": st.periods / wall_s if wall_s > 0 else None,
@@ -121,7 +120,3 @@ def flown_part(scenario: Scenario, flown_s: float) -> Scenario:
     payload_t = scenario.payload_event_t_s
     return dataclasses.replace(scenario, duration_s=duration, step_events=events,
                                payload_event_t_s=payload_t if payload_t is not None and payload_t < duration else None)
-
-
-def _num(x):
-    return float(x) if x is not None and math.isfinite(x) else None

@@ -65,7 +65,6 @@ def hold_reference(ref: Reference) -> Reference:
     return Reference(AxisRef(ref.x.pos), AxisRef(ref.y.pos), AxisRef(ref.h.pos), AxisRef(ref.yaw.pos))
 
 
-
 def takeoff_references(start: Reference, alt_m: float, duration_s: float = TAKEOFF_S) -> ReferenceTrajectory:
     """Climb from ``start`` (h clamped at the ground) to ``alt_m`` over ``duration_s``, x, y and yaw held."""
     return ReferenceTrajectory(x=_move(start.x.pos, start.x.pos, duration_s),

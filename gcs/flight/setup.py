@@ -38,16 +38,6 @@ async def model_from_vehicle(session: VehicleSession, profile: AutopilotProfile 
     return dataclasses.replace(model, max_thrust_n=scale.max_thrust_n), scale, THRUST_PARAM in params
 
 
-async def nominal_model_from_vehicle(session: VehicleSession) -> tuple[NominalModel, bool]:
-    """The controller's nominal model with the vehicle's thrust scale when it tells one (else the
-    nominal 1.31 N); the flag says it is the bundled emulator (with its SIM_* parameters)."""
-    try:
-        model, _, is_emulator = await model_from_vehicle(session)
-    except ValueError:  # UnsupportedSetup: no usable thrust parameter
-        return NominalModel(), False
-    return model, is_emulator
-
-
 @dataclass
 class VehicleSetup:
     """What :func:`prepare_vehicle` learnt: the profile (and why), the controller's nominal model
@@ -119,12 +109,10 @@ async def restore_flight_params(session: VehicleSession, saved: list[SavedParam]
     return not problems
 
 
-
 def signing_config(key_file: str | None):
     """MAVLink 2 signing from a key file (64 hex chars or 32 raw bytes), with the outgoing timestamp
     persisted beside it so a restart after more than 60 s still links. None: signing off."""
     if not key_file:
         return None
-    from link.transport import SigningConfig
 
     return SigningConfig.from_key_file(key_file, timestamp_file=key_file + ".gcs-timestamp")

@@ -14,7 +14,7 @@ the events, with a notification; quitting then needs no landing (there is nothin
 from __future__ import annotations
 
 import asyncio
-import math
+import gc
 import time
 from typing import Any
 
@@ -30,6 +30,7 @@ from textual.widgets.option_list import Option
 from controllers.types import wrap_angle
 from gcs.flight.actions import LAND_TIMEOUT_S
 from gcs.flight.phases import ActionResult
+from gcs.scenarios import builtin_names, load_scenario
 from gcs.tui.widgets import (
     DEG,
     CommandsPanel,
@@ -44,6 +45,7 @@ from gcs.tui.widgets import (
     _escape,
     _gain_line,
 )
+
 
 ROOMY_HEIGHT = 34  # from this many rows: the s plot and the full gains are shown
 
@@ -188,8 +190,6 @@ class FxtApp(App[int]):
         super().__init__()
         self.engine = engine
         if scenarios is None:
-            from gcs.scenarios import builtin_names, load_scenario
-
             scenarios = [(n, load_scenario(n).description) for n in builtin_names()]
         self.scenarios = scenarios
         snap = engine.snapshot()
@@ -446,7 +446,6 @@ def tune_gc_for_ui() -> None:
     collections long: gcs.tui.bench measured stalls of the control thread up to 100-140 ms with
     the defaults, 7 ms with this. Freeze what exists (startup objects are never collected) and
     collect the young generation less often."""
-    import gc
 
     gc.collect()
     gc.freeze()
@@ -458,7 +457,3 @@ def _without_gains(s):
     c = s.copy()
     c.gains = ()
     return c
-
-
-def nan_to_none(v: float) -> float | None:
-    return None if v is None or not math.isfinite(v) else v

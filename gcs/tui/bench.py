@@ -19,11 +19,14 @@ from __future__ import annotations
 
 import asyncio
 import math
+import os
 import sys
 import time
 
+from gcs.engine.process import ProcessFlightEngine
 from gcs.engine.thread import ThreadFlightEngine
 from gcs.flight.options import FlightOptions
+
 
 P95_TARGET_MS = 0.5  # the issue: p95 period error grows by at most this with the TUI running
 # name -> (engine kind, child CPU priority)
@@ -39,6 +42,8 @@ def _percentile(sorted_vals: list[float], pct: float) -> float:
 
 
 # Module-level (picklable): they also run in the process engine's child.
+
+
 def _mark(core) -> tuple:
     d = core.driver
     return id(d), d.periods, d.missed, core.loop_restarts
@@ -96,8 +101,6 @@ def _make_engine(name: str):
     kind, priority = ENGINE_KINDS[name]
     opts = FlightOptions(sim=True, lockstep=False, verbose=False)
     if kind == "process":
-        from gcs.engine.process import ProcessFlightEngine
-
         return ProcessFlightEngine(opts, priority=priority).start()
     return ThreadFlightEngine(opts, capture_logging=True).start()
 
