@@ -14,6 +14,7 @@ import time
 import pytest
 from textual import events
 
+from controllers.types import AxisRef, Reference, Setpoint, StateEstimate
 from gcs.engine.thread import ThreadFlightEngine as FlightEngine
 from gcs.flight.board import EngineSnapshot
 from gcs.flight.options import FlightOptions
@@ -183,11 +184,15 @@ class StaticEngine:
         self.snap = EngineSnapshot(
             status="connected", detail="vehicle 1", url="udpin:127.0.0.1:14540", sim=True, lockstep=False,
             phase="scenario", controlling=True, airborne=True, seq=3000, t_s=21.0, scenario="paper-30g",
-            scenario_t_s=12.0, scenario_duration_s=25.0, h_ref_m=1.1902, h_m=1.1897, vh_m_s=0.05, yaw_ref_rad=d(45.0),
-            yaw_rad=d(44.98), x_ref_m=0.0, x_m=0.0012, y_ref_m=0.0, y_m=-0.0008, roll_rad=0.001, pitch_rad=-0.002,
-            e_h_m=-0.0005, e_yaw_rad=d(-0.02), e_x_m=0.0012, e_y_m=-0.0008, s_h=-0.021, s_yaw=0.004, eps_h=0.3125,
-            eps_yaw=0.094, thrust_n=0.9717, thrust_norm=0.7438, max_thrust_n=1.3064, roll_sp_rad=d(0.05),
-            pitch_sp_rad=d(-0.08), yaw_rate_sp_rad_s=d(1.5), controller="fxt",
+            scenario_t_s=12.0, scenario_duration_s=25.0,
+            reference=Reference(x=AxisRef(0.0), y=AxisRef(0.0), h=AxisRef(1.1902), yaw=AxisRef(d(45.0))),
+            state=StateEstimate(x_m=0.0012, y_m=-0.0008, z_m=-1.1897, vz_m_s=-0.05, roll_rad=0.001, pitch_rad=-0.002,
+                                yaw_rad=d(44.98)),
+            setpoint=Setpoint(e_h_m=-0.0005, e_yaw_rad=d(-0.02), e_x_m=0.0012, e_y_m=-0.0008, s_h=-0.021, s_yaw=0.004,
+                              thrust_n=0.9717, thrust_norm=0.7438, roll_rad=d(0.05), pitch_rad=d(-0.08),
+                              yaw_rate_rad_s=d(1.5), torque_roll_nm=math.nan, torque_pitch_nm=math.nan,
+                              torque_yaw_nm=math.nan),
+            eps_h=0.3125, eps_yaw=0.094, max_thrust_n=1.3064, controller="fxt",
             gains=(("altitude", (("kp", 12.0), ("ki", 36.0), ("k1", 5.0), ("k2", 4.0), ("alpha", 1.5), ("k3", 1.0),
                                  ("gamma", 0.5), ("k4", 2.0), ("epsilon", 0.3125), ("switching", "sat"))),
                    ("yaw", (("kp", 12.0), ("ki", 36.0), ("k1", 1.5), ("k2", 4.0), ("alpha", 1.5), ("k3", 0.5),

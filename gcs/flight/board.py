@@ -11,9 +11,9 @@ import math
 import threading
 import time
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
-from controllers.types import Reference, Setpoint, SetpointMode, StateEstimate
+from controllers.types import AxisRef, Reference, Setpoint, SetpointMode, StateEstimate
 from gcs.flight.payload import max_payload_g
 from gcs.flight.phases import Phase
 from gcs.scenarios import Scenario
@@ -35,6 +35,22 @@ class EngineEvent(NamedTuple):
     t_wall: float
     level: str
     text: str
+
+
+def _view(part: str, name: str, sign: float = 1.0, missing: Any = _NAN) -> property:
+    """A read-only field of the snapshot's ``part`` (state, reference or setpoint); an axis of the
+    reference reads its position; ``missing`` when the part is absent."""
+
+    def get(snap: "EngineSnapshot"):
+        obj = getattr(snap, part)
+        if obj is None:
+            return missing
+        value = getattr(obj, name)
+        if isinstance(value, AxisRef):
+            value = value.pos
+        return value * sign if sign != 1.0 else value
+
+    return property(get, doc=f"{part}.{name}" + (" (sign flipped: up-positive)" if sign < 0 else ""))
 
 
 @dataclass(slots=True)
@@ -61,42 +77,20 @@ class EngineSnapshot:
     scenario_t_s: float = _NAN
     scenario_duration_s: float = _NAN
     scenarios_flown: int = 0
-    # references, measurements, errors (e = measured - reference)
-    h_ref_m: float = _NAN
-    h_m: float = _NAN
-    vh_m_s: float = _NAN
-    yaw_ref_rad: float = _NAN
-    yaw_rad: float = _NAN
-    x_ref_m: float = _NAN
-    x_m: float = _NAN
-    y_ref_m: float = _NAN
-    y_m: float = _NAN
-    roll_rad: float = _NAN
-    pitch_rad: float = _NAN
-    e_h_m: float = _NAN
-    e_yaw_rad: float = _NAN
-    e_x_m: float = _NAN
-    e_y_m: float = _NAN
-    # sliding variables and their boundary layers (NaN eps: no layer, e.g. sgn or PID)
-    s_h: float = _NAN
-    s_yaw: float = _NAN
+    # the last control period as the controller saw it: copies of its own types. state: also the
+    # telemetry while not flying under the controller (None before any); reference, setpoint:
+    # None then. The flat read-only views below (h_m, e_h_m, thrust_n ...) read them, NaN when absent.
+    state: StateEstimate | None = None
+    reference: Reference | None = None
+    setpoint: Setpoint | None = None
+    # boundary layers of the sliding variables (NaN eps: no layer, e.g. sgn or PID)
     eps_h: float = _NAN
     eps_yaw: float = _NAN
     # commands
     setpoint_mode: str = SetpointMode.ATTITUDE.value
-    thrust_n: float = _NAN
-    thrust_norm: float = _NAN
     max_thrust_n: float = _NAN
     thrust_scale_source: str = ""  # where max_thrust_n came from (link.profiles.ThrustScale.source)
     autopilot_profile: str = ""  # the link.profiles profile flown (PX4, ArduPilot Copter)
-    roll_sp_rad: float = _NAN
-    pitch_sp_rad: float = _NAN
-    yaw_rate_sp_rad_s: float = _NAN
-    torque_roll_nm: float = _NAN
-    torque_pitch_nm: float = _NAN
-    torque_yaw_nm: float = _NAN
-    thrust_saturated: bool = False
-    yaw_saturated: bool = False
     # controller
     controller: str = ""
     gains: tuple = ()  # (("altitude", (("kp", 12.0), ...)), ("yaw", (...)))
@@ -136,7 +130,36 @@ class EngineSnapshot:
     last_event: str = ""
 
     def copy(self) -> "EngineSnapshot":
-        return copy.copy(self)
+        return copy.copy(self)  # state, reference and setpoint are never changed once published
+
+    # flat views for the UI and the history (SI units, rad; e = measured - reference)
+    h_m = _view("state", "z_m", -1.0)
+    vh_m_s = _view("state", "vz_m_s", -1.0)
+    yaw_rad = _view("state", "yaw_rad")
+    x_m = _view("state", "x_m")
+    y_m = _view("state", "y_m")
+    roll_rad = _view("state", "roll_rad")
+    pitch_rad = _view("state", "pitch_rad")
+    h_ref_m = _view("reference", "h")
+    yaw_ref_rad = _view("reference", "yaw")
+    x_ref_m = _view("reference", "x")
+    y_ref_m = _view("reference", "y")
+    e_h_m = _view("setpoint", "e_h_m")
+    e_yaw_rad = _view("setpoint", "e_yaw_rad")
+    e_x_m = _view("setpoint", "e_x_m")
+    e_y_m = _view("setpoint", "e_y_m")
+    s_h = _view("setpoint", "s_h")
+    s_yaw = _view("setpoint", "s_yaw")
+    thrust_n = _view("setpoint", "thrust_n")
+    thrust_norm = _view("setpoint", "thrust_norm")
+    roll_sp_rad = _view("setpoint", "roll_rad")
+    pitch_sp_rad = _view("setpoint", "pitch_rad")
+    yaw_rate_sp_rad_s = _view("setpoint", "yaw_rate_rad_s")
+    torque_roll_nm = _view("setpoint", "torque_roll_nm")
+    torque_pitch_nm = _view("setpoint", "torque_pitch_nm")
+    torque_yaw_nm = _view("setpoint", "torque_yaw_nm")
+    thrust_saturated = _view("setpoint", "thrust_saturated", missing=False)
+    yaw_saturated = _view("setpoint", "yaw_saturated", missing=False)
 
 
 class Board:
@@ -164,52 +187,19 @@ class Board:
         self._next_hist_t = nxt if nxt > t else t + self._hist_dt
         h = self.hist
         h["t_s"].append(t)
-        h["h_ref_m"].append(s.h_ref_m)
-        h["h_m"].append(s.h_m)
-        h["yaw_ref_rad"].append(s.yaw_ref_rad)
-        h["yaw_rad"].append(s.yaw_rad)
-        h["x_ref_m"].append(s.x_ref_m)
-        h["x_m"].append(s.x_m)
-        h["y_ref_m"].append(s.y_ref_m)
-        h["y_m"].append(s.y_m)
-        h["s_h"].append(s.s_h)
-        h["s_yaw"].append(s.s_yaw)
-        h["thrust_n"].append(s.thrust_n)
+        for key in HISTORY_KEYS[1:]:
+            h[key].append(getattr(s, key))
 
     def publish(self, t: float, ref: Reference, st: StateEstimate, sp: Setpoint, scenario_t_s: float | None) -> None:
-        """One control period's values (hot path: attribute stores under an uncontended lock);
-        ``scenario_t_s``: the scenario's own time (None: no scenario running)."""
+        """One control period's values (hot path: three stores under an uncontended lock; ``st``
+        is the caller's working copy, so it is copied); ``scenario_t_s``: the scenario's own
+        time (None: no scenario running)."""
+        state = st.copy()
         with self.lock:
             s = self.snap
             s.seq += 1
             s.t_s = t
-            s.h_ref_m = ref.h.pos
-            s.h_m = -st.z_m
-            s.vh_m_s = -st.vz_m_s
-            s.yaw_ref_rad = ref.yaw.pos
-            s.yaw_rad = st.yaw_rad
-            s.x_ref_m = ref.x.pos
-            s.x_m = st.x_m
-            s.y_ref_m = ref.y.pos
-            s.y_m = st.y_m
-            s.roll_rad = st.roll_rad
-            s.pitch_rad = st.pitch_rad
-            s.e_h_m = sp.e_h_m
-            s.e_yaw_rad = sp.e_yaw_rad
-            s.e_x_m = sp.e_x_m
-            s.e_y_m = sp.e_y_m
-            s.s_h = sp.s_h
-            s.s_yaw = sp.s_yaw
-            s.thrust_n = sp.thrust_n
-            s.thrust_norm = sp.thrust_norm
-            s.roll_sp_rad = sp.roll_rad
-            s.pitch_sp_rad = sp.pitch_rad
-            s.yaw_rate_sp_rad_s = sp.yaw_rate_rad_s
-            s.torque_roll_nm = sp.torque_roll_nm
-            s.torque_pitch_nm = sp.torque_pitch_nm
-            s.torque_yaw_nm = sp.torque_yaw_nm
-            s.thrust_saturated = sp.thrust_saturated
-            s.yaw_saturated = sp.yaw_saturated
+            s.state, s.reference, s.setpoint = state, ref, sp
             if scenario_t_s is not None:
                 s.scenario_t_s = scenario_t_s
             self._history(t, s)

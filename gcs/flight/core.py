@@ -561,14 +561,9 @@ class FlightCore(FlightActions):
             s.payload_confirmed_g = st.params.get(PAYLOAD_PARAM) if self.payload_supported else None
             s.payload_pending_g = self.payload_pending_g
             if not s.controlling:
-                # Not flying under the controller: show the telemetry, no references.
-                s.h_m, s.vh_m_s, s.yaw_rad, s.x_m, s.y_m = -st.z, -st.vz, st.yaw, st.x, st.y
-                s.roll_rad, s.pitch_rad = st.roll, st.pitch
-                s.h_ref_m = s.yaw_ref_rad = s.x_ref_m = s.y_ref_m = _NAN
-                s.e_h_m = s.e_yaw_rad = s.e_x_m = s.e_y_m = _NAN
-                s.s_h = s.s_yaw = _NAN
-                s.thrust_n = s.thrust_norm = s.roll_sp_rad = s.pitch_sp_rad = s.yaw_rate_sp_rad_s = _NAN
-                s.torque_roll_nm = s.torque_pitch_nm = s.torque_yaw_nm = _NAN
+                # Not flying under the controller: show the telemetry, no references or commands.
+                s.state = fill_state(StateEstimate(), st)
+                s.reference = s.setpoint = None
                 s.t_s = self.t
                 board._history(self.t, s)
 
