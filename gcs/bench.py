@@ -6,22 +6,21 @@ Benchmarks measure; they never decide a test's outcome. Each figure is printed i
 
 from __future__ import annotations
 
-import argparse
-import json
 import math
 import statistics
 import time
+from dataclasses import replace
 from typing import Callable
 
 import numpy as np
 
-
-def add_bench_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--quick", action="store_true", help="shorter runs (about 20 s in all)")
-    p.add_argument("--json", action="store_true", help="print one JSON object with every figure")
-    p.add_argument("--only", default=None,
-                   help="comma-separated subset of cascade,sim,codec,loop,lockstep,memory,tui "
-                        "(default: all but tui, which adds a headless dashboard run)")
+from controllers.cascade import Cascade
+from controllers.types import AxisRef, Reference, StateEstimate
+from gcs.bench_link import bench_codec, bench_lockstep, bench_loop, bench_memory
+from gcs.scenarios import load_scenario
+from gcs.simulate import run_simulation
+from sim_vehicle.params import VehicleParams
+from sim_vehicle.physics import RigidBody
 
 
 def _percentile(values: list[float], q: float) -> float:
@@ -46,9 +45,6 @@ def _time_calls(fn: Callable[[], object], n: int, repeats: int = 5) -> list[floa
 def bench_cascade(quick: bool) -> dict:
     """One cascade step (FxT altitude + yaw + position PID -> attitude setpoint), and the same
     altitude law written with numpy on scalars, to show why the hot path avoids it."""
-    from controllers.cascade import Cascade
-    from controllers.types import AxisRef, Reference, StateEstimate
-
     cascade = Cascade()
     st = StateEstimate(z_m=-0.98, vz_m_s=0.01, roll_rad=0.01, pitch_rad=-0.02, yaw_rad=0.1, p_rad_s=0.01, r_rad_s=0.02)
     ref = Reference(h=AxisRef(1.0, 0.0, 0.0), yaw=AxisRef(0.1, 0.0, 0.0))
@@ -99,11 +95,6 @@ def bench_cascade(quick: bool) -> dict:
 def bench_sim(quick: bool) -> dict:
     """In-process closed loop (1 kHz physics, 200 Hz control) real-time factor, beside the bare
     physics-step ceiling (physics alone at 1 kHz with constant rotor commands)."""
-    from gcs.scenarios import load_scenario
-    from gcs.simulate import run_simulation
-    from sim_vehicle.params import VehicleParams
-    from sim_vehicle.physics import RigidBody
-
     from dataclasses import replace
 
     def shortened(sc, duration_s: float):
@@ -150,26 +141,18 @@ def bench_sim(quick: bool) -> dict:
 
 
 def _bench_codec(quick: bool) -> dict:
-    from gcs.bench_link import bench_codec
-
     return bench_codec(quick)
 
 
 def _bench_loop(quick: bool) -> dict:
-    from gcs.bench_link import bench_loop
-
     return bench_loop(quick)
 
 
 def _bench_lockstep(quick: bool) -> dict:
-    from gcs.bench_link import bench_lockstep
-
     return bench_lockstep(quick)
 
 
 def _bench_memory(quick: bool) -> dict:
-    from gcs.bench_link import bench_memory
-
     return bench_memory(quick)
 
 
@@ -191,7 +174,7 @@ BENCHES: dict[str, Callable[[bool], dict]] = {
 DEFAULT_BENCHES = ("cascade", "sim", "codec", "loop", "lockstep", "memory")  # tui: on request (--only tui)
 
 
-def _format_table(results: dict) -> str:
+def format_table(results: dict) -> str:
     lines = [f"{'figure':34s} value"]
     for key, value in results.items():
         if isinstance(value, float):
@@ -199,26 +182,3 @@ def _format_table(results: dict) -> str:
         else:
             lines.append(f"{key:34s} {value!s:>12}")
     return "\n".join(lines)
-
-
-def run_bench(args: argparse.Namespace) -> int:
-    selected = list(DEFAULT_BENCHES)
-    if args.only:
-        selected = [s.strip() for s in args.only.split(",") if s.strip()]
-        unknown = [s for s in selected if s not in BENCHES]
-        if unknown:
-            from gcs.cli import UsageError
-
-            raise UsageError(f"unknown benchmark(s) {unknown}; choose from {sorted(BENCHES)}")
-    results: dict = {}
-    for name in selected:
-        results.update(BENCHES[name](args.quick))
-    import os
-    import platform
-
-    results["machine"] = f"{platform.processor() or platform.machine()}, {os.cpu_count()} cpu, Python {platform.python_version()}"
-    if args.json:
-        print(json.dumps(results, indent=2, default=lambda x: None))
-    else:
-        print(_format_table(results))
-    return 0

@@ -9,7 +9,9 @@ import time
 import pytest
 from pymavlink import mavutil
 
-from gcs.engine import FlightEngine, FlightOptions, parse_payload_g
+from gcs.engine.thread import ThreadFlightEngine as FlightEngine
+from gcs.flight.options import FlightOptions
+from gcs.flight.payload import parse_payload_g
 
 PARAM_SET_ID = 23
 
@@ -132,6 +134,7 @@ def test_scenario_from_the_hover_runs_then_holds(engine):
     assert engine.start_scenario("no-such-scenario").result(5).ok is False
 
 
+@pytest.mark.realtime  # wall-clock timing
 def test_recording_writes_a_tlog_and_the_control_csv(engine):
     hovering(engine)
     res = engine.set_recording(True).result(5)

@@ -13,8 +13,9 @@ import time
 import pytest
 from pymavlink import mavutil
 
-from gcs.engine import ActionResult, FlightOptions
-from gcs.engine_process import EngineProcessDied, ProcessFlightEngine
+from gcs.flight.options import FlightOptions
+from gcs.flight.phases import ActionResult
+from gcs.engine.process import EngineProcessDied, ProcessFlightEngine
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -119,6 +120,7 @@ def test_commands_return_futures_and_bad_payloads_never_reach_the_child(engine):
         engine.link
 
 
+@pytest.mark.realtime  # wall-clock timing
 def test_sigint_does_not_kill_the_child_and_close_lands_first(engine):
     hover(engine)
     os.kill(engine.pid, signal.SIGINT)  # as Ctrl-C in the terminal would
@@ -166,8 +168,8 @@ def test_the_child_lands_and_exits_when_the_parent_dies_without_closing(tmp_path
     script = tmp_path / "parent.py"
     script.write_text(textwrap.dedent(f"""
         import os, sys
-        from gcs.engine import FlightOptions
-        from gcs.engine_process import ProcessFlightEngine
+        from gcs.flight.options import FlightOptions
+        from gcs.engine.process import ProcessFlightEngine
 
         if __name__ == "__main__":
             eng = ProcessFlightEngine(FlightOptions(sim_in_process=True, lockstep=True, verbose=False,
@@ -210,6 +212,7 @@ def priority_event(events) -> str:
     return texts[0].split("CPU priority ", 1)[1]
 
 
+@pytest.mark.realtime  # wall-clock timing
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="per-thread scheduling is Linux's")
 def test_a_real_time_child_takes_the_cpu_priority_and_its_emulator_does_not():
     eng = ProcessFlightEngine(FlightOptions(sim=True, lockstep=False, verbose=False)).start()

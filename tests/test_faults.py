@@ -22,7 +22,8 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 import pytest
 
-from gcs.fly import FlightOptions, fly_async
+from gcs.flight.headless import fly_async
+from gcs.flight.options import FlightOptions
 from gcs.scenarios import scenario_from_dict
 from link.faults import TO_CLIENT, TO_TARGET, FaultProxy, FaultSpec, parse_address
 from link.session import VehicleSession
@@ -261,10 +262,10 @@ async def test_scheduled_cut_window_from_the_spec():
 
 @pytest.mark.realtime
 def test_fxt_proxy_cli_forwards_counts_and_rejects_bad_usage(tmp_path):
-    bad = subprocess.run([sys.executable, "-m", "gcs.proxy", "--listen", "127.0.0.1:0", "--target", "127.0.0.1:9",
+    bad = subprocess.run([sys.executable, "-m", "gcs", "proxy", "--listen", "127.0.0.1:0", "--target", "127.0.0.1:9",
                           "--to-client", "loss=150"], capture_output=True, text=True, timeout=30)
     assert bad.returncode == 2 and "--to-client" in bad.stderr and "percentage" in bad.stderr
-    bad = subprocess.run([sys.executable, "-m", "gcs.proxy", "--listen", "127.0.0.1:0", "--target", "nowhere"],
+    bad = subprocess.run([sys.executable, "-m", "gcs", "proxy", "--listen", "127.0.0.1:0", "--target", "nowhere"],
                          capture_output=True, text=True, timeout=30)
     assert bad.returncode == 2 and "--target" in bad.stderr
 
@@ -272,7 +273,7 @@ def test_fxt_proxy_cli_forwards_counts_and_rejects_bad_usage(tmp_path):
     rx.bind(("127.0.0.1", 0))
     rx.settimeout(0.2)
     listen = free_udp_port()
-    proc = subprocess.Popen([sys.executable, "-m", "gcs.proxy", "--listen", f"127.0.0.1:{listen}", "--target",
+    proc = subprocess.Popen([sys.executable, "-m", "gcs", "proxy", "--listen", f"127.0.0.1:{listen}", "--target",
                              f"127.0.0.1:{rx.getsockname()[1]}", "--to-target", "dup=100", "--duration", "3",
                              "--json", "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:

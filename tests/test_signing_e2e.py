@@ -22,7 +22,8 @@ from pymavlink import mavutil
 
 import link.transport as transport
 import link.transport.signing as transport_signing
-from gcs.fly import FlightOptions, fly_async
+from gcs.flight.headless import fly_async
+from gcs.flight.options import FlightOptions
 from gcs.scenarios import scenario_from_dict
 from link.session import VehicleSession, VehicleTimeout
 from link.transport import SigningConfig, mavlink, signing_timestamp_now

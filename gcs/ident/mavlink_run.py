@@ -2,7 +2,7 @@
 
 An independent client on plain pymavlink (not fxt's own session), so what it records is the
 autopilot's behaviour, not ours. Real time, blocking, one thread: a measurement tool, run by hand
-(``python3 -m gcs.ident.mavlink_run --connect udpin:0.0.0.0:14540 --autopilot px4 --out px4.csv``).
+(``fxt ident --connect udpin:0.0.0.0:14540 --autopilot px4 --out px4.csv``).
 
 Sequence: wait for HEARTBEAT; ask for ATTITUDE, LOCAL_POSITION_NED at 200 Hz (SET_MESSAGE_INTERVAL);
 PX4: stream idle setpoints 1.5 s, arm, OFFBOARD; ArduPilot: GUID_OPTIONS bit 3 (thrust is thrust),
@@ -14,7 +14,6 @@ fields; commands are logged as kind "cmd".
 
 from __future__ import annotations
 
-import argparse
 import csv
 import math
 import sys
@@ -232,17 +231,3 @@ def run(url: str, autopilot: str, out: str, hover: float | None) -> int:
     rec.close()
     print("done", "(disarmed)" if not link.armed else "(STILL ARMED)", file=sys.stderr)
     return 0 if not link.armed else 1
-
-
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--connect", required=True)
-    ap.add_argument("--autopilot", choices=("px4", "ardupilot"), required=True)
-    ap.add_argument("--out", required=True)
-    ap.add_argument("--hover", type=float, default=None, help="hover thrust 0..1 (default: read the parameter)")
-    a = ap.parse_args(argv)
-    return run(a.connect, a.autopilot, a.out, a.hover)
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -1,8 +1,8 @@
 """The dashboard App: panels, key bindings (shown in the footer), help, confirmations.
 
 The App never touches the vehicle: every action is a command queued to the flight engine
-(:class:`~gcs.engine_process.ProcessFlightEngine`, a child process, by default; or
-:class:`~gcs.engine.FlightEngine`, a thread of this process) and awaited with
+(:class:`~gcs.engine.process.ProcessFlightEngine`, a child process, by default; or
+:class:`~gcs.engine.thread.ThreadFlightEngine`, a thread of this process) and awaited with
 ``asyncio.wrap_future`` in a worker, so the UI stays live while the vehicle answers. The screen
 polls ``engine.snapshot()`` at ``poll_hz`` (10 Hz) and redraws the plots from
 ``engine.history()`` at ``plot_hz`` (2 Hz). With the thread engine every frame Textual renders
@@ -14,7 +14,7 @@ the events, with a notification; quitting then needs no landing (there is nothin
 from __future__ import annotations
 
 import asyncio
-import math
+import gc
 import time
 from typing import Any
 
@@ -28,7 +28,9 @@ from textual.widgets import Button, Footer, Input, OptionList, Static
 from textual.widgets.option_list import Option
 
 from controllers.types import wrap_angle
-from gcs.engine import LAND_TIMEOUT_S, ActionResult
+from gcs.flight.actions import LAND_TIMEOUT_S
+from gcs.flight.phases import ActionResult
+from gcs.scenarios import builtin_names, load_scenario
 from gcs.tui.widgets import (
     DEG,
     CommandsPanel,
@@ -43,6 +45,7 @@ from gcs.tui.widgets import (
     _escape,
     _gain_line,
 )
+
 
 ROOMY_HEIGHT = 34  # from this many rows: the s plot and the full gains are shown
 
@@ -160,7 +163,7 @@ class HelpScreen(ModalScreen[None]):
 
 class FxtApp(App[int]):
     """The operator's screen during a flight. ``engine``: a started ProcessFlightEngine or
-    FlightEngine (or anything with their snapshot/history/drain_events and command methods)."""
+    ThreadFlightEngine (anything answering the gcs.engine.FlightEngine protocol)."""
 
     CSS_PATH = "styles.tcss"
     TITLE = "fxt"
@@ -187,8 +190,6 @@ class FxtApp(App[int]):
         super().__init__()
         self.engine = engine
         if scenarios is None:
-            from gcs.scenarios import builtin_names, load_scenario
-
             scenarios = [(n, load_scenario(n).description) for n in builtin_names()]
         self.scenarios = scenarios
         snap = engine.snapshot()
@@ -445,7 +446,6 @@ def tune_gc_for_ui() -> None:
     collections long: gcs.tui.bench measured stalls of the control thread up to 100-140 ms with
     the defaults, 7 ms with this. Freeze what exists (startup objects are never collected) and
     collect the young generation less often."""
-    import gc
 
     gc.collect()
     gc.freeze()
@@ -457,7 +457,3 @@ def _without_gains(s):
     c = s.copy()
     c.gains = ()
     return c
-
-
-def nan_to_none(v: float) -> float | None:
-    return None if v is None or not math.isfinite(v) else v

@@ -1,19 +1,19 @@
-"""The flight engine in a child process, behind the FlightEngine API (the dashboard's default).
+"""The flight engine in a child process, behind the ThreadFlightEngine API (the dashboard's default).
 
-Why: a :class:`~gcs.engine.FlightEngine` runs its 200 Hz loop in a thread of the dashboard's
+Why: a :class:`~gcs.engine.thread.ThreadFlightEngine` runs its 200 Hz loop in a thread of the dashboard's
 process, so every frame Textual renders and every GC pass of its heap holds the GIL the control
-period needs (gcs.tui.bench: p95 period error +1.4..2.9 ms with the TUI). Here a real FlightEngine
+period needs (gcs.tui.bench: p95 period error +1.4..2.9 ms with the TUI). Here a real ThreadFlightEngine
 runs in a process of its own (multiprocessing, 'spawn' context) and the dashboard talks to it over
 a Pipe with pickled plain data:
 
 * the child's main thread publishes, at ``publish_hz`` (20 Hz, never per period), one message with
-  the latest :class:`~gcs.engine.EngineSnapshot`, the history points added since the last message
+  the latest :class:`~gcs.flight.board.EngineSnapshot`, the history points added since the last message
   and the events drained meanwhile; it also publishes right before each command's result, so once a
   command's future is done the snapshot is at least as new as the result;
 * the parent's reader thread (I/O only, never Textual) keeps the latest copies, so
   :meth:`ProcessFlightEngine.snapshot`, :meth:`~ProcessFlightEngine.history` and
   :meth:`~ProcessFlightEngine.drain_events` never block on the child;
-* commands return ``concurrent.futures.Future[ActionResult]`` as FlightEngine's do; the payload
+* commands return ``concurrent.futures.Future[ActionResult]`` as ThreadFlightEngine's do; the payload
   is validated in the parent (bad input: a done future, nothing sent to the child);
 * the child asks the OS for a better CPU priority than the dashboard for its control thread and
   its I/O thread (``priority="auto"``, real time only: SCHED_FIFO at a low real-time priority when
@@ -43,11 +43,11 @@ child dies), never to the dashboard's terminal.
 
 from __future__ import annotations
 
+import asyncio
 import atexit
 import collections
 import concurrent.futures
 import contextlib
-import gc
 import itertools
 import math
 import multiprocessing
@@ -55,287 +55,31 @@ import multiprocessing.connection
 import os
 import pickle
 import signal
-import socket
 import sys
 import tempfile
 import threading
 import time
 from typing import Any, Callable
 
-from gcs.engine import (
-    EVENTS_MAX,
-    HISTORY_KEYS,
-    HISTORY_RATE_HZ,
-    HISTORY_S,
-    HOVER_ALT_M,
-    LAND_TIMEOUT_S,
-    ActionResult,
-    EngineEvent,
-    EngineSnapshot,
-    FlightEngine,
-    FlightOptions,
-    max_payload_g,
-    parse_payload_g,
-)
+from gcs.engine import poll_snapshot
+from gcs.engine.child import PRIORITIES, child_main
+from gcs.flight.actions import LAND_TIMEOUT_S
+from gcs.flight.board import EVENTS_MAX, HISTORY_KEYS, HISTORY_RATE_HZ, HISTORY_S, EngineEvent, EngineSnapshot
+from gcs.flight.options import FlightOptions
+from gcs.flight.payload import max_payload_g, parse_payload_g
+from gcs.flight.phases import ActionResult
+from gcs.flight.segments import HOVER_ALT_M
 
-__all__ = ["ProcessFlightEngine", "EngineProcessDied", "PUBLISH_HZ", "PRIORITIES", "raise_priority"]
+
+__all__ = ["ProcessFlightEngine", "EngineProcessDied", "PUBLISH_HZ", "PRIORITIES"]
 
 PUBLISH_HZ = 20.0  # snapshot + history delta + events per second, child -> parent
-PRIORITIES = ("auto", "fifo", "nice", "normal")
-RT_PRIORITY = 10  # SCHED_FIFO priority of the child: low among real-time tasks (1..99)
-CHILD_NICE = -10
 CLOSE_GRACE_S = 10.0  # beyond the child's own close bound, before SIGTERM
 TERMINATE_WAIT_S = 3.0  # after SIGTERM, before SIGKILL
-
-# Commands the child accepts (FlightEngine methods returning Future[ActionResult], plus the
-# generic ``submit``/``call`` of a picklable function of the FlightCore).
-_COMMANDS = frozenset({"arm", "takeoff", "start_scenario", "stop_scenario", "switch_controller", "land",
-                       "emergency_disarm", "set_recording", "set_payload", "submit", "call"})
 
 
 class EngineProcessDied(RuntimeError):
     """The child process running the flight engine exited without being asked to."""
-
-
-# ------------------------------------------------------------------ the child
-
-
-class _ChildServer:
-    """The child's main thread: the pipe to the parent, in front of a FlightEngine (own thread)."""
-
-    def __init__(self, conn, engine: FlightEngine, publish_hz: float) -> None:
-        self.conn = conn
-        self.engine = engine
-        self.period_s = 1.0 / publish_hz
-        self.last_hist_t = -math.inf
-        self.results: collections.deque = collections.deque()  # (id, ok, payload), appended from any thread
-        self.wake_r, self.wake_w = socket.socketpair()
-        self.wake_w.setblocking(False)
-        self.closing: threading.Thread | None = None
-        self.closed = threading.Event()
-
-    def _wake(self) -> None:
-        with contextlib.suppress(OSError):  # full buffer: a wake-up is pending anyway
-            self.wake_w.send(b"\0")
-
-    def _history_delta(self) -> dict | None:
-        """The points appended since the last message (history t_s is strictly increasing)."""
-        board = self.engine.board
-        with board.lock:  # the control period takes it too: a few index reads only
-            ts = board.hist["t_s"]
-            n = len(ts)
-            k = 0
-            last = self.last_hist_t
-            while k < n and ts[n - 1 - k] > last:
-                k += 1
-            if not k:
-                return None
-            # From the right end: O(k), however long the deques are.
-            out = {key: list(itertools.islice(reversed(d), k))[::-1] for key, d in board.hist.items()}
-        self.last_hist_t = out["t_s"][-1]
-        return out
-
-    def _info(self) -> tuple:
-        eng = self.engine
-        link = eng.link
-        proc = getattr(link, "proc", None)
-        return (eng.closed, eng.error, proc.pid if proc is not None else None, getattr(link, "url", None))
-
-    def _send(self, msg) -> bool:
-        try:
-            self.conn.send(msg)
-            return True
-        except (OSError, EOFError):  # the parent is gone
-            return False
-        except Exception as exc:  # noqa: BLE001 - unpicklable result: say so instead
-            if msg[0] == "result":
-                return self._send(("result", msg[1], False, RuntimeError(f"result not picklable: {exc!r}")))
-            raise
-
-    def publish(self) -> bool:
-        eng = self.engine
-        return self._send(("state", eng.snapshot(), self._history_delta(), eng.drain_events(), self._info()))
-
-    def _command(self, cid: int, name: str, args: tuple, kwargs: dict) -> None:
-        if name not in _COMMANDS:
-            self.results.append((cid, False, ValueError(f"unknown engine command {name!r}")))
-            return
-        try:
-            fut = getattr(self.engine, name)(*args, **kwargs)
-        except Exception as exc:  # noqa: BLE001 - returned to the caller
-            self.results.append((cid, False, exc))
-            return
-
-        def done(f: concurrent.futures.Future) -> None:  # in the engine's thread, or here
-            try:
-                self.results.append((cid, True, f.result()))
-            except BaseException as exc:  # noqa: BLE001 - returned to the caller
-                self.results.append((cid, False, exc))
-            self._wake()
-
-        fut.add_done_callback(done)
-
-    def _call_engine(self, cid: int, fn: Callable[[FlightEngine], Any]) -> None:
-        try:
-            self.results.append((cid, True, fn(self.engine)))
-        except Exception as exc:  # noqa: BLE001 - returned to the caller
-            self.results.append((cid, False, exc))
-
-    def _start_close(self, land: bool, timeout_s: float) -> None:
-        if self.closing is not None:
-            return
-
-        def close() -> None:
-            try:
-                self.engine.close(land=land, timeout_s=timeout_s)
-            finally:
-                self.closed.set()
-                self._wake()
-
-        # Off the main thread: snapshots keep flowing while the vehicle lands.
-        self.closing = threading.Thread(target=close, name="fxt-engine-close", daemon=True)
-        self.closing.start()
-
-    def run(self) -> None:
-        next_pub = time.monotonic()
-        parent_alive = True
-        waitables = [self.conn, self.wake_r]
-        while True:
-            now = time.monotonic()
-            ready = multiprocessing.connection.wait(waitables, max(0.0, next_pub - now)) if parent_alive else \
-                multiprocessing.connection.wait([self.wake_r], max(0.0, next_pub - now))
-            if self.wake_r in ready:
-                with contextlib.suppress(OSError):
-                    self.wake_r.recv(4096)
-            if parent_alive and self.conn in ready:
-                try:
-                    msg = self.conn.recv()
-                except (EOFError, OSError):
-                    # The parent is gone without closing: land and stop on our own.
-                    parent_alive = False
-                    self._start_close(True, LAND_TIMEOUT_S + 30.0)
-                    continue
-                kind = msg[0]
-                if kind == "cmd":
-                    self._command(*msg[1:])
-                elif kind == "engine":
-                    self._call_engine(*msg[1:])
-                elif kind == "close":
-                    self._start_close(*msg[1:])
-            if self.results and parent_alive:
-                parent_alive = self.publish()  # the state first: a done future implies a fresh snapshot
-                while self.results and parent_alive:
-                    cid, ok, payload = self.results.popleft()
-                    parent_alive = self._send(("result", cid, ok, payload))
-            if self.closed.is_set():
-                if parent_alive:
-                    self.publish()
-                    self._send(("closed", self.engine.error))
-                return
-            now = time.monotonic()
-            if now >= next_pub:
-                if parent_alive:
-                    parent_alive = self.publish()
-                    if not parent_alive:
-                        self._start_close(True, LAND_TIMEOUT_S + 30.0)
-                next_pub += self.period_s
-                if next_pub < now:  # late (e.g. a slow send): no burst to catch up
-                    next_pub = now + self.period_s
-
-
-def raise_priority(mode: str = "auto") -> str:
-    """Ask for a better CPU priority for the calling thread (Linux: scheduling policy and nice
-    value are per thread): "fifo" SCHED_FIFO at RT_PRIORITY, "nice" nice CHILD_NICE, "auto" the
-    first of the two the OS permits, "normal" nothing. Threads and processes it starts later do
-    not inherit it (SCHED_RESET_ON_FORK). Returns what was obtained ("SCHED_FIFO 10",
-    "nice -10", or "normal: <why>")."""
-    if mode not in PRIORITIES:
-        raise ValueError(f"priority must be one of {', '.join(PRIORITIES)}, got {mode!r}")
-    if mode == "normal":
-        return "normal"
-    if not sys.platform.startswith("linux"):
-        return "normal: not Linux"
-    reset = getattr(os, "SCHED_RESET_ON_FORK", 0)
-    why = []
-    if mode in ("auto", "fifo"):
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO | reset, os.sched_param(RT_PRIORITY))
-            return f"SCHED_FIFO {RT_PRIORITY}"
-        except (OSError, AttributeError) as exc:
-            why.append(f"SCHED_FIFO refused ({exc.strerror if isinstance(exc, OSError) else exc})")
-    if mode in ("auto", "nice"):
-        try:
-            os.setpriority(os.PRIO_PROCESS, 0, CHILD_NICE)
-            with contextlib.suppress(OSError, AttributeError):  # a started emulator gets nice 0 back
-                os.sched_setscheduler(0, os.SCHED_OTHER | reset, os.sched_param(0))
-            return f"nice {CHILD_NICE}"
-        except OSError as exc:
-            why.append(f"nice {CHILD_NICE} refused ({exc.strerror})")
-    return "normal: " + "; ".join(why)
-
-
-class _ChildFlightEngine(FlightEngine):
-    """The child's FlightEngine: its control thread takes the CPU priority itself, first thing,
-    so nothing it starts (the emulator subprocess) ever ran with it. Hooks FlightEngine's thread
-    entry point (``_thread_main``); if that hook went away the priority is reported as not set."""
-
-    priority_mode = "normal"
-    priority_got = ""
-
-    def _thread_main(self) -> None:
-        try:
-            self.priority_got = raise_priority(self.priority_mode)
-        except Exception as exc:  # noqa: BLE001 - never stop the flight for this
-            self.priority_got = f"normal: {exc}"
-        super()._thread_main()
-
-
-def _child_main(conn, opts: FlightOptions, engine_kwargs: dict, publish_hz: float, log_path: str | None,
-                freeze_gc: bool, priority: str = "auto") -> None:
-    """Entry point of the child process (spawned: a fresh interpreter)."""
-    # Ctrl-C in the terminal reaches the whole foreground process group: the parent decides, the
-    # child lands first. A process group of our own keeps the terminal's SIGINT/SIGQUIT/SIGTSTP
-    # off the emulator subprocess too (it has its own SIGINT handler: it would shut the vehicle
-    # down); SIG_IGN covers a SIGINT sent to the child's pid.
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    with contextlib.suppress(OSError):
-        os.setpgid(0, 0)
-    if log_path:
-        fd = os.open(log_path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o600)
-        os.dup2(fd, 1)
-        os.dup2(fd, 2)
-        os.close(fd)
-        sys.stdout = os.fdopen(1, "w", buffering=1, closefd=False)
-        sys.stderr = os.fdopen(2, "w", buffering=1, closefd=False)
-    if priority == "auto" and opts.lockstep:
-        priority = "normal"  # vehicle-paced and flat out: a real-time policy would starve the box
-    # This I/O thread too: descheduled while it holds the GIL, it would hold up the control thread.
-    got_io = raise_priority(priority)
-    engine = _ChildFlightEngine(opts, **engine_kwargs)
-    engine.priority_mode = priority
-    engine.start()
-    got = engine.priority_got or "normal: the engine thread's priority hook did not run"
-    if priority == "normal" and opts.lockstep:
-        got = "normal (lockstep: paced by the vehicle)"
-    engine.board.event("warning" if got.startswith("normal:") else "info",
-                       f"engine process {os.getpid()}: CPU priority {got} (I/O thread: {got_io})")
-    if freeze_gc:
-        # Everything imported so far lives for ever: keep full collections off it, so a GC pass
-        # stalls the control thread for less (as gcs.tui.app.tune_gc_for_ui does for the UI).
-        gc.collect()
-        gc.freeze()
-    server = _ChildServer(conn, engine, publish_hz)
-    try:
-        server.run()
-    finally:
-        if server.closing is None:  # an error in the server loop: still land and stop
-            server._start_close(True, LAND_TIMEOUT_S + 30.0)
-        server.closed.wait(LAND_TIMEOUT_S + 40.0)
-        with contextlib.suppress(Exception):
-            conn.close()
-
-
-# ------------------------------------------------------------------ the parent
 
 
 def _done(result: ActionResult) -> concurrent.futures.Future:
@@ -366,22 +110,22 @@ def _is_emulator(pid: int) -> bool:
 
 
 class ProcessFlightEngine:
-    """A :class:`~gcs.engine.FlightEngine` in a child process, with the same API as the dashboard
+    """A :class:`~gcs.engine.thread.ThreadFlightEngine` in a child process, with the same API as the dashboard
     uses it: ``start()``, ``close()``, ``aclose()``, ``closed``, ``error``, ``snapshot()``,
     ``history()``, ``drain_events()``, ``wait_until()``, the commands (``arm``, ``takeoff``,
     ``start_scenario``, ``stop_scenario``, ``switch_controller``, ``land``, ``emergency_disarm``,
     ``set_recording``, ``set_payload``) returning ``concurrent.futures.Future[ActionResult]``, and
     ``submit``/``call`` for picklable functions of the child's FlightCore (module-level functions,
     ``operator.attrgetter``...). ``call_engine(fn)`` runs a picklable ``fn(engine)`` on the child's
-    FlightEngine, in the child's I/O thread: read-only diagnostics (tests, benchmarks).
+    ThreadFlightEngine, in the child's I/O thread: read-only diagnostics (tests, benchmarks).
 
     ``priority``: the child's CPU priority (:func:`raise_priority`: auto / fifo / nice / normal;
-    what it got is an event). ``engine_kwargs``: passed to the child's FlightEngine (default ``capture_logging=True``: Python
+    what it got is an event). ``engine_kwargs``: passed to the child's ThreadFlightEngine (default ``capture_logging=True``: Python
     warnings become events). ``publish_hz``: child -> parent update rate. ``freeze_gc``: freeze the
     child's heap after start-up (shorter GC pauses of its control thread). ``child_log_path``: the
     child's stdout/stderr (default: a temporary file, removed on a clean close).
 
-    ``link`` does not exist here (the VehicleLink lives in the child): use FlightEngine for
+    ``link`` does not exist here (the VehicleLink lives in the child): use ThreadFlightEngine for
     in-process access to ``engine.link.server``; ``sim_pid`` and ``url`` are mirrored.
     """
 
@@ -422,8 +166,8 @@ class ProcessFlightEngine:
         snap = EngineSnapshot()
         snap.sim = opts.sim or opts.sim_in_process
         snap.lockstep = opts.lockstep
-        snap.controller = opts.controller
-        snap.setpoint_mode = opts.setpoint
+        snap.controller = opts.controller.value
+        snap.setpoint_mode = opts.setpoint.value
         snap.max_payload_g = self.max_payload_g
         self._snap = snap
 
@@ -439,7 +183,7 @@ class ProcessFlightEngine:
         # Not a daemon: at interpreter exit multiprocessing waits for it (it lands first) instead
         # of terminating it; our atexit hook asks it to close before that wait.
         self._proc = self._ctx.Process(
-            target=_child_main, name="fxt-engine",
+            target=child_main, name="fxt-engine",
             args=(child_conn, self.opts, self.engine_kwargs, self.publish_hz, self._log_path, self.freeze_gc,
                   self.priority),
             daemon=False)
@@ -471,7 +215,7 @@ class ProcessFlightEngine:
 
     @property
     def link(self):
-        raise AttributeError("the VehicleLink lives in the engine's child process: use gcs.engine.FlightEngine "
+        raise AttributeError("the VehicleLink lives in the engine's child process: use gcs.engine.thread.ThreadFlightEngine "
                              "(fxt tui --engine thread) for engine.link; ProcessFlightEngine mirrors sim_pid and url")
 
     def _read(self) -> None:
@@ -664,12 +408,7 @@ class ProcessFlightEngine:
 
     def wait_until(self, predicate: Callable[[EngineSnapshot], bool], timeout_s: float, poll_s: float = 0.02) -> bool:
         """Poll the snapshot until ``predicate`` holds (blocking; for scripts and tests)."""
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            if predicate(self.snapshot()):
-                return True
-            time.sleep(poll_s)
-        return predicate(self.snapshot())
+        return poll_snapshot(self.snapshot, predicate, timeout_s, poll_s)
 
     # ------------------------------------------------------------------ commands
 
@@ -718,7 +457,7 @@ class ProcessFlightEngine:
         return self._request("cmd", "call", (fn,), {}, action=False)
 
     def call_engine(self, fn: Callable) -> concurrent.futures.Future:
-        """Run a picklable ``fn(engine)`` on the child's FlightEngine in the child's I/O thread
+        """Run a picklable ``fn(engine)`` on the child's ThreadFlightEngine in the child's I/O thread
         (read-only diagnostics: e.g. ``operator.attrgetter("link.server.vehicle.payload_kg")``)."""
         return self._request("engine", fn, action=False)
 
