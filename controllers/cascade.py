@@ -90,8 +90,14 @@ class CascadeGains:
     # setpoints and shapes towards it), kept within yaw_q_band_rad of the measured yaw.
     yaw_q: YawQ = YawQ.MEASURED
     yaw_q_band_rad: float = 0.1
+    # Collective-thrust ceiling as a fraction of max_thrust_n (the altitude law saturates there, with
+    # its anti-windup): a real vehicle is never left with a full-thrust setpoint on the wire (a
+    # killed app's last setpoint is what the autopilot flies until its failsafe, issue 16).
+    thrust_ceiling_norm: float = 1.0
 
     def __post_init__(self) -> None:
+        if not (math.isfinite(self.thrust_ceiling_norm) and 0.0 < self.thrust_ceiling_norm <= 1.0):
+            raise ValueError(f"thrust_ceiling_norm must be in (0, 1], got {self.thrust_ceiling_norm!r}")
         object.__setattr__(self, "yaw_q", YawQ(self.yaw_q))  # accepts the value's text too
         if self.yaw_accel_limit_rad_s2 is not None and not (
                 math.isfinite(self.yaw_accel_limit_rad_s2) and self.yaw_accel_limit_rad_s2 > 0.0):
@@ -134,7 +140,7 @@ class Cascade:
         # constants of step(), read from model and gains once (attribute chains cost on the hot path)
         "_g", "_mass", "_tmax", "_jzz", "_jxx_jyy", "_tan_max_tilt", "_r_max", "_r_band", "_a_lim",
         "_yaw_tlim", "_kr", "_tq_lims", "_tq_roll", "_tq_pitch", "_tq_yaw",
-        "_yaw_q_integrated", "_yaw_q_band", "yaw_int",
+        "_yaw_q_integrated", "_yaw_q_band", "yaw_int", "_tcap",
     )
 
     def __init__(
@@ -159,6 +165,7 @@ class Cascade:
         self._g = m.gravity_m_s2
         self._mass = m.mass_kg
         self._tmax = m.max_thrust_n
+        self._tcap = m.max_thrust_n * self.gains.thrust_ceiling_norm
         self._jzz = m.jzz_kg_m2
         self._jxx_jyy = m.jxx_kg_m2 - m.jyy_kg_m2
         self._tan_max_tilt = math.tan(self.gains.max_tilt_rad)
@@ -244,6 +251,7 @@ class Cascade:
         g = self._g
         mass = self._mass
         tmax = self._tmax
+        tcap = self._tcap
         roll = st.roll_rad
         pitch = st.pitch_rad
         cr = math.cos(roll)
@@ -258,12 +266,12 @@ class Cascade:
             tilt_cos = self._cos_floor
         altitude = self.altitude
         e_h = -st.z_m - h_pos  # h = -z (NED)
-        v_h = altitude.update(e_h, -st.vz_m_s - h_vel, h_acc, dt, -g, tmax * tilt_cos / mass - g)
+        v_h = altitude.update(e_h, -st.vz_m_s - h_vel, h_acc, dt, -g, tcap * tilt_cos / mass - g)
         thrust_n = mass * (g + v_h) / tilt_cos
         if 0.0 > thrust_n:
             thrust_n = 0.0
-        if tmax < thrust_n:
-            thrust_n = tmax
+        if tcap < thrust_n:
+            thrust_n = tcap
 
         # Position (eq. 3 corrected, E3) -> desired horizontal acceleration -> tilt (eqs. 4-5, E4/E5),
         # limited so altitude keeps priority.

@@ -97,4 +97,18 @@ PX4_SIH = VehicleTuning(
     yaw_q=YawQ.MEASURED, yaw_rate_loop_kp_per_s=2.9, yaw_accel_limit_rad_s2=2.0,
     yaw_time_scale=4.0, altitude_time_scale=1.3)
 
-PRESETS: dict[str, VehicleTuning] = {t.name: t for t in (MAMBO, PX4_SIH)}
+MAMBO_ARDUPILOT = VehicleTuning(
+    "mambo-ardupilot",
+    "the bundled emulator's Mambo behind its ArduPilot personality: q carries the integrated yaw-rate "
+    "command (ArduPilot advances q by the feed-forward and shapes towards it), the law's yaw "
+    "acceleration kept under ATC_ACCEL_Y_MAX (4.7 rad/s^2) with margin",
+    yaw_q=YawQ.INTEGRATED, yaw_rate_loop_kp_per_s=15.0, yaw_accel_limit_rad_s2=3.5)
+ARDUCOPTER_SITL = VehicleTuning(
+    "arducopter-sitl",
+    "ArduCopter 4.7 SITL quad, gcs/ident steps: a 0.5 rad q-yaw step rises in 0.41 s after 0.31 s (12 % "
+    "overshoot); q = the measured yaw reaches only 0.6 of a yaw-rate request, so q carries the "
+    "integrated command; ATC_ACCEL_Y_MAX 4.7 rad/s^2",
+    yaw_q=YawQ.INTEGRATED, yaw_rate_loop_kp_per_s=5.0, yaw_accel_limit_rad_s2=3.5,
+    yaw_time_scale=3.0, altitude_time_scale=1.0)
+
+PRESETS: dict[str, VehicleTuning] = {t.name: t for t in (MAMBO, MAMBO_ARDUPILOT, PX4_SIH, ARDUCOPTER_SITL)}

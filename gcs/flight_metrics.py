@@ -28,6 +28,9 @@ torque_yaw_tv_nm_per_s     total variation of torque_yaw_nm over W per second.
 thrust_hf_power_frac       fraction of the (linearly detrended, Hann-windowed) spectral power of
                            thrust_n over W above 5 Hz: chattering indicator.
 thrust_saturation_duty     fraction of samples of W with thrust_saturated set.
+oscillation                the strongest sustained oscillation of thrust_norm (>= 0.5 Hz) and of
+                           the wrapped yaw error (>= 0.1 Hz) over W: thrust_hz, thrust_amplitude_norm,
+                           yaw_hz, yaw_amplitude_deg (controllers.verdict.oscillations): limit cycles.
 reaching_time_s            first time |s_h| <= eps (default 0.3125 m/s, the boundary layer) at or
                            after t0, minus t0; t0 = the "h" step event's time if it is at or after
                            metrics_from_s, else metrics_from_s. None if never reached.
@@ -45,6 +48,7 @@ from typing import Mapping
 import numpy as np
 
 from controllers import metrics as M
+from controllers.verdict import oscillations
 from gcs.scenarios import Scenario
 
 SSE_WINDOW_S = 2.0
@@ -136,6 +140,7 @@ def compute_flight_metrics(
         pos["xy_max_m"] = _f(M.max_abs(r))
 
     thrust = col("thrust_n")
+    thrust_norm = col("thrust_norm")
     torque = col("torque_yaw_nm")
     sat = col("thrust_saturated")
     s_h = col("s_h")
@@ -150,5 +155,8 @@ def compute_flight_metrics(
         "thrust_hf_power_frac": _f(M.power_above_hz(tw, thrust[w], HF_CUTOFF_HZ)[0]) if thrust is not None else None,
         "thrust_saturation_duty": _f(M.saturation_duty(sat[w])) if sat is not None else None,
         "reaching_time_s": _f(M.first_entry_time(t, s_h, eps_s_h, t_reach0)) if s_h is not None else None,
+        "oscillation": (oscillations(tw, thrust_norm[w], e_yaw[w] if e_yaw is not None else np.zeros(tw.size))
+                        if thrust_norm is not None else dict.fromkeys(("thrust_hz", "thrust_amplitude_norm",
+                                                                      "yaw_hz", "yaw_amplitude_deg"))),
         "metrics_from_s": t0,
     }

@@ -8,8 +8,11 @@ What each profile answers (facts from reference/mavlink-notes.md part 1 for PX4,
   (PX4 ``[1 | 128 if armed, main, sub]``; ArduPilot ``[1, number, 0]``). Which mode carries offboard
   setpoints (OFFBOARD / GUIDED), and the order of the start-up: PX4 needs the setpoint stream for more
   than 1 s *before* the switch and arms first; ArduPilot switches to GUIDED while disarmed, then arms.
-- Telemetry: PX4 streams unprompted; ArduPilot sends nothing until SET_MESSAGE_INTERVAL asks
-  (:meth:`AutopilotProfile.telemetry_intervals`).
+- Telemetry: both are asked for ATTITUDE and LOCAL_POSITION_NED at the control rate with
+  SET_MESSAGE_INTERVAL (:meth:`AutopilotProfile.telemetry_intervals`). PX4 streams unprompted, but
+  its onboard link sends LOCAL_POSITION_NED at ~30 Hz, and a 200 Hz loop on 30 Hz samples bangs the
+  thrust (issue 16); asked for 200 Hz, PX4 SITL delivers ~124 Hz (its mavlink loop's 4 ms tick).
+  ArduPilot sends nothing until asked.
 - Parameter encoding of integer types in the PARAM_VALUE/PARAM_SET float: PX4 bytewise, ArduPilot a
   C cast (and ArduPilot decodes a PARAM_SET by the parameter's own type, not the message's).
 - Thrust in SET_ATTITUDE_TARGET: PX4 normalised collective thrust 0..1. ArduPilot: a climb-rate demand
@@ -22,13 +25,14 @@ What each profile answers (facts from reference/mavlink-notes.md part 1 for PX4,
   vehicle's max-thrust parameter, or its hover-thrust parameter (PX4 ``MPC_THR_HOVER``, ArduPilot
   ``MOT_THST_HOVER``) and the nominal mass: ``T_max = m g / hover``, or a user override.
 - Yaw: the fixed-time yaw law yields a yaw-rate command r_c (its yaw acceleration integrated).
-  *PX4, bundled emulator*: type_mask 3, ``body_yaw_rate = r_c`` and the emulator's yaw-rate loop tracks
-  it (DESIGN.md). *Real PX4*: with the attitude bit clear PX4 tracks the yaw *in q* and uses
-  ``body_yaw_rate`` only as a feed-forward, so q must carry the integral of r_c
-  (:class:`YawTargetIntegrator`), not the measured yaw, or PX4's yaw P loop holds the heading against
-  the law. Sending the integrated yaw in q with type_mask 3 is therefore right for both.
+  What q's yaw carries is the vehicle tuning's choice (controllers.tuning, controllers.cascade.YawQ).
+  *PX4*: type_mask 3, ``body_yaw_rate = r_c``; PX4 tracks the yaw in q with MC_YAW_P and takes the
+  rate as a feed-forward, so q carries the measured yaw (its P term then sees no error and r_c alone
+  turns the vehicle; the first round's q = integral of r_c within 0.5 rad cycled +-60 deg on SITL).
   *ArduPilot* (>= 4.2): yaw always from q, body rates a feed-forward that must be given all three or
-  none (a partial set is rejected): q yaw = integral of r_c, type_mask 0, rates (0, 0, r_c).
+  none (a partial set is rejected): type_mask 0, rates (0, 0, r_c), and q carries the integral of r_c
+  (ArduPilot restarts its desired attitude from each q: the measured yaw there reaches only 0.6 of
+  a requested rate on SITL).
 - Setpoint timeout and failsafe (PX4 ``COM_OF_LOSS_T`` 1 s then ``COM_OBL_RC_ACT``; ArduPilot
   ``GUID_TIMEOUT`` 3 s then level / zero climb / hold altitude, still GUIDED and armed, no GCS-loss
   failsafe by default), and pre-arm behaviour (:class:`PrearmPolicy`: ArduPilot refuses arming until
@@ -60,7 +64,7 @@ __all__ = [
     "MAV_AUTOPILOT_GENERIC", "MAV_AUTOPILOT_ARDUPILOTMEGA", "MAV_AUTOPILOT_INVALID", "MAV_AUTOPILOT_PX4",
     "AUTOPILOT_NAMES", "MULTIROTOR_TYPES", "VEHICLE_TYPE_NAMES", "ParamEncoding", "ThrustSemantics",
     "YawCarriage", "OptionBit", "FlightParam", "PrearmPolicy", "AutopilotProfile", "ThrustScale",
-    "YawTargetIntegrator", "UnsupportedAutopilot", "UnsupportedSetup", "PX4", "ARDUPILOT", "PROFILES",
+    "UnsupportedAutopilot", "UnsupportedSetup", "PX4", "ARDUPILOT", "PROFILES",
     "select_profile", "thrust_scale", "MSG_ATTITUDE", "MSG_ATTITUDE_QUATERNION",
     "MSG_LOCAL_POSITION_NED", "MSG_GLOBAL_POSITION_INT", "MSG_EXTENDED_SYS_STATE", "MSG_SYS_STATUS",
     "MSG_HOME_POSITION", "CONTROL_RATE",
@@ -133,50 +137,6 @@ class YawCarriage(str, enum.Enum):
     def body_rates(self, yaw_rate_cmd_rad_s: float) -> tuple[float, float, float]:
         """(body_roll_rate, body_pitch_rate, body_yaw_rate) to send (rad/s, FRD)."""
         return (0.0, 0.0, yaw_rate_cmd_rad_s)
-
-
-class YawTargetIntegrator:
-    """The yaw angle to carry in q: the integral of the yaw-rate command, started at the measured
-    yaw and kept within ``max_lead_rad`` of it (so a vehicle that cannot follow, or a long pause,
-    never leaves a large stale yaw error for the autopilot's yaw P loop to unwind). Angles wrapped
-    to (-pi, pi]. ``step`` once per control period."""
-
-    __slots__ = ("max_lead_rad", "_yaw", "_started")
-
-    def __init__(self, max_lead_rad: float = 0.5) -> None:
-        if not (isinstance(max_lead_rad, (int, float)) and math.isfinite(max_lead_rad) and max_lead_rad > 0):
-            raise ValueError(f"max_lead_rad must be a finite number > 0, got {max_lead_rad!r}")
-        self.max_lead_rad = float(max_lead_rad)
-        self._yaw = 0.0
-        self._started = False
-
-    def reset(self) -> None:
-        """Start again from the next measured yaw."""
-        self._started = False
-
-    @property
-    def yaw_rad(self) -> float:
-        return self._yaw
-
-    def step(self, measured_yaw_rad: float, yaw_rate_cmd_rad_s: float, dt_s: float) -> float:
-        """The q yaw for this period (rad): previous + r_c dt, within max_lead of the measurement.
-        Non-finite inputs restart from the measurement (if finite) and never return NaN."""
-        if not math.isfinite(measured_yaw_rad):
-            return self._yaw
-        if not self._started or not (math.isfinite(yaw_rate_cmd_rad_s) and math.isfinite(dt_s)):
-            self._yaw = measured_yaw_rad
-            self._started = True
-            return self._yaw
-        y = self._yaw + yaw_rate_cmd_rad_s * dt_s
-        lead = math.atan2(math.sin(y - measured_yaw_rad), math.cos(y - measured_yaw_rad))
-        m = self.max_lead_rad
-        if lead > m:
-            lead = m
-        elif lead < -m:
-            lead = -m
-        y = measured_yaw_rad + lead
-        self._yaw = math.atan2(math.sin(y), math.cos(y))
-        return self._yaw
 
 
 # ---- parameters the flight changes, pre-arm policy --------------------------------------------
@@ -268,6 +228,9 @@ class AutopilotProfile:
     failsafe: str  # what the vehicle does when setpoints stop (for the user)
     prearm: PrearmPolicy
     torque_setpoints: bool  # SET_ACTUATOR_CONTROL_TARGET flown in offboard_mode
+    # While landed, the autopilot spools its motors up before thrust acts (ArduPilot GUIDED: lift-off
+    # 2.6 s after arming on SITL); the flight waits for lift-off before its altitude law starts.
+    spools_up_when_landed: bool = False
     notes: tuple[str, ...] = field(default=())
 
     def __post_init__(self) -> None:
@@ -339,7 +302,8 @@ PX4 = AutopilotProfile(
     land_mode="LAND",
     mode_before_arming=False,
     prestream_s=1.2,  # PX4 v1.14+ enables OFFBOARD only after > 1 s of setpoints
-    telemetry_requests={},
+    telemetry_requests={MSG_ATTITUDE: CONTROL_RATE, MSG_LOCAL_POSITION_NED: CONTROL_RATE,
+                        MSG_EXTENDED_SYS_STATE: 5.0},
     param_encoding=ParamEncoding.BYTEWISE,
     thrust_option=None,
     flight_params=(),
@@ -348,13 +312,13 @@ PX4 = AutopilotProfile(
     max_thrust_params=("SIM_THR_MAX_N",),
     setpoint_timeout_param="COM_OF_LOSS_T",
     setpoint_timeout_s=1.0,
-    failsafe="no setpoint for COM_OF_LOSS_T (1 s) in OFFBOARD: the COM_OBL_RC_ACT action "
-             "(default 0 = Position mode; the bundled emulator lands, 4)",
+    failsafe="no setpoint for COM_OF_LOSS_T (1 s) in OFFBOARD: without RC, AUTO.RTL (PX4 SITL: RTL 1.9 s "
+             "after the last setpoint); with RC, the COM_OBL_RC_ACT action (default 0 = Position mode)",
     prearm=PrearmPolicy(deadline_s=10.0, retry_interval_s=1.0,
                         reason_prefixes=("Preflight Fail", "Arming denied")),
     torque_setpoints=True,
     notes=(
-        "q carries the integrated yaw command: real PX4 tracks q's yaw, body_yaw_rate is a feed-forward",
+        "PX4 tracks q's yaw (MC_YAW_P), body_yaw_rate is a feed-forward: q carries the measured yaw",
         "thrust is passed through as given: MPC_THR_HOVER (and THR_MDL_FAC) set the scale",
         "SET_ACTUATOR_CONTROL_TARGET (--setpoint torque) is flown by the bundled emulator; PX4 releases "
         "differ in supporting it",
@@ -393,6 +357,7 @@ ARDUPILOT = AutopilotProfile(
                         note="ArduPilot refuses arming until the EKF has a position estimate "
                              "(35-45 s after boot in SITL)"),
     torque_setpoints=False,
+    spools_up_when_landed=True,
     notes=(
         "telemetry only on request (SET_MESSAGE_INTERVAL); LOCAL_POSITION_NED only once the EKF origin is set",
         "auto-disarms 10 s (DISARM_DELAY) after arming without take-off: send positive thrust soon after arming",

@@ -32,6 +32,9 @@ class StreamerStats:
     max_lateness_ms: float  # worst (call time - its deadline), skipped deadlines excluded
     failed: str | None
     stop_reason: str
+    stalls: int = 0  # survived stalls: wake-ups or produce calls STALL_REPORT_S or more late/long
+    max_stall_ms: float = 0.0  # the longest of them
+    run_s: float = 0.0  # time from the first deadline to the last produce call (s)
 
 
 def _percentile(sorted_vals: list[float], pct: float) -> float:
@@ -130,9 +133,20 @@ class SetpointStreamer:
         self.periods = 0
         self.missed = 0
         self.max_lateness_s = 0.0
+        self.stalls = 0
+        self.max_stall_s = 0.0
+        self.run_s = 0.0
         self.failed: str | None = None
         self.exception: BaseException | None = None
         self.stop_reason = ""
+
+    STALL_REPORT_S = 0.05  # a hiccup this long (a VM steal, a GC pause) is counted as a survived stall
+
+    def _note_stall(self, seconds: float) -> None:
+        if seconds >= self.STALL_REPORT_S:
+            self.stalls += 1
+            if seconds > self.max_stall_s:
+                self.max_stall_s = seconds
 
     def stop(self) -> None:
         """Ask :meth:`run` to return before its next produce call (effective within one period)."""
@@ -154,6 +168,9 @@ class SetpointStreamer:
             max_lateness_ms=self.max_lateness_s * 1e3,
             failed=self.failed,
             stop_reason=self.stop_reason,
+            stalls=self.stalls,
+            max_stall_ms=self.max_stall_s * 1e3,
+            run_s=self.run_s,
         )
 
     def _fail(self, reason: str, exc: BaseException | None = None) -> None:
@@ -174,8 +191,8 @@ class SetpointStreamer:
         errors.clear()
         self._stop = False
         self.running = True
-        self.periods = self.missed = 0
-        self.max_lateness_s = 0.0
+        self.periods = self.missed = self.stalls = 0
+        self.max_lateness_s = self.max_stall_s = self.run_s = 0.0
         self.failed = None
         self.exception = None
         self.stop_reason = ""
@@ -201,7 +218,9 @@ class SetpointStreamer:
                     self.stop_reason = "stop() requested"
                     break
                 late = now - deadline
+                self.run_s = now - t0
                 if late >= period:
+                    self._note_stall(late)
                     # Woke up past the next deadline(s): drop them, produce once for the current slot.
                     skip = int(late / period)
                     self.missed += skip
@@ -222,6 +241,8 @@ class SetpointStreamer:
                     break
                 self.periods += 1
                 took = clock() - now
+                if took > period:
+                    self._note_stall(took)
                 if took > stall:
                     self._fail(f"produce stalled {took * 1e3:.1f} ms > {stall * 1e3:.1f} ms")
                     break

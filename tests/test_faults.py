@@ -354,7 +354,9 @@ def lossy_hover():
     async def run():
         async with flight_rig(lockstep=False, to_vehicle=FaultSpec(loss_pct=20.0, latency_ms=50.0, jitter_ms=25.0),
                               seed=11) as rig:
-            out = await fly_async(HOVER, FlightOptions(connect_url=rig.url, verbose=False))
+            # 20 % loss and 50 +- 25 ms on every setpoint: the flight completes, its verdict is honest
+            # ("degraded": ~4 cm rms is not a good hover), and that is not this test's subject
+            out = await fly_async(HOVER, FlightOptions(connect_url=rig.url, verbose=False, accept_degraded=True))
             vlink = rig.server.links[0].ep.stats.snapshot()
             return out, rig.proxy.snapshot(), vlink, list(rig.events)
 

@@ -18,7 +18,6 @@ from link.profiles import (
     UnsupportedAutopilot,
     UnsupportedSetup,
     YawCarriage,
-    YawTargetIntegrator,
     select_profile,
     thrust_scale,
 )
@@ -74,7 +73,8 @@ def test_command_long_frames_carry_the_profile_params():
 # ---- telemetry -----------------------------------------------------------------------------------
 
 def test_telemetry_requests():
-    assert PX4.telemetry_intervals(200.0) == {}  # PX4 streams unprompted
+    # PX4 streams unprompted, but its onboard link sends LOCAL_POSITION_NED at ~30 Hz: ask for the rate
+    assert PX4.telemetry_intervals(200.0) == {30: 200.0, 32: 200.0, 245: 5.0}
     ap = ARDUPILOT.telemetry_intervals(250.0)
     assert ap[30] == ap[31] == ap[32] == 250.0  # the control rate: ATTITUDE, _QUATERNION, LOCAL_POSITION_NED
     assert ap[33] == 10.0 and 245 in ap
@@ -173,21 +173,6 @@ def test_yaw_carriage_per_profile():
     assert ARDUPILOT.yaw_carriage is YawCarriage.QUATERNION_RATE_FF and ARDUPILOT.attitude_type_mask() == 0
     assert ARDUPILOT.yaw_carriage.body_rates(0.3) == (0.0, 0.0, 0.3)
     assert not ARDUPILOT.torque_setpoints and PX4.torque_setpoints
-
-
-def test_yaw_target_integrator_integrates_within_a_lead_of_the_measurement():
-    yi = YawTargetIntegrator(max_lead_rad=0.5)
-    assert yi.step(1.0, 2.0, 0.01) == 1.0  # starts at the measurement
-    assert yi.step(1.0, 2.0, 0.01) == pytest.approx(1.02)
-    for _ in range(100):
-        y = yi.step(1.0, 2.0, 0.01)  # the vehicle does not follow: the lead stops at 0.5 rad
-    assert y == pytest.approx(1.5)
-    yi.reset()
-    assert yi.step(3.1, 1.0, 0.1) == 3.1
-    assert yi.step(3.1, 1.0, 0.1) == pytest.approx(3.2 - 2 * math.pi)  # wrapped to (-pi, pi]
-    assert yi.step(math.nan, 1.0, 0.1) == yi.yaw_rad  # a bad sample never yields NaN
-    with pytest.raises(ValueError):
-        YawTargetIntegrator(0.0)
 
 
 # ---- selection ---------------------------------------------------------------------------------------

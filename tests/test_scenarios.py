@@ -148,7 +148,9 @@ def test_flight_metrics_on_step_scenario():
     s = load_scenario("step")
     m = compute_flight_metrics(synthetic_log(s), s)
     assert set(m) == {"altitude", "yaw", "position", "thrust_tv_n_per_s", "torque_yaw_tv_nm_per_s",
-                      "thrust_hf_power_frac", "thrust_saturation_duty", "reaching_time_s", "metrics_from_s"}
+                      "thrust_hf_power_frac", "thrust_saturation_duty", "reaching_time_s", "metrics_from_s",
+                      "oscillation"}
+    assert set(m["oscillation"]) == {"thrust_hz", "thrust_amplitude_norm", "yaw_hz", "yaw_amplitude_deg"}
     alt = m["altitude"]
     assert set(alt) == {"rms_m", "max_abs_m", "iae", "ise", "itae", "settle_s", "overshoot_pct", "sse_m",
                         "sag_m", "recovery_s"}

@@ -218,9 +218,8 @@ async def test_a_failed_flight_param_undoes_the_ones_already_written():
 @pytest.mark.realtime
 async def test_request_telemetry_starts_the_ardupilot_streams():
     async with Sim() as (server, s):
-        assert await s.request_telemetry(50.0) == {}  # PX4 profile: streams by itself
         await asyncio.sleep(0.1)
-        assert s.sample_count == 0
+        assert s.sample_count == 0  # ArduPilot streams nothing until asked
         s.select_profile()
         results = await s.request_telemetry(50.0)
         assert set(results) == set(ARDUPILOT.telemetry_requests) and all(r.accepted for r in results.values())

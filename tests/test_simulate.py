@@ -67,8 +67,11 @@ def test_json_agrees_with_a_hand_check_of_the_csv(paper30):
 def test_literal_sgn_chatters_at_least_ten_times_more_than_the_boundary_layer(paper30):
     sat_tv = paper30[0].summary()["thrust_tv_n_per_s"]
     sgn = run_simulation(load_scenario("paper-30g"), controller="fxt-sgn").summary()
-    assert sgn["outcome"] == "ok"
+    # it completes, but the verdict calls the chattering what it is (issue 16: no "ok" for a cycle)
+    assert sgn["failure"] is None and sgn["outcome"] == "degraded"
+    assert any(r.startswith("thrust limit cycle") for r in sgn["reasons"]), sgn["reasons"]
     assert sgn["thrust_tv_n_per_s"] >= 10.0 * sat_tv
+    assert paper30[0].summary()["outcome"] == "ok" and paper30[0].summary()["reasons"] == []
 
 
 @pytest.mark.parametrize("name", builtin_names())
@@ -77,6 +80,7 @@ def test_every_builtin_scenario_flies_ok_with_the_default_controller(name):
     result = run_simulation(replace(scenario, duration_s=min(scenario.duration_s, 12.0)))
     alt = result.summary()["altitude"]
     assert result.outcome == "ok", result.summary()
+    assert result.summary()["outcome"] == "ok", result.summary()["reasons"]  # the quality verdict too
     assert abs(alt["sse_m"]) < 0.005
     assert alt["rms_m"] < 0.15
 

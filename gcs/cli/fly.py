@@ -10,7 +10,9 @@ import sys
 
 from gcs import exit_codes
 from gcs.cli.common import UsageError, options_from_args, positive_float, print_summary, scenario_from_args
+from controllers.tuning import PRESETS
 from gcs.flight.headless import SetupFailed, fly_async
+from gcs.flight.setup import load_tuning
 from link.session import VehicleTimeout
 
 
@@ -27,9 +29,22 @@ def add_fly_arguments(p: argparse.ArgumentParser) -> None:
                         "SIM_THR_MAX_N, else MPC_THR_HOVER / MOT_THST_HOVER with the nominal 69 g)")
     p.add_argument("--personality", choices=("px4", "ardupilot"), default="px4",
                    help="with --sim: the bundled emulator behaves like PX4 (default) or ArduPilot Copter")
+    p.add_argument("--tuning", default="auto", metavar="NAME|FILE",
+                   help="vehicle tuning: auto (default: the bundled emulator's Mambo, else the SITL-identified "
+                        "preset of the autopilot), a preset (" + ", ".join(sorted(PRESETS)) + ") or a JSON file "
+                        "(controllers/tuning.py fields)")
+    p.add_argument("--thrust-ceiling", type=positive_float, default=0.9, metavar="X",
+                   help="never command more than this normalised collective thrust (default 0.9; 0.2..1)")
+    p.add_argument("--accept-degraded", action="store_true",
+                   help="exit 0 for a flight that completed but missed its quality limits (default: exit 4)")
 
 
 def _check_fly_args(args: argparse.Namespace) -> None:
+    if args.tuning != "auto":
+        try:
+            load_tuning(args.tuning)
+        except ValueError as exc:
+            raise UsageError(str(exc)) from None
     if args.payload_schedule and not args.sim:
         raise UsageError("--payload-schedule needs --sim (on a real vehicle the payload is physical)")
     if args.personality != "px4" and not args.sim:
@@ -40,9 +55,13 @@ def _check_fly_args(args: argparse.Namespace) -> None:
 
 def run_fly(args: argparse.Namespace) -> int:
     scenario = scenario_from_args(args)
-    opts = options_from_args(args, vehicle_timeout_s=args.vehicle_timeout, autopilot=args.autopilot,
-                             max_thrust_n=args.max_thrust, personality=args.personality)
     _check_fly_args(args)
+    try:
+        opts = options_from_args(args, vehicle_timeout_s=args.vehicle_timeout, autopilot=args.autopilot,
+                                 max_thrust_n=args.max_thrust, personality=args.personality, tuning=args.tuning,
+                                 thrust_ceiling=args.thrust_ceiling, accept_degraded=args.accept_degraded)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
     loop = asyncio.new_event_loop()
     task = loop.create_task(fly_async(scenario, opts))
     for sig in (signal.SIGINT, signal.SIGTERM):

@@ -18,7 +18,7 @@ from typing import Any, Awaitable, Callable
 from gcs.engine import poll_snapshot
 from gcs.flight.actions import LAND_TIMEOUT_S
 from gcs.flight.board import Board, EngineEvent, EngineSnapshot
-from gcs.flight.core import ENGINE_STALL_TIMEOUT_S, FlightCore
+from gcs.flight.core import FlightCore
 from gcs.flight.launch import VehicleLink, open_vehicle_link
 from gcs.flight.options import FlightOptions
 from gcs.flight.payload import max_payload_g, parse_payload_g
@@ -157,8 +157,8 @@ class ThreadFlightEngine:
                     return
                 core = FlightCore(session, opts, setup.model, payload_via_param=setup.is_emulator,
                                   restart_driver=True, land_on_failure=True, live_bounds=True,
-                                  driver_stall_timeout_s=ENGINE_STALL_TIMEOUT_S, board=self.board,
-                                  max_payload_g_value=self.max_payload_g, thrust_scale=setup.scale)
+                                  board=self.board, max_payload_g_value=self.max_payload_g,
+                                  thrust_scale=setup.scale, gains=setup.gains(opts))
                 try:
                     await core.probe_payload()
                     core.start()

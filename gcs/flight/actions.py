@@ -76,7 +76,7 @@ class FlightActions:
         self.failure = None
         self._landing_requested = False
         self.offboard_confirmed = False
-        self._yaw_q.reset()
+        self.handed_over = False
         epoch = self._epoch
         try:
             if prof.mode_before_arming:
@@ -210,7 +210,61 @@ class FlightActions:
 
             self._start_segment(climb.references, climb.duration_s, Phase.TAKEOFF, then)
         else:
+            if self.profile.spools_up_when_landed:
+                await self._spool_up()
+                self.cascade.reset()  # nothing learnt against a vehicle that could not yet lift
             self._begin_scenario(scenario, 0.0)
+
+    LIFTOFF_TIMEOUT_S = 8.0
+
+    async def _spool_up(self) -> None:
+        """Thrust ramps up (core's SPOOL phase) until the vehicle says it flies (landed state) or is
+        seen to lift (3 cm, or climbing at 0.1 m/s), so the scenario's clock and the altitude law
+        start with the vehicle free: ArduPilot spools 2.6 s after arming, and a law started at
+        arming wound up and overshot the take-off by 0.6 m (issue 16). FlightError on timeout."""
+        session = self.session
+        s0 = session.latest_sample
+        h0 = -s0.z if s0 is not None else 0.0
+        self._spool_t0 = None
+        self._set_phase(Phase.SPOOL)
+
+        def lifted() -> bool:
+            st = session.state
+            s = session.latest_sample
+            return (st.landed_state in IN_AIR_STATES
+                    or (s is not None and (-s.z - h0 > 0.03 or -s.vz > 0.1)))
+
+        t0 = time.monotonic()
+        ok = await wait_for(lifted, self.LIFTOFF_TIMEOUT_S)
+        if not ok:
+            raise FlightError(f"no lift-off {self.LIFTOFF_TIMEOUT_S:g} s after the thrust came up "
+                              f"(landed state {session.state.landed_state})")
+        self._say(f"lift-off {time.monotonic() - t0:.2f} s after the spool-up began: the altitude law starts now")
+
+    SETTLE_MAX_S, SETTLE_HOLD_S = 2.0, 0.3
+
+    async def _settle_before_land(self) -> None:
+        """Hover until the vehicle is steady (|climb rate| < 0.1 m/s and the law asks < 1 m/s^2 for
+        0.3 s; at most 2 s): LAND then starts from a vehicle that is not accelerating. PX4's LAND
+        starts its descent from the measured acceleration: handed over in an upward half-cycle it
+        climbed up to 7 m first (issue 16)."""
+        session = self.session
+        since: list[float] = []
+
+        def steady() -> bool:
+            s = session.latest_sample
+            sp = self.cascade.last_setpoint
+            if s is None or sp is None or self.phase is not Phase.HOVER:
+                return self.phase is not Phase.HOVER
+            now = time.monotonic()
+            if abs(s.vz) < 0.1 and abs(sp.v_h_m_s2) < 1.0:
+                if not since:
+                    since.append(now)
+                return now - since[0] >= self.SETTLE_HOLD_S
+            since.clear()
+            return False
+
+        await wait_for(steady, self.SETTLE_MAX_S, poll_s=0.01)
 
     @command
     async def start_scenario(self, scenario: Scenario | str) -> ActionResult:
@@ -296,6 +350,8 @@ class FlightActions:
             self.stop_scenario()
         elif self.phase is Phase.TAKEOFF:
             self._enter_hover(self._ref if self._ref is not None else self._hold)
+        if self.phase is Phase.HOVER and not self.lockstep:
+            await self._settle_before_land()
         self._landing_requested = True
         res = await self.session.land()
         if not res.accepted:

@@ -25,7 +25,7 @@ import math
 import time
 from typing import Callable
 
-from controllers.cascade import Cascade, ControllerKind
+from controllers.cascade import Cascade, CascadeGains, ControllerKind
 from controllers.model import NominalModel
 from controllers.references import ReferenceTrajectory
 from controllers.types import Reference, Setpoint, SetpointMode, StateEstimate
@@ -43,15 +43,47 @@ from gcs.flight.wire import fill_state, send_idle, send_setpoint, statustext_tex
 from gcs.flight_metrics import compute_flight_metrics
 from gcs.scenarios import Scenario, scenario_from_dict
 from gcs.tlog import TlogWriter
-from link.profiles import PX4, AutopilotProfile, ThrustScale, YawTargetIntegrator, thrust_scale
+from link.profiles import PX4, AutopilotProfile, ThrustScale, thrust_scale
 from link.session import ParamTimeout, SessionClosed, VehicleSession
 from link.streamer import LockstepDriver, SetpointStreamer
 
 
 STALE_SAMPLE_S = 0.5  # no fresh telemetry for this long while flying -> stop sending, fail
 HOUSEKEEPING_HZ = 10.0
-ENGINE_STALL_TIMEOUT_S = 0.1  # the engine tolerates a 100 ms hiccup; the vehicle's failsafe is 1 s
+# A stall of our own loop longer than this share of the vehicle's setpoint timeout (PX4
+# COM_OF_LOSS_T 1 s, ArduPilot GUID_TIMEOUT 3 s) stops the flight; shorter ones are survived,
+# counted and reported (loop.stalls), and the next period acts on a fresh sample.
+STALL_SHARE_OF_FAILSAFE = 0.5
+MAX_SAMPLE_DT_S = 0.1  # the laws integrate at most this much time between two samples
 _NAN = math.nan
+
+
+class SampleClock:
+    """How old a telemetry sample is, by the vehicle's own clock (time_boot_ms), not by when it was
+    received: samples buffered in the socket during a stall of ours look fresh by receive time.
+
+    ``offset`` tracks min(receive time - vehicle time), the fastest delivery seen, allowed to creep
+    up by ``drift_per_s`` (clock-rate difference) so it follows the vehicle's clock. Seconds."""
+
+    __slots__ = ("offset", "_last_rx", "drift_per_s")
+
+    def __init__(self, drift_per_s: float = 2e-4) -> None:
+        self.offset: float | None = None
+        self._last_rx = 0.0
+        self.drift_per_s = drift_per_s
+
+    def update(self, boot_s: float, rx_s: float) -> None:
+        d = rx_s - boot_s
+        off = self.offset
+        if off is None or d < off or d < off - 1.0:
+            self.offset = d
+        else:
+            self.offset = min(d, off + self.drift_per_s * max(0.0, rx_s - self._last_rx))
+        self._last_rx = rx_s
+
+    def age(self, boot_s: float, now_s: float) -> float:
+        """Seconds since the vehicle took the sample (0 when unknown)."""
+        return 0.0 if self.offset is None else now_s - self.offset - boot_s
 
 
 class ScenarioRun:
@@ -105,7 +137,8 @@ class FlightCore(FlightActions):
                  payload_via_param: bool, scenario_csv: str | None = None, restart_driver: bool = False,
                  land_on_failure: bool = False, live_bounds: bool = False, driver_stall_timeout_s: float | None = None,
                  say: Callable[[str], None] | None = None, board: "Board | None" = None,
-                 max_payload_g_value: float | None = None, thrust_scale: ThrustScale | None = None) -> None:
+                 max_payload_g_value: float | None = None, thrust_scale: ThrustScale | None = None,
+                 gains: CascadeGains | None = None) -> None:
         self.session = session
         self.opts = opts
         self.model = model
@@ -121,11 +154,18 @@ class FlightCore(FlightActions):
         self.mode = SetpointMode(opts.setpoint)
         kind = ControllerKind(opts.controller)
         self.fxt_kind = kind if kind.is_fixed_time else ControllerKind.FXT  # what "switch" returns to
-        self.cascade = Cascade(model, kind, self.mode)
+        self.cascade = Cascade(model, kind, self.mode, gains)
         self.profile: AutopilotProfile = getattr(session, "profile", PX4)
         self.thrust_scale = thrust_scale  # where model.max_thrust_n came from (shown in the snapshot)
-        self._yaw_q = YawTargetIntegrator()  # q's yaw: the integral of the yaw law's rate command
         self.dt = 1.0 / opts.rate_hz
+        self._sample_clock = SampleClock()
+        self._last_sample = None  # the sample the last computed setpoint answered
+        self._last_sp: Setpoint | None = None  # ... and that setpoint (re-sent until a new sample)
+        self._last_boot_ms: int | None = None
+        self.held_periods = 0  # periods that re-sent the last setpoint for want of a new sample
+        self._seen_armed = False  # a HEARTBEAT said armed since control began
+        self._spool_t0: float | None = None
+        self.handed_over = False  # the vehicle left our control (disarmed, a pilot took over): never LAND over it
         self.lockstep = opts.lockstep
         self.phase = Phase.IDLE
         self.t = 0.0  # driver time of the last period (s)
@@ -229,6 +269,10 @@ class FlightCore(FlightActions):
                 or (st.armed and st.landed_state in IN_AIR_STATES))
 
     def _set_phase(self, phase: Phase) -> None:
+        if phase in CONTROLLED and self.phase not in CONTROLLED:
+            self._last_sample = self._last_sp = None  # nothing from an earlier flight is re-sent
+            self._last_boot_ms = None
+            self._seen_armed = False
         self.phase = phase
         self.changed.set()
         self.board.phase(phase, phase in CONTROLLED, self.airborne)
@@ -261,14 +305,37 @@ class FlightCore(FlightActions):
             if self.lockstep:
                 send_idle(session, self.mode, sample.yaw if sample is not None else 0.0, profile=self.profile)
             return True
+        if ph is Phase.SPOOL:
+            self._spool_period(t, sample)
+            return True
         if ph is Phase.PRESTREAM or sample is None:
             if ph is Phase.PRESTREAM:
                 send_idle(session, self.mode, sample.yaw if sample is not None else 0.0, profile=self.profile)
             return True
-        if not self.lockstep and time.monotonic() - sample.rx_monotonic > STALE_SAMPLE_S:
-            self._fail_control(f"no fresh telemetry for {STALE_SAMPLE_S:g} s: stopped sending setpoints")
+        if session.state.armed:
+            self._seen_armed = True
+        elif self._seen_armed and self.offboard_confirmed:
+            # armed, then not: a disarm we did not command (a kill switch, another GCS, a crash).
+            # (Not before the first armed HEARTBEAT: PX4 sends it at 1 Hz, after the arm ACK.)
+            self._hand_over("the vehicle disarmed (not by us): stopped sending setpoints")
+            return True
+        if not self.lockstep:
+            now = time.monotonic()
+            clock = self._sample_clock
+            if sample is not self._last_sample:
+                clock.update(sample.time_boot_ms * 1e-3, sample.rx_monotonic)
+            # age by the vehicle's clock: samples buffered during a stall of ours are old, not fresh
+            if max(clock.age(sample.time_boot_ms * 1e-3, now), now - sample.rx_monotonic) > STALE_SAMPLE_S:
+                self._fail_control(f"no fresh telemetry for {STALE_SAMPLE_S:g} s: stopped sending setpoints")
+                return True
+        if sample is self._last_sample:
+            # No new information: re-send what answered the last sample, do not integrate again.
+            if self._last_sp is not None:
+                self.held_periods += 1
+                send_setpoint(session, self.mode, self._last_sp, profile=self.profile)
             return True
         st = fill_state(self._st, sample)
+        dt = self._sample_dt(sample)
         cascade = self.cascade
         if ph is Phase.TAKEOFF or ph is Phase.TRANSITION:
             if self._seg_t0 is None:
@@ -295,7 +362,7 @@ class FlightCore(FlightActions):
                 run.flown_s = ts
                 if run.payload.pending:
                     self._apply_payload(run, ts)
-                sp = run.period.tick(ts, st)  # the control period every path flies
+                sp = run.period.tick(ts, st, dt)  # the control period every path flies
                 if run.period.diverged:
                     self._fail_control("altitude error beyond 3 m: diverged")
                     return True
@@ -305,10 +372,11 @@ class FlightCore(FlightActions):
         elif ph not in CONTROLLED:
             return True  # a transition above left control (e.g. failed)
         if ph is not Phase.SCENARIO:
-            sp = cascade.step(st, ref, self.dt)
+            sp = cascade.step(st, ref, dt)
         self._ref = ref
-        send_setpoint(session, self.mode, sp, profile=self.profile,
-                      yaw_q_rad=self._yaw_q.step(st.yaw_rad, sp.yaw_rate_rad_s, self.dt))
+        self._last_sample = sample
+        self._last_sp = sp
+        send_setpoint(session, self.mode, sp, profile=self.profile)
         if self._switch_probe is not None:
             self._report_switch(sp)
         rec = self._rec_log
@@ -317,6 +385,41 @@ class FlightCore(FlightActions):
         run = self.run
         self.board.publish(t, ref, st, sp, None if run is None or run.t0 is None else t - run.t0 + run.offset_s)
         return True
+
+    SPOOL_FROM, SPOOL_RAMP_S = 0.8, 4.0  # x the nominal hover thrust, and the ramp to the ceiling (s)
+
+    def _spool_period(self, t: float, sample) -> None:
+        """Level setpoints, thrust ramping from 0.8 x the nominal hover thrust up to the thrust
+        ceiling: positive thrust makes the autopilot spool up and declare itself flying (and a
+        vehicle heavier than nominal, with its unknown payload, lifts somewhere on the way); the law
+        has not started."""
+        if self._spool_t0 is None:
+            self._spool_t0 = t
+        k = min(1.0, (t - self._spool_t0) / self.SPOOL_RAMP_S)
+        start = self.model.hover_thrust_norm * self.SPOOL_FROM
+        thrust = start + (self.cascade.gains.thrust_ceiling_norm - start) * k
+        yaw = sample.yaw if sample is not None else 0.0
+        send_setpoint(self.session, self.mode, Setpoint(self.mode, thrust * self.model.max_thrust_n, thrust,
+                                                        0.0, 0.0, yaw, 0.0), profile=self.profile)
+
+    def _sample_dt(self, sample) -> float:
+        """Time the laws integrate over: the vehicle-clock interval since the last sample used, within
+        [half a period, MAX_SAMPLE_DT_S]; one period when unknown (first sample, lockstep)."""
+        boot = sample.time_boot_ms
+        last = self._last_boot_ms
+        self._last_boot_ms = boot
+        if last is None or self.lockstep:
+            return self.dt
+        dt = (boot - last) * 1e-3
+        if dt < 0.5 * self.dt:
+            return self.dt if dt <= 0.0 else 0.5 * self.dt
+        return MAX_SAMPLE_DT_S if dt > MAX_SAMPLE_DT_S else dt
+
+    def _hand_over(self, reason: str) -> None:
+        """The vehicle is no longer ours (disarmed, another mode): stop at once, send nothing more,
+        command nothing (no LAND over a pilot)."""
+        self.handed_over = True
+        self._fail_control(reason)
 
     def _apply_payload(self, run: ScenarioRun, ts: float) -> None:
         grams = run.payload.due(ts)
@@ -403,7 +506,7 @@ class FlightCore(FlightActions):
         self._retire_run()
         self._set_phase(Phase.IDLE)
         self._event("error", f"control stopped: {reason}")
-        if self.land_on_failure and was_airborne and not self._stopping:
+        if self.land_on_failure and was_airborne and not self._stopping and not self.handed_over:
             self._tasks.append(asyncio.get_running_loop().create_task(self._land_after_failure()))
 
     async def _land_after_failure(self) -> None:
@@ -430,9 +533,10 @@ class FlightCore(FlightActions):
     def _make_driver(self, produce: Callable[[float], bool]):
         if self.lockstep:
             return LockstepDriver(self.session, produce, timeout_s=2.0)
-        # A stall longer than this stops the stream (the vehicle's 1 s failsafe then acts); two periods,
-        # the streamer's own default, aborted flights on a loaded VM's ordinary 10-30 ms hiccups.
-        stall = self.driver_stall_timeout_s if self.driver_stall_timeout_s is not None else ENGINE_STALL_TIMEOUT_S
+        # A stall longer than this stops the stream (the vehicle's failsafe then acts); two periods,
+        # the streamer's own default, and a fixed 100 ms aborted flights on a loaded VM's hiccups.
+        stall = (self.driver_stall_timeout_s if self.driver_stall_timeout_s is not None
+                 else STALL_SHARE_OF_FAILSAFE * self.profile.setpoint_timeout_s)
         session = self.session
 
         def last_arrival() -> float | None:  # phase-lock the deadlines to the telemetry's arrivals
@@ -512,7 +616,8 @@ class FlightCore(FlightActions):
                 self._fail_control("vehicle link lost: stopped sending setpoints")
             elif (self.offboard_confirmed and st.mode_name != self.profile.offboard_mode
                   and not self._landing_requested):
-                self._fail_control(f"vehicle left {self.profile.offboard_mode} (now {st.mode_name})")
+                self._hand_over(f"vehicle left {self.profile.offboard_mode} (now {st.mode_name}): "
+                                f"it is someone else's now, nothing more sent or commanded")
         if self.phase is Phase.LANDING and not st.armed:
             self._set_phase(Phase.IDLE)
         if self.live_bounds:

@@ -87,7 +87,8 @@ async def _fly_prepared(session: VehicleSession, scenario: Scenario, opts: Fligh
     profile = setup.profile
     csv_path = os.path.join(opts.log_dir, "control.csv") if opts.log_dir else None
     core = FlightCore(session, opts, model, payload_via_param=payload_via_param and setup.is_emulator,
-                      scenario_csv=csv_path, say=lambda text: _say(opts, text), thrust_scale=setup.scale)
+                      scenario_csv=csv_path, say=lambda text: _say(opts, text), thrust_scale=setup.scale,
+                      gains=setup.gains(opts))
     if core.payload_via_param:
         await core.probe_payload()
     # One driver for the whole flight: proof of life, take-off, the scenario, the hold before LAND.
@@ -117,17 +118,19 @@ async def _fly_prepared(session: VehicleSession, scenario: Scenario, opts: Fligh
         _say(opts, "interrupted: landing")
     finally:
         flight_wall_s = time.monotonic() - wall0
-        await core.land_and_disarm(airborne=core.offboard_confirmed)
+        await core.land_and_disarm(airborne=core.offboard_confirmed and not core.handed_over)
         await core.stop()
 
     if core.crashed and exit_code == exit_codes.OK:
         exit_code, reason = exit_codes.FAILED, "vehicle reported a crash"
     result = result_from_core(core, scenario, model, session, flight_wall_s, exit_code, reason)
-    result.extra["vehicle"] = {
-        "autopilot_profile": profile.name, "profile_reason": setup.reason,
-        "max_thrust_n": setup.scale.max_thrust_n, "thrust_scale_source": setup.scale.source,
-        "offboard_mode": profile.offboard_mode, "setpoint_timeout_param": profile.setpoint_timeout_param,
-    }
+    result.extra["vehicle"] = setup.report()
+    result.extra["loop"]["held_periods"] = core.held_periods
+    if exit_code == exit_codes.OK and result.verdict.outcome != "ok":
+        reasons = "; ".join(result.verdict.reasons)
+        _say(opts, f"flight {result.verdict.outcome}: {reasons}")
+        if not opts.accept_degraded:
+            exit_code, reason = exit_codes.DEGRADED, f"flight {result.verdict.outcome}: {reasons}"
     return FlightOutcome(result, exit_code, reason, list(core.statustexts))
 
 

@@ -71,7 +71,8 @@ class FlightOptions:
 
     Link: connect_url, baud, signing_key_file, vehicle_timeout_s, log_dir. Control: controller,
     setpoint, rate_hz (Hz), autopilot, max_thrust_n (thrust scale override, N; None: from the
-    vehicle's parameters). Emulator launch: sim (start the bundled emulator as a subprocess on
+    vehicle's parameters), tuning (the vehicle tuning: controllers.tuning), thrust_ceiling, accept_degraded.
+    Emulator launch: sim (start the bundled emulator as a subprocess on
     loopback), sim_in_process (run it in this process instead, on the engine's loop: tests,
     screenshots), lockstep, seed, noise, personality, sim_extra_args.
     """
@@ -94,8 +95,14 @@ class FlightOptions:
     autopilot: Autopilot = Autopilot.AUTO
     max_thrust_n: float | None = None
     personality: Personality = Personality.PX4
+    tuning: str = "auto"  # a controllers.tuning preset name, a tuning JSON file, or auto (from the vehicle)
+    thrust_ceiling: float = 0.9  # collective thrust never commanded above this (normalised, 0..1]
+    accept_degraded: bool = False  # exit 0 for a degraded (not failed) flight
 
     def __post_init__(self) -> None:
+        if not (isinstance(self.thrust_ceiling, (int, float)) and math.isfinite(self.thrust_ceiling)
+                and 0.2 <= self.thrust_ceiling <= 1.0):
+            raise ValueError(f"--thrust-ceiling must be in [0.2, 1], got {self.thrust_ceiling!r}")
         self.controller = ControllerKind(self.controller)
         self.setpoint = SetpointMode(self.setpoint)
         self.autopilot = Autopilot(self.autopilot)

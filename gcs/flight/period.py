@@ -50,10 +50,11 @@ class ControlPeriod:
         """A period with a fresh cascade of its own (``model``: the controller's nominal copy)."""
         return cls(scenario, Cascade(model, kind, mode, gains), rate_hz=rate_hz, log=log)
 
-    def tick(self, t_s: float, state: StateEstimate) -> Setpoint:
-        """Compute and log the setpoint for scenario time ``t_s`` from the latest state estimate."""
+    def tick(self, t_s: float, state: StateEstimate, dt: float | None = None) -> Setpoint:
+        """Compute and log the setpoint for scenario time ``t_s`` from the latest state estimate;
+        ``dt`` (s) the time since the previous sample (default one period)."""
         ref = self.last_ref = self._refs.sample(t_s)
-        sp = self.cascade.step(state, ref, self.dt)
+        sp = self.cascade.step(state, ref, self.dt if dt is None else dt)
         if not (abs(sp.e_h_m) < DIVERGED_ALTITUDE_ERROR_M) and t_s >= self._metrics_from_s:
             self.diverged = True  # also catches NaN
         self.log.append(t_s, ref, state, sp, self.payload_g)

@@ -21,6 +21,7 @@ class ActionResult(NamedTuple):
 class Phase(str, enum.Enum):
     IDLE = "idle"
     PRESTREAM = "prestream"
+    SPOOL = "spool"  # armed on the ground, thrust ramping until lift-off (autopilots that spool up)
     TAKEOFF = "takeoff"
     HOVER = "hover"
     TRANSITION = "transition"

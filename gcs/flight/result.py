@@ -12,6 +12,7 @@ from controllers.model import NominalModel
 from gcs.control_log import ControlLog, finite_or_none
 from gcs.flight.core import FlightCore
 from gcs.flight_metrics import compute_flight_metrics
+from gcs.flight.quality import flight_verdict
 from gcs.flight.summary import bounds_summary
 from gcs.scenarios import Scenario
 from link.streamer import SetpointStreamer
@@ -24,14 +25,22 @@ class SimulationResult:
     scenario: Scenario
     controller: str
     setpoint_mode: str
-    outcome: str  # "ok", "crashed" or "diverged"
+    outcome: str  # how the flight ended: "ok" (completed), "crashed", "diverged" or "failed"
     columns: dict[str, np.ndarray]
     metrics: dict
     bounds: dict
     extra: dict = field(default_factory=dict)
 
+    @property
+    def verdict(self):
+        """The flight's quality verdict (gcs.flight.quality): ok / degraded / failed with reasons."""
+        return flight_verdict(self.metrics, self.scenario, None if self.outcome == "ok" else self.outcome)
+
     def summary(self) -> dict:
-        """The JSON object of ``fxt simulate --json`` (and the core of ``fxt fly --json``)."""
+        """The JSON object of ``fxt simulate --json`` (and the core of ``fxt fly --json``): ``outcome``
+        is the verdict (ok / degraded / failed), ``reasons`` why, ``failure`` how an incomplete flight
+        ended (crashed, diverged, failed) or None."""
+        verdict = self.verdict
         out = {
             "scenario": self.scenario.name,
             "controller": self.controller,
@@ -41,7 +50,9 @@ class SimulationResult:
             "duration_s": self.scenario.duration_s,
             **self.metrics,
             "bounds": self.bounds,
-            "outcome": self.outcome,
+            "outcome": verdict.outcome,
+            "reasons": list(verdict.reasons),
+            "failure": None if self.outcome == "ok" else self.outcome,
         }
         out.update(self.extra)
         return out
@@ -83,7 +94,9 @@ def result_from_core(core: FlightCore, scenario: Scenario, model: NominalModel, 
     driver = core.driver
     st = driver.stats()
     if isinstance(driver, SetpointStreamer):
-        loop = {"mode": "realtime", "rate_hz": st.periods / wall_s if wall_s > 0 else None,
+        # the driver's own run time: it starts before the flight (proof-of-life setpoints)
+        loop = {"mode": "realtime", "rate_hz": st.periods / st.run_s if st.run_s > 0 else None,
+                "stalls": st.stalls, "max_stall_ms": st.max_stall_ms,
                 "period_p50_ms": finite_or_none(st.period_err_p50_ms), "period_p95_ms": finite_or_none(st.period_err_p95_ms),
                 "period_p99_ms": finite_or_none(st.period_err_p99_ms), "period_max_ms": finite_or_none(st.period_err_max_ms),
                 "missed": st.missed, "periods": st.periods}

@@ -3,11 +3,16 @@ the flight parameters (written, then restored), and the signing key."""
 
 from __future__ import annotations
 
+import asyncio
 import dataclasses
+import json
+import os
 from dataclasses import dataclass
 from typing import Callable
 
+from controllers.cascade import CascadeGains
 from controllers.model import NominalModel
+from controllers.tuning import PRESETS, VehicleTuning
 from controllers.types import SetpointMode
 from gcs.flight.options import FlightOptions
 from link.profiles import AutopilotProfile, ThrustScale, UnsupportedSetup, thrust_scale
@@ -48,6 +53,52 @@ class VehicleSetup:
     model: NominalModel
     scale: ThrustScale
     is_emulator: bool
+    tuning: VehicleTuning = PRESETS["mambo"]
+    telemetry_rate_hz: float | None = None  # state samples per second measured after the requests
+
+    def gains(self, opts: FlightOptions) -> CascadeGains:
+        """The cascade's gains for this vehicle: the tuning's, under the flight's thrust ceiling."""
+        return dataclasses.replace(self.tuning.gains(), thrust_ceiling_norm=float(opts.thrust_ceiling))
+
+    def report(self) -> dict:
+        """The ``vehicle`` block of ``fxt fly --json``."""
+        return {
+            "autopilot_profile": self.profile.name, "profile_reason": self.reason,
+            "max_thrust_n": self.scale.max_thrust_n, "thrust_scale_source": self.scale.source,
+            "offboard_mode": self.profile.offboard_mode, "setpoint_timeout_param": self.profile.setpoint_timeout_param,
+            "tuning": self.tuning.as_dict(), "telemetry_rate_hz": self.telemetry_rate_hz,
+        }
+
+
+def load_tuning(spec: str) -> VehicleTuning:
+    """A tuning by preset name or from a JSON file (ValueError with a message for the user)."""
+    if spec in PRESETS:
+        return PRESETS[spec]
+    if not os.path.isfile(spec):
+        raise ValueError(f"--tuning: no preset or file {spec!r} (presets: {', '.join(sorted(PRESETS))})")
+    try:
+        with open(spec, encoding="utf-8") as f:
+            text = f.read(100_000)
+        data = json.loads(text)
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"--tuning {spec}: {exc}") from None
+    return VehicleTuning.from_mapping(data, spec)
+
+
+def auto_tuning(profile: AutopilotProfile, is_emulator: bool) -> VehicleTuning:
+    """The tuning for a vehicle nobody named: the bundled emulator's Mambo (behind its PX4 or
+    ArduPilot personality), else the SITL-identified preset of its autopilot (a real airframe needs
+    its own: identify it with ``fxt ident`` and pass a tuning file)."""
+    if profile.name == "ardupilot":
+        return PRESETS["mambo-ardupilot" if is_emulator else "arducopter-sitl"]
+    return PRESETS["mambo" if is_emulator else "px4-sih"]
+
+
+async def measure_sample_rate(session: VehicleSession, window_s: float = 1.0) -> float:
+    """State samples per second over ``window_s`` (the rate the control loop can act on)."""
+    n0 = session.sample_count
+    await asyncio.sleep(window_s)
+    return (session.sample_count - n0) / window_s
 
 
 async def prepare_vehicle(session: VehicleSession, opts: FlightOptions,
@@ -68,8 +119,17 @@ async def prepare_vehicle(session: VehicleSession, opts: FlightOptions,
         say(f"requested {n} telemetry streams (SET_MESSAGE_INTERVAL; control rate {opts.rate_hz:g} Hz)")
     model, scale, is_emulator = await model_from_vehicle(session, profile, override_max_thrust_n=opts.max_thrust_n)
     say(f"thrust scale {scale.max_thrust_n:.4g} N: {scale.source}")
+    tuning = auto_tuning(profile, is_emulator) if opts.tuning == "auto" else load_tuning(opts.tuning)
+    say(f"tuning {tuning.name}: {tuning.source}")
+    rate = None
+    if not opts.lockstep and session.sample_count:
+        # lockstep: the vehicle's clock only runs on our setpoints, there is no rate to measure yet
+        rate = await measure_sample_rate(session)
+        slow = "  (slower than the control loop: periods without a new sample hold the last setpoint)" \
+            if rate < 0.95 * opts.rate_hz else ""
+        say(f"telemetry: {rate:.0f} state samples/s (control rate {opts.rate_hz:g} Hz){slow}")
     say(f"if setpoints stop: {profile.failsafe}")
-    return VehicleSetup(profile, reason, model, scale, is_emulator)
+    return VehicleSetup(profile, reason, model, scale, is_emulator, tuning, rate)
 
 
 async def apply_flight_params(session: VehicleSession, profile: AutopilotProfile,

@@ -90,6 +90,8 @@ def format_summary(summary: dict) -> str:
     ]
     if b.get("message"):
         lines.append(f"          {b['message']}")
+    for reason in summary.get("reasons") or ():
+        lines.append(f"{summary['outcome']}: {reason}")
     if "loop" in summary:
         lp = summary["loop"]
         lines.append("loop:     {} Hz, period p50 {} ms, p99 {} ms, missed {}".format(

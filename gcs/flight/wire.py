@@ -19,14 +19,15 @@ def fill_state(st: StateEstimate, s) -> StateEstimate:
 
 
 def send_setpoint(session: VehicleSession, mode: SetpointMode, sp: Setpoint, *,
-                  profile: AutopilotProfile | None = None, yaw_q_rad: float | None = None) -> bool:
+                  profile: AutopilotProfile | None = None) -> bool:
     """SET_ATTITUDE_TARGET (attitude + yaw-rate command) or SET_ACTUATOR_CONTROL_TARGET (torques).
 
-    Attitude: q carries ``yaw_q_rad`` (the integrated yaw-rate command, :class:`YawTargetIntegrator`;
-    default ``sp.yaw_rad``) and the rates and type_mask follow the profile's yaw carriage (PX4 and
-    the emulator: mask 3, body_yaw_rate; ArduPilot: mask 0, rates (0, 0, r) as feed-forward)."""
+    Attitude: q carries ``sp.yaw_rad`` (what the cascade's yaw carriage chose: the measured yaw or
+    the integrated yaw-rate command, controllers.cascade.YawQ) and the rates and type_mask follow
+    the profile (PX4 and the emulator: mask 3, body_yaw_rate; ArduPilot: mask 0, rates (0, 0, r)
+    as feed-forward)."""
     if mode is SetpointMode.ATTITUDE:
-        yaw = sp.yaw_rad if yaw_q_rad is None else yaw_q_rad
+        yaw = sp.yaw_rad
         carriage = profile.yaw_carriage if profile is not None else YawCarriage.BODY_YAW_RATE
         if carriage is YawCarriage.BODY_YAW_RATE:
             return session.send_attitude_target(sp.roll_rad, sp.pitch_rad, yaw, sp.thrust_norm, sp.yaw_rate_rad_s)
