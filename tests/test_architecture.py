@@ -16,7 +16,7 @@ PROJECT = ("controllers", "sim_vehicle", "link", "gcs")
 FORBIDDEN = {
     "controllers": {"sim_vehicle", "link", "gcs", "textual", "pymavlink", "mavsdk", "asyncio"},
     "link": {"controllers", "sim_vehicle", "gcs", "textual"},
-    "sim_vehicle": {"gcs", "textual", "link.session", "link.streamer", "link.mavsdk_session"},
+    "sim_vehicle": {"gcs", "textual", "link.session", "link.streamer"},
     "gcs": {"textual"},  # gcs.tui alone may import textual
 }
 

@@ -469,48 +469,6 @@ def test_bytewise_param_roundtrip():
         encode_param_value(300, mavlink.MAV_PARAM_TYPE_UINT8)
 
 
-# --------------------------------------------------------------------------------------- MAVSDK backend
-
-@pytest.mark.realtime
-async def test_mavsdk_backend_against_the_fake_vehicle():
-    """MAVSDK v4 as an independent client: discovery, state, arm, params, setpoints, watchdog."""
-    pytest.importorskip("mavsdk.asyncio")
-    from link.mavsdk_session import BackendUnsupported, MavsdkSession, to_mavsdk_url
-
-    assert to_mavsdk_url("udpin:0.0.0.0:14540") == "udpin://0.0.0.0:14540"
-    assert to_mavsdk_url("tcp:127.0.0.1:5760") == "tcpout://127.0.0.1:5760"
-    async with FakeVehicle() as fv:
-        fv.start_heartbeats(0.1)
-        async with MavsdkSession(fv.url, setpoint_timeout_s=0.2) as s:
-            st = await s.wait_vehicle(5.0)
-            assert st.system_id == 1 and st.autopilot == 12
-            for k in range(20):
-                fv.send_sample(3000 + 5 * k)
-                await asyncio.sleep(0.005)
-            await until(lambda: s.sample_count > 0 and s.state.mode_name == "HOLD")
-            assert s.latest_sample.z == pytest.approx(-1.5) and s.latest_sample.yaw == pytest.approx(0.3)
-            assert (await s.arm()).accepted
-            await until(lambda: s.state.armed)
-            assert await s.param_get("COM_OBL_RC_ACT") == 4.0
-            assert await s.param_set("MPC_THR_HOVER", 0.42) == pytest.approx(0.42)
-            with pytest.raises(ValueError):
-                await s.param_set("MPC_THR_HOVER", math.nan)
-            with pytest.raises(BackendUnsupported):
-                s.subscribe("ATTITUDE", print)
-            assert not s.send_attitude_target(0, 0, 0, 2.0, None) and s.refused_setpoints == 1
-            # body_yaw_rate is integrated into the yaw angle MAVSDK sends (type_mask 7), from the measured yaw.
-            for k in range(5):
-                assert s.send_attitude_target(0.0, 0.0, 0.0, 0.5, 1.0, time_boot_ms=4000 + 10 * k)
-            assert (await s.start_offboard()).accepted
-            # The producer is silent now: our watchdog stops offboard although MAVSDK keeps re-sending.
-            await until(lambda: s.watchdog_trips == 1, timeout_s=3.0)
-            await until(lambda: [c for c in fv.commands if c.command == 176][-1].param2 == 4)
-            sat = [m for m in fv.received if m.get_type() == "SET_ATTITUDE_TARGET"]
-            assert sat and all(m.type_mask == 7 for m in sat)
-            yaw = 2.0 * math.atan2(sat[-1].q[3], sat[-1].q[0])
-            assert yaw == pytest.approx(0.3 + 1.0 * 0.04, abs=2e-3)
-
-
 async def test_lockstep_driver_with_a_vehicle_that_steps_per_setpoint():
     """One state sample per received setpoint (the emulator's lockstep mode): one produce per sample."""
     from link.streamer import LockstepDriver
@@ -585,30 +543,3 @@ async def test_native_session_flies_the_emulator_in_lockstep():
             assert s.state.invalid_samples == 0 and s.refused_setpoints == 0
 
 
-@pytest.mark.realtime
-async def test_mavsdk_backend_watchdog_against_the_emulator():
-    """MAVSDK keeps re-sending the last setpoint; our watchdog must still drop the vehicle out of OFFBOARD."""
-    pytest.importorskip("mavsdk.asyncio")
-    mavlink_server = pytest.importorskip("sim_vehicle.mavlink_server")
-    from link.mavsdk_session import MavsdkSession
-    from link.streamer import SetpointStreamer
-
-    cfg = mavlink_server.SimServerConfig(mavlink_url="udpin:127.0.0.1:0", heartbeat_period_s=0.2)
-    async with mavlink_server.SimServer(cfg) as server:
-        host, port = server.local_addresses[0]
-        async with MavsdkSession(f"udpout:{host}:{port}", setpoint_timeout_s=0.2) as s:
-            st = await s.wait_vehicle(5.0)
-            assert st.autopilot == 12
-            await until(lambda: s.state.mode_name == "HOLD", 3.0)
-            hover = await s.param_get("MPC_THR_HOVER")
-            assert (await s.arm()).accepted
-            streamer = SetpointStreamer(lambda t: s.send_attitude_target(0.0, 0.0, 0.0, hover, None) and t < 1.8,
-                                        50.0)
-            task = asyncio.ensure_future(streamer.run())
-            await asyncio.sleep(1.2)
-            assert (await s.start_offboard()).accepted
-            assert server.commander.mode.name == "OFFBOARD"
-            await task  # the producer stops at t = 1.8 s; MAVSDK would go on re-sending at 20 Hz
-            await until(lambda: s.watchdog_trips == 1, 2.0)
-            await until(lambda: server.commander.mode.name != "OFFBOARD", 2.0)
-            assert server.commander.mode.name == "HOLD"
