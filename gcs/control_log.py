@@ -3,23 +3,27 @@
 ``keep_rows=False`` keeps nothing in memory (the rows go to the CSV, a temporary one if no path is
 given, and ``columns()`` reads them back), so a long flight's memory stays flat.
 
-The same columns serve ``fxt simulate`` and ``fxt fly`` and feed ``gcs.flight_metrics``. The CSV
-is flushed to the OS at least once a second, so a killed run loses at most about 1 s.
+The control period only queues the row: a writer thread (:mod:`gcs.log_writer`) formats and writes it
+and flushes the CSV to the OS at least every 0.5 s, so a killed run loses at most about 1 s and a slow,
+full or failing disk never stalls the period. A disk error stops the CSV (reported once, with its path);
+the rows from then on stay in memory so the flight's metrics stay whole.
+
+The same columns serve ``fxt simulate`` and ``fxt fly`` and feed ``gcs.flight_metrics``.
 """
 
 from __future__ import annotations
 
 import csv
-import io
 import math
 import os
 import tempfile
-import time
 from pathlib import Path
+from typing import IO, Callable
 
 import numpy as np
 
 from controllers.types import Reference, Setpoint, StateEstimate
+from gcs.log_writer import DEFAULT_MAX_QUEUED, LogWriter
 
 COLUMNS: tuple[str, ...] = (
     "t_s",
@@ -35,32 +39,42 @@ COLUMNS: tuple[str, ...] = (
 
 
 class ControlLog:
-    """Append-only rows of floats; ``columns()`` gives numpy arrays keyed by column name."""
+    """Append-only rows of floats; ``columns()`` gives numpy arrays keyed by column name.
 
-    __slots__ = ("_rows", "_csv_file", "_csv", "_last_flush", "flush_interval_s", "_path", "_temp", "_count")
+    ``opener(path)`` opens the CSV for writing (tests inject a failing disk); ``report(text)`` gets the
+    one-line reports of the writer (default: logged)."""
+
+    __slots__ = ("_rows", "_writer", "_path", "_temp", "_count", "_spill_failed")
 
     def __init__(self, csv_path: str | os.PathLike | None = None, flush_interval_s: float = 0.5, *,
-                 keep_rows: bool = True) -> None:
+                 keep_rows: bool = True, max_queued: int = DEFAULT_MAX_QUEUED,
+                 report: Callable[[str], None] | None = None,
+                 opener: Callable[[str], IO[str]] | None = None) -> None:
         self._rows: list[tuple[float, ...]] | None = [] if keep_rows else None
-        self._csv_file: io.TextIOWrapper | None = None
-        self._csv = None
-        self._last_flush = time.monotonic()
-        self.flush_interval_s = flush_interval_s
+        self._writer: LogWriter | None = None
         self._count = 0
-        self._temp = False
+        self._temp = csv_path is None and not keep_rows
+        self._spill_failed = False
         self._path: str | None = None
-        if csv_path is None and not keep_rows:
-            fd, csv_path = tempfile.mkstemp(prefix="fxt-control-", suffix=".csv")
-            os.close(fd)
-            self._temp = True
-        if csv_path is not None:
+        open_csv = opener or _open_text
+        if self._temp:
+            # nobody asked for this file: created on the writer thread, not by the caller's period
+            def open_spill() -> IO[str]:
+                fd, self._path = tempfile.mkstemp(prefix="fxt-control-", suffix=".csv")
+                os.close(fd)
+                return _with_header(open_csv(self._path))
+
+            self._writer = LogWriter("(temporary control CSV)", open_spill, _write_rows,
+                                     flush_interval_s=flush_interval_s, max_queued=max_queued, report=report,
+                                     what="control log")
+        elif csv_path is not None:
             path = Path(csv_path)
             if path.parent and not path.parent.exists():
                 path.parent.mkdir(parents=True, exist_ok=True)
             self._path = os.fspath(path)
-            self._csv_file = open(path, "w", newline="", buffering=1 << 16)
-            self._csv = csv.writer(self._csv_file)
-            self._csv.writerow(COLUMNS)
+            self._writer = LogWriter(self._path, _with_header(open_csv(self._path)), _write_rows,
+                                     flush_interval_s=flush_interval_s, max_queued=max_queued, report=report,
+                                     what="control log")
 
     def __len__(self) -> int:
         return self._count
@@ -71,6 +85,20 @@ class ControlLog:
                 os.unlink(self._path)
             except OSError:
                 pass
+
+    @property
+    def flush_interval_s(self) -> float:
+        return self._writer.flush_interval_s if self._writer is not None else 0.5
+
+    @property
+    def error(self) -> OSError | None:
+        """The disk error that stopped the CSV, if any."""
+        return self._writer.error if self._writer is not None else None
+
+    @property
+    def dropped(self) -> int:
+        """Rows not written to the CSV because the writer fell behind."""
+        return self._writer.dropped if self._writer is not None else 0
 
     def append(self, t_s: float, ref: Reference, st: StateEstimate, sp: Setpoint, payload_g: float) -> None:
         h = ref.h
@@ -86,36 +114,53 @@ class ControlLog:
             1.0 if sp.thrust_saturated else 0.0, 1.0 if sp.yaw_saturated else 0.0, payload_g,
         )
         self._count += 1
+        writer = self._writer
+        if writer is not None:
+            if writer.error is not None and self._rows is None:
+                self._rows = []  # the CSV stopped: keep the rest in memory, the metrics need them
+                self._spill_failed = True
+            writer.put(row)
         if self._rows is not None:
             self._rows.append(row)
-        if self._csv is not None:
-            self._csv.writerow(row)
-            now = time.monotonic()
-            if now - self._last_flush >= self.flush_interval_s:
-                self.flush(now)
 
     def flush(self, now: float | None = None) -> None:
-        if self._csv_file is not None:
-            # flush, no fsync: the page cache survives a killed process, and an fsync (4-12 ms
-            # measured on these VMs) would stall the 5 ms control period.
-            self._csv_file.flush()
-        self._last_flush = time.monotonic() if now is None else now
+        """Wait until every row so far is written and flushed to the OS (not for the control period)."""
+        if self._writer is not None:
+            self._writer.sync()
 
     def close(self) -> None:
-        if self._csv_file is not None:
-            self.flush()
-            self._csv_file.close()
-            self._csv_file = None
-            self._csv = None
+        if self._writer is not None:
+            self._writer.close()
 
     def columns(self) -> dict[str, np.ndarray]:
-        if self._rows is None and self._path is not None:  # spilled to disk: read it back
+        if self._writer is not None and (self._rows is None or self._spill_failed):  # spilled: read it back
             self.flush()
-            return read_csv(self._path) if self._count else {name: np.zeros(0) for name in COLUMNS}
+            parts = []
+            if self._path is not None and self._count and os.path.exists(self._path):
+                parts.append(read_csv(self._path))
+            if self._rows:
+                data = np.asarray(self._rows, dtype=float)
+                parts.append({name: data[:, i] for i, name in enumerate(COLUMNS)})
+            if not parts:
+                return {name: np.zeros(0) for name in COLUMNS}
+            return {name: np.concatenate([p.get(name, np.zeros(0)) for p in parts]) for name in COLUMNS}
         if not self._rows:
             return {name: np.zeros(0) for name in COLUMNS}
         data = np.asarray(self._rows, dtype=float)
         return {name: data[:, i] for i, name in enumerate(COLUMNS)}
+
+
+def _open_text(path: str) -> IO[str]:
+    return open(path, "w", newline="", buffering=1 << 16)
+
+
+def _with_header(f: IO[str]) -> IO[str]:
+    csv.writer(f).writerow(COLUMNS)
+    return f
+
+
+def _write_rows(f: IO[str], batch: list) -> None:
+    csv.writer(f).writerows(batch)
 
 
 def read_csv(path: str | os.PathLike) -> dict[str, np.ndarray]:

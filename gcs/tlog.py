@@ -2,8 +2,10 @@
 
 Format (mavlink-notes part 1 §3): each record is an 8-byte big-endian uint64 of microseconds since
 the Unix epoch followed by the raw MAVLink frame. pymavlink's ``mavlogdump.py`` and MAVExplorer read
-it. Records are buffered and flushed (to the OS, which keeps them through a kill) at least every ``flush_interval_s``, so a killed
-run loses at most about a second; a partial last record is skipped by readers.
+it. :meth:`TlogWriter.tap` (called by the endpoint for every frame, inside the UDP reader) only stamps
+the frame and queues it; a writer thread (:mod:`gcs.log_writer`) writes and flushes it to the OS at least
+every ``flush_interval_s``, so a killed run loses at most about a second and a full or failing disk
+never reaches the link (the log stops, reported once). A partial last record is skipped by readers.
 
 SETUP_SIGNING frames (which carry a key) are never written.
 """
@@ -13,6 +15,9 @@ from __future__ import annotations
 import os
 import struct
 import time
+from typing import IO, Callable
+
+from gcs.log_writer import DEFAULT_MAX_QUEUED, LogWriter
 
 _PACK_US = struct.Struct(">Q").pack
 _SETUP_SIGNING_ID = 256
@@ -26,39 +31,56 @@ def _msg_id(frame: bytes) -> int:
     return -1
 
 
+def _write_records(f: IO[bytes], batch: list) -> None:
+    f.write(b"".join(_PACK_US(t_us) + frame for t_us, frame in batch))
+
+
 class TlogWriter:
-    """Append frames with a wall-clock timestamp; use as ``endpoint.tap`` via :meth:`tap`."""
+    """Append frames with a wall-clock timestamp; use as ``endpoint.tap`` via :meth:`tap`.
 
-    __slots__ = ("path", "_f", "_last_flush", "flush_interval_s", "frames")
+    Opening the file happens here (OSError on a bad path); writing happens on the writer thread."""
 
-    def __init__(self, path: str | os.PathLike, flush_interval_s: float = 0.5) -> None:
+    __slots__ = ("path", "_writer", "frames")
+
+    def __init__(self, path: str | os.PathLike, flush_interval_s: float = 0.5, *,
+                 max_queued: int = DEFAULT_MAX_QUEUED, report: Callable[[str], None] | None = None,
+                 opener: Callable[[str], IO[bytes]] | None = None) -> None:
         self.path = os.fspath(path)
         parent = os.path.dirname(self.path)
         if parent:
             os.makedirs(parent, exist_ok=True)
-        self._f = open(self.path, "wb", buffering=1 << 16)
-        self._last_flush = time.monotonic()
-        self.flush_interval_s = flush_interval_s
+        f = (opener or _open_binary)(self.path)
+        self._writer = LogWriter(self.path, f, _write_records, flush_interval_s=flush_interval_s,
+                                 max_queued=max_queued, report=report, what="tlog")
         self.frames = 0
 
+    @property
+    def flush_interval_s(self) -> float:
+        return self._writer.flush_interval_s
+
+    @property
+    def error(self) -> OSError | None:
+        """The disk error that stopped this log, if any."""
+        return self._writer.error
+
+    @property
+    def dropped(self) -> int:
+        """Frames dropped because the writer fell behind."""
+        return self._writer.dropped
+
     def tap(self, is_tx: bool, frame: bytes) -> None:
-        if self._f is None or _msg_id(frame) == _SETUP_SIGNING_ID:
+        if _msg_id(frame) == _SETUP_SIGNING_ID:
             return
-        self._f.write(_PACK_US(time.time_ns() // 1000) + frame)
+        self._writer.put((time.time_ns() // 1000, frame))
         self.frames += 1
-        now = time.monotonic()
-        if now - self._last_flush >= self.flush_interval_s:
-            self.flush(now)
 
     def flush(self, now: float | None = None) -> None:
-        if self._f is not None:
-            # flush, no fsync: the page cache survives a killed process, and an fsync (4-12 ms
-            # measured on these VMs) would stall the 5 ms control period.
-            self._f.flush()
-        self._last_flush = time.monotonic() if now is None else now
+        """Wait until every frame tapped so far is written and flushed to the OS (not for the control path)."""
+        self._writer.sync()
 
     def close(self) -> None:
-        if self._f is not None:
-            self.flush()
-            self._f.close()
-            self._f = None
+        self._writer.close()
+
+
+def _open_binary(path: str) -> IO[bytes]:
+    return open(path, "wb", buffering=1 << 16)

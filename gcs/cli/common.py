@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+import tempfile
 from dataclasses import replace
 
 from controllers.cascade import ControllerKind
@@ -26,7 +28,7 @@ from sim_vehicle.params import NoiseConfig, SimConfig
 
 __all__ = ["UsageError", "CONTROLLERS", "SETPOINT_MODES", "finite_float", "nonnegative_float", "nonnegative_int",
            "positive_float", "positive_int", "flight_flags", "link_flags", "scenario_from_args",
-           "check_link_args", "control_rate_from_args", "sim_config_from_args", "options_from_args",
+           "check_link_args", "check_log_dir", "control_rate_from_args", "sim_config_from_args", "options_from_args",
            "print_summary"]
 
 CONTROLLERS = tuple(k.value for k in ControllerKind)
@@ -138,6 +140,34 @@ def check_link_args(args: argparse.Namespace) -> None:
             raise UsageError(f"--signing-key-file: {exc}") from None
 
 
+def check_log_dir(path: str) -> None:
+    """``--log DIR`` must name a directory this process can create files in (UsageError naming DIR
+    otherwise: DIR is a file, under a file, in /proc, read-only ...). Checked by writing and removing a
+    probe file; directories created for the probe are removed again, so a refused DIR changes nothing."""
+    created: list[str] = []
+    try:
+        missing, parent = [], os.path.abspath(path)
+        while not os.path.isdir(parent):
+            if os.path.lexists(parent):
+                kind = "is not a directory" if parent == os.path.abspath(path) else f"is under a file ({parent})"
+                raise UsageError(f"--log {path}: {kind}")
+            missing.append(parent)
+            parent = os.path.dirname(parent)
+        for d in reversed(missing):
+            os.mkdir(d)
+            created.append(d)
+        with tempfile.TemporaryFile(dir=path, prefix=".fxt-probe-"):
+            pass
+    except OSError as exc:
+        raise UsageError(f"--log {path}: cannot write there: {exc.strerror or exc}") from None
+    finally:
+        for d in reversed(created):
+            try:
+                os.rmdir(d)
+            except OSError:
+                pass
+
+
 def sim_config_from_args(args: argparse.Namespace) -> SimConfig:
     """The in-process emulator's configuration of ``fxt simulate`` (--seed, --noise, --rate)."""
     noise = NoiseConfig.scaled(args.noise) if args.noise > 0 else NoiseConfig()
@@ -148,6 +178,8 @@ def options_from_args(args: argparse.Namespace, **extra) -> FlightOptions:
     """FlightOptions from the link and control flags of ``fly`` / ``tui`` (checked first: UsageError);
     ``extra``: the command's own options (``verbose``, ``autopilot`` ...)."""
     check_link_args(args)
+    if args.log:
+        check_log_dir(args.log)
     return FlightOptions(connect_url=args.connect, sim=args.sim, lockstep=args.lockstep,
                          controller=args.controller, setpoint=args.setpoint, rate_hz=args.rate, seed=args.seed,
                          noise=args.noise, log_dir=args.log, baud=args.baud,

@@ -109,7 +109,8 @@ class MavEndpoint:
             self._allowed_raw = raw
         self.stats = LinkStats()
         # Optional observer of every good frame, for .tlog recording: tap(is_tx, frame_bytes).
-        # Called synchronously, so it must be cheap and must not raise.
+        # Called synchronously, so it must be cheap (queue the frame, never write it here); one that raises
+        # is detached once, reported, and the link goes on (a recorder must never blind the reader).
         self.tap: Callable[[bool, bytes], None] | None = None
         self._peer_expiry_s = float(peer_expiry_s)
 
@@ -329,8 +330,25 @@ class MavEndpoint:
     def _tap_rx(self, msgs: list) -> None:
         tap = self.tap
         if tap is not None:
-            for m in msgs:
-                tap(False, bytes(m.get_msgbuf()))
+            try:
+                for m in msgs:
+                    tap(False, bytes(m.get_msgbuf()))
+            except Exception as exc:
+                self._detach_tap(tap, exc)
+
+    def _tap_tx(self, buf) -> None:
+        tap = self.tap
+        if tap is not None:
+            try:
+                tap(True, bytes(buf))
+            except Exception as exc:
+                self._detach_tap(tap, exc)
+
+    def _detach_tap(self, tap, exc: Exception) -> None:
+        if self.tap is tap:
+            self.tap = None
+        log.error("%s: frame recorder failed and was detached (the link goes on): %s: %s",
+                  self.url, type(exc).__name__, exc)
 
     def _on_sock_readable(self) -> None:
         out: list = []
@@ -426,7 +444,7 @@ class MavEndpoint:
         if ok:
             self.stats.tx_msgs += 1
             if self.tap is not None:
-                self.tap(True, bytes(buf))
+                self._tap_tx(buf)
         if signer is not None:
             signer.after_send()
         return ok
