@@ -10,6 +10,7 @@ from __future__ import annotations
 import asyncio
 import json
 import math
+import os
 import socket
 
 import pytest
@@ -82,6 +83,39 @@ def test_fxt_fly_malformed_signing_key_files(capsys, tmp_path):
         assert code == 2 and "--signing-key-file" in err and "64 hex characters or 32 raw bytes" in err, err
         assert key.read_bytes() == content  # the file is left alone
         assert not (tmp_path / (name + ".gcs-timestamp")).exists()  # and no timestamp file appears
+
+
+def _log_path(kind: str, tmp_path) -> str:
+    plain = tmp_path / "a-file"
+    plain.write_text("keep me")
+    if kind == "file":
+        return str(plain)
+    if kind == "under-file":
+        return str(plain / "logs")
+    if kind == "proc":
+        return "/proc/fxt-logs"
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    ro.chmod(0o555)
+    # root ignores the mode bits: a read-only mount (sysfs) is the read-only directory it cannot write in
+    return str(ro / "logs") if os.geteuid() != 0 else "/sys/fxt-logs"
+
+
+@pytest.mark.parametrize("command", [["fly", "--sim"], ["tui", "--sim"]])
+@pytest.mark.parametrize("kind", ["file", "under-file", "proc", "read-only"])
+def test_a_log_dir_that_cannot_be_one_is_a_usage_error_naming_it(kind, command, capsys, tmp_path, monkeypatch):
+    import gcs.flight.launch as launch
+
+    def no_connect(*a, **k):
+        raise AssertionError("connected before checking --log")
+
+    monkeypatch.setattr(launch, "VehicleSession", no_connect)
+    path = _log_path(kind, tmp_path)
+    code, err = run_cli([*command, "--log", path], capsys)
+    assert code == 2, err
+    assert f"--log {path}" in err and "udpin" not in err and "Traceback" not in err, err
+    assert (tmp_path / "a-file").read_text() == "keep me"
+    assert not os.path.exists(path) or kind == "file"
 
 
 @pytest.mark.parametrize("flags, needle", [

@@ -737,3 +737,24 @@ async def test_tcp_attach_round_trip():
     finally:
         client.close()
         server.close()
+
+
+def test_a_failing_recorder_tap_is_detached_once_and_the_link_goes_on(udp_rx, caplog):
+    """A .tlog on a full disk used to raise inside the reader and blind the session: now the tap is
+    detached with one report and every message is still delivered."""
+    rx, raw, addr = udp_rx
+    calls = []
+
+    def full_disk_tap(is_tx, frame):
+        calls.append(is_tx)
+        raise OSError(28, "No space left on device")
+
+    rx.tap = full_disk_tap
+    with caplog.at_level("ERROR", logger="link.transport"):
+        for i in range(5):
+            raw.sendto(raw_frame(att_msg(i), seq=i), addr)
+        got = drain(rx, 5)
+    assert [m.time_boot_ms for m in got] == [0, 1, 2, 3, 4]
+    assert rx.tap is None and len(calls) == 1
+    reports = [r for r in caplog.records if "recorder failed" in r.getMessage()]
+    assert len(reports) == 1 and "No space left" in reports[0].getMessage()
