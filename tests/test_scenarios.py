@@ -182,3 +182,74 @@ def test_flight_metrics_paper_and_payload():
     m = compute_flight_metrics(partial, att)
     assert m["thrust_tv_n_per_s"] is None and m["position"]["xy_rms_m"] is None
     json.dumps(m, allow_nan=False)
+
+
+# ------------------------------------------------------------------------------------------------
+# Flight envelope and bounded parsing (issue 11)
+# ------------------------------------------------------------------------------------------------
+
+USER = {"name": "mine", "duration_s": 15.0, "start": "air", "references": {"h": 1.0}}
+
+
+def _write(tmp_path, obj_or_text) -> str:
+    path = tmp_path / "mine.json"
+    path.write_text(obj_or_text if isinstance(obj_or_text, str) else json.dumps(obj_or_text))
+    return str(path)
+
+
+@pytest.mark.parametrize("refs, needle", [
+    ({"h": 1.0, "x": 1e6}, "radius_m = 20"),
+    ({"h": -1.0}, "h_min_m = 0"),
+    ({"h": 1e9}, "h_max_m = 10"),
+    ({"h": {"initial": 0.5, "segments": [{"type": "ramp", "t0": 1, "t1": 1.1, "to": 3.0}]}}, "vz_max_m_s = 3"),
+    ({"h": 1.0, "y": {"initial": 0, "segments": [{"type": "ramp", "t0": 1, "t1": 2, "to": 10}]}}, "vxy_max_m_s = 5"),
+    ({"h": 1.0, "x": {"initial": 0, "segments": [{"type": "quintic", "t0": 1, "t1": 2, "to": 2}]}}, "tilt_max_rad"),
+])
+def test_references_outside_the_envelope_are_refused_naming_the_field_and_limit(tmp_path, refs, needle):
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(_write(tmp_path, {**USER, "start": "ground", "references": refs}))
+    assert needle in str(info.value) and "references." in str(info.value) and "mine.json" in str(info.value)
+
+
+def test_a_custom_envelope_is_applied_by_the_loader(tmp_path):
+    from controllers.envelope import FlightEnvelope
+
+    path = _write(tmp_path, {**USER, "references": {"h": 12.0}})
+    assert load_scenario(path, envelope=FlightEnvelope(h_max_m=15.0)).initial_altitude_m == 12.0
+    with pytest.raises(ScenarioError, match="h_max_m = 10"):
+        load_scenario(path)
+
+
+def test_a_ground_start_at_zero_altitude_is_inside():
+    assert load_scenario("paper-30g").references.h.sample(0.0).pos == 0.0  # loads: h_ref >= 0 is allowed
+
+
+def test_deep_nesting_is_a_clear_error_not_a_recursion_error(tmp_path):
+    for text in ["[" * 100_000, '{"a": ' * 100_000, json.dumps({**USER, "description": "[" * 100_000})[:-1] + "[]}"]:
+        path = _write(tmp_path, text)
+        with pytest.raises(ScenarioError, match="nested deeper than 32|JSON"):
+            load_scenario(path)
+    # brackets inside strings do not count
+    assert load_scenario(_write(tmp_path, {**USER, "description": "[[[" * 1000 + '\\"'})).name == "mine"
+
+
+def test_an_oversized_file_is_refused_before_parsing(tmp_path):
+    from gcs.scenarios import MAX_FILE_BYTES
+
+    path = _write(tmp_path, json.dumps(USER)[:-1] + ', "description": "' + "x" * MAX_FILE_BYTES + '"}')
+    with pytest.raises(ScenarioError, match="larger than"):
+        load_scenario(path)
+
+
+@pytest.mark.parametrize("command", [["simulate"], ["fly", "--sim"]])
+@pytest.mark.parametrize("content", [json.dumps({**USER, "references": {"h": 1.0, "x": 1e6}}), "[" * 100_000])
+def test_the_cli_exits_2_on_such_files(tmp_path, capsys, command, content):
+    import gcs.cli.main as cli
+
+    path = _write(tmp_path, content)
+    try:
+        code = cli.main([*command, "--scenario", path])
+    except SystemExit as exc:
+        code = exc.code
+    err = capsys.readouterr().err
+    assert code == 2 and "mine.json" in err and "Traceback" not in err, err

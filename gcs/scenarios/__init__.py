@@ -15,7 +15,10 @@ Built-ins live in ``gcs/scenarios/builtin/*.json`` (package data, one file per s
       "payload_event_t_s": null
     }
 
-Axis specs are those of ``controllers.references.from_spec``. ``step_event`` (one object) may be
+Axis specs are those of ``controllers.references.from_spec``. Every loaded scenario's references must stay
+inside a flight envelope (``controllers.envelope.FlightEnvelope``, the Mambo model's by default: altitude,
+horizontal distance from the start, vertical and horizontal speed, tilt); a file is at most
+``MAX_FILE_BYTES`` long and nested at most ``MAX_NESTING`` deep. ``step_event`` (one object) may be
 given instead of ``step_events`` (a list, at most one per axis). A step event says where
 settling time and overshoot are measured: from ``t_s`` to ``until_s`` (default: the end), with a
 2 % band of |to - from|; "deg": true gives yaw values in degrees. ``payload_event_t_s`` is where
@@ -26,21 +29,27 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from controllers.envelope import FlightEnvelope, check_trajectory
 from controllers.references import ReferenceTrajectory
 
 __all__ = [
-    "Scenario", "ScenarioError", "StepEvent", "builtin_names", "load_scenario", "parse_payload_schedule",
+    "MAX_FILE_BYTES", "MAX_NESTING", "Scenario", "ScenarioError", "StepEvent", "builtin_names", "load_scenario", "parse_payload_schedule",
     "scenario_from_dict",
 ]
 
 
 class ScenarioError(ValueError):
     """A scenario that cannot be loaded or is invalid (a ValueError: bad usage, exit status 2)."""
+
+
+MAX_FILE_BYTES = 1 << 20  # a scenario is a page of JSON; anything bigger is not one
+MAX_NESTING = 32  # the deepest real file nests 6 levels (references.h.segments[i].points[j])
 
 
 def _num(v: Any) -> bool:
@@ -238,8 +247,10 @@ def _event_from_dict(d: Any, where: str) -> StepEvent:
         raise ScenarioError(f"{where}: {exc}") from None
 
 
-def scenario_from_dict(d: Any, source: str = "<dict>", default_name: str | None = None) -> Scenario:
-    """Build and validate a Scenario from plain data (the JSON format in the module docstring).
+def scenario_from_dict(d: Any, source: str = "<dict>", default_name: str | None = None,
+                       envelope: FlightEnvelope | None = None) -> Scenario:
+    """Build and validate a Scenario from plain data (the JSON format in the module docstring), its
+    references inside ``envelope`` (default: ``FlightEnvelope.mambo()``) over the whole duration.
     Errors are ScenarioError messages prefixed by ``source``."""
     if not isinstance(d, dict):
         raise ScenarioError(f"{source}: a scenario must be a JSON object")
@@ -266,7 +277,7 @@ def scenario_from_dict(d: Any, source: str = "<dict>", default_name: str | None 
             if not isinstance(raw, list):
                 raise ScenarioError("step_events: must be a list")
             events = tuple(_event_from_dict(e, f"step_events[{i}]") for i, e in enumerate(raw))
-        return Scenario(
+        scenario = Scenario(
             name=name,
             description=d.get("description", ""),
             duration_s=d["duration_s"],
@@ -278,6 +289,8 @@ def scenario_from_dict(d: Any, source: str = "<dict>", default_name: str | None 
             payload_event_t_s=d.get("payload_event_t_s"),
             source=source,
         )
+        check_trajectory(scenario.references, scenario.duration_s, envelope or FlightEnvelope.mambo())
+        return scenario
     except ValueError as exc:  # ScenarioError and the references' ValueError
         raise ScenarioError(f"{source}: {exc}") from None
 
@@ -291,18 +304,56 @@ def builtin_names() -> list[str]:
     return sorted(p.name[:-5] for p in _builtin_dir().iterdir() if p.name.endswith(".json"))
 
 
+_JSON_SPECIAL = re.compile(r'["\\\[\]{}]')
+
+
+def _nesting(text: str, stop_above: int = MAX_NESTING) -> int:
+    """The deepest nesting of arrays/objects in JSON ``text`` (brackets inside strings ignored), or the
+    first depth above ``stop_above``; one linear pass, whatever the text (no backtracking regex)."""
+    depth = deepest = 0
+    in_string = False
+    skip = -1  # the character after a backslash inside a string
+    for m in _JSON_SPECIAL.finditer(text):
+        i, c = m.start(), m.group()
+        if i == skip:
+            continue
+        if in_string:
+            if c == "\\":
+                skip = i + 1
+            elif c == '"':
+                in_string = False
+        elif c == '"':
+            in_string = True
+        elif c in "[{":
+            depth += 1
+            if depth > deepest:
+                deepest = depth
+                if deepest > stop_above:
+                    break
+        elif c in "]}":
+            depth -= 1
+    return deepest
+
+
 def _load_json(text: str, source: str) -> Any:
+    # checked before parsing: the parser (and the spec readers after it) recurse once per level
+    if _nesting(text) > MAX_NESTING:
+        raise ScenarioError(f"{source}: nested deeper than {MAX_NESTING} levels (not a scenario file)")
     try:
         return json.loads(text)
     except json.JSONDecodeError as exc:
         raise ScenarioError(f"{source}: invalid JSON at line {exc.lineno} column {exc.colno}: {exc.msg}") from None
+    except RecursionError:
+        raise ScenarioError(f"{source}: nested too deeply (not a scenario file)") from None
 
 
-def load_scenario(name_or_path: str | Path) -> Scenario:
-    """A built-in scenario by name (see ``builtin_names()``) or a user scenario from a .json path.
+def load_scenario(name_or_path: str | Path, envelope: FlightEnvelope | None = None) -> Scenario:
+    """A built-in scenario by name (see ``builtin_names()``) or a user scenario from a .json path,
+    its references inside ``envelope`` (default: ``FlightEnvelope.mambo()``).
 
     Raises ScenarioError (a ValueError) for an unknown name (the message lists the available
-    ones), a missing or unreadable file, invalid JSON or an invalid scenario.
+    ones), a missing, unreadable or oversized file, invalid or too deeply nested JSON, an invalid
+    scenario or one that leaves the envelope.
     """
     s = str(name_or_path)
     looks_like_path = isinstance(name_or_path, Path) or s.endswith(".json") or "/" in s or "\\" in s
@@ -311,13 +362,17 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         if not path.is_file():
             raise ScenarioError(f"scenario file not found: {s}")
         try:
-            text = path.read_text(encoding="utf-8")
+            with path.open("rb") as f:
+                data = f.read(MAX_FILE_BYTES + 1)
+            if len(data) > MAX_FILE_BYTES:
+                raise ScenarioError(f"{s}: larger than {MAX_FILE_BYTES} bytes (not a scenario file)")
+            text = data.decode("utf-8")
         except (OSError, UnicodeDecodeError) as exc:
             raise ScenarioError(f"cannot read scenario file {s}: {exc}") from None
-        return scenario_from_dict(_load_json(text, s), source=s, default_name=path.stem)
+        return scenario_from_dict(_load_json(text, s), source=s, default_name=path.stem, envelope=envelope)
     names = builtin_names()
     if s not in names:
         raise ScenarioError(f"unknown scenario {s!r}; available: {', '.join(names)} (or a path to a .json file)")
     text = _builtin_dir().joinpath(f"{s}.json").read_text(encoding="utf-8")
     src = f"built-in scenario {s}"
-    return scenario_from_dict(_load_json(text, src), source=src, default_name=s)
+    return scenario_from_dict(_load_json(text, src), source=src, default_name=s, envelope=envelope)
