@@ -119,6 +119,8 @@ def add_sim_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--signing-key-file", "--signing-key", dest="signing_key", default=None, metavar="FILE",
                    help="MAVLink 2 signing key file (64 hex characters or 32 raw bytes): sign and require "
                         "signatures on every link")
+    g.add_argument("--signing-key-raw", action="store_true",
+                   help="the key file is exactly 32 raw bytes, even if they look like hex characters")
     a = parser.add_argument_group("autopilot personality")
     a.add_argument("--personality", choices=("px4", "ardupilot"), default="px4",
                    help="which autopilot to behave like (default px4): PX4 (HEARTBEAT autopilot 12, OFFBOARD, "
@@ -183,8 +185,9 @@ def config_from_args(args: argparse.Namespace):
     if key_file:
         try:
             # the outgoing timestamp is persisted beside the key, so a restart after > 60 s still links
-            signing = SigningConfig.from_key_file(key_file, timestamp_file=key_file + ".sim-timestamp")
-        except OSError as exc:
+            signing = SigningConfig.from_key_file(key_file, timestamp_file=key_file + ".sim-timestamp",
+                                                  raw=bool(getattr(args, "signing_key_raw", False)))
+        except (OSError, ValueError) as exc:
             raise ValueError(f"--signing-key: {exc}") from None
     return SimServerConfig(
         mavlink_url=mav_url, gcs_url=gcs_url, vehicle=vehicle, sim=sim, payload_kg=payload_g * 1e-3,
@@ -205,7 +208,12 @@ def run_sim(args: argparse.Namespace) -> int:
     except ValueError as exc:
         print(f"fxt sim: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
+    from link.transport.signing import key_file_mode_warning
+
     quiet = bool(getattr(args, "quiet", False))
+    warning = key_file_mode_warning(args.signing_key) if getattr(args, "signing_key", None) else None
+    if warning and not quiet:  # quiet: started by fxt fly/tui --sim, which already warned about the same file
+        print(f"fxt sim: {warning}", file=sys.stderr)
     try:
         return asyncio.run(_main(config, quiet))
     except OSError as exc:

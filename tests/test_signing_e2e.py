@@ -9,6 +9,7 @@ back, still links thanks to the persisted outgoing timestamp. An attacker here i
 
 from __future__ import annotations
 
+import argparse
 import asyncio
 import json
 import logging
@@ -379,3 +380,82 @@ def test_corrupt_timestamp_file_falls_back_to_the_clock(tmp_path, caplog):
     ep.close()
     assert int(ts.read_text()) >= ep.mav.signing.timestamp  # rewritten with a good value
     assert os.path.getsize(ts) < 64
+
+
+# ------------------------------------------------------------------------------------------------
+# Ambiguous and exposed key files (issue 11)
+# ------------------------------------------------------------------------------------------------
+
+HEXISH_32 = b"0123456789abcdef0123456789ABCDEF"  # 32 bytes that read as hex: half a hex key, or a raw key?
+
+
+def test_a_32_character_hex_looking_file_is_ambiguous_unless_said_raw(tmp_path):
+    key = tmp_path / "k"
+    key.write_bytes(HEXISH_32)
+    with pytest.raises(ValueError, match="32 hex characters.*--signing-key-raw"):
+        SigningConfig.from_key_file(key, raw=False)
+    assert SigningConfig.from_key_file(key, raw=True).key == HEXISH_32
+    assert SigningConfig.from_key_file(key).key == HEXISH_32  # after the command line said so
+    key.write_bytes(KEY)  # a real raw key (not all hex digits) is not ambiguous
+    assert SigningConfig.from_key_file(key, raw=False).key == KEY
+    key.write_text(KEY.hex() + "\n")
+    assert SigningConfig.from_key_file(key, raw=False).key == KEY
+    with pytest.raises(ValueError, match="exactly 32 raw bytes with --signing-key-raw"):
+        SigningConfig.from_key_file(key, raw=True)  # 65 bytes are not raw
+
+
+def _cli(argv, capsys):
+    import gcs.cli.main as cli
+
+    try:
+        code = cli.main(argv)
+    except SystemExit as exc:
+        code = exc.code
+    return code, capsys.readouterr().err
+
+
+@pytest.mark.parametrize("command", [["fly", "--sim"], ["tui", "--sim"], ["sim", "--quiet", "--duration", "0.01"]])
+def test_the_cli_refuses_the_ambiguous_file_without_the_flag(tmp_path, capsys, command):
+    key = tmp_path / "k"
+    key.write_bytes(HEXISH_32)
+    key.chmod(0o600)
+    code, err = _cli([*command, "--signing-key-file", str(key)], capsys)
+    assert code == 2 and "--signing-key-raw" in err and "Traceback" not in err, err
+    assert not list(tmp_path.glob("k.*-timestamp"))  # nothing written
+
+
+def test_signing_key_raw_without_a_key_file_is_a_usage_error(capsys):
+    code, err = _cli(["fly", "--sim", "--signing-key-raw"], capsys)
+    assert code == 2 and "--signing-key-raw needs --signing-key-file" in err, err
+
+
+def test_fxt_fly_sim_with_signing_key_raw_flies_signed_end_to_end(tmp_path):
+    key_file = tmp_path / "raw.key"
+    key_file.write_bytes(HEXISH_32)
+    key_file.chmod(0o600)
+    proc = subprocess.run([sys.executable, "-m", "gcs", "fly", "--sim", "--lockstep", "--scenario", "hover",
+                           "--duration", "3", "--signing-key-file", str(key_file), "--signing-key-raw", "--json"],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    link = json.loads(proc.stdout)["link"]
+    assert link["signing"] is True and link["rx"] > 1000 and link["signing_rejected"] == 0
+    assert "warning" not in proc.stderr  # mode 0600: nothing to say
+
+
+@pytest.mark.parametrize("mode, warned", [(0o600, False), (0o400, False), (0o640, True), (0o604, True),
+                                          (0o666, True)])
+def test_a_group_or_world_readable_key_file_is_warned_about_once(tmp_path, capsys, monkeypatch, mode, warned):
+    import gcs.cli.common as common
+
+    monkeypatch.setattr(common, "_mode_warned", set())
+    key = tmp_path / "k"
+    key.write_text(KEY.hex())
+    key.chmod(mode)
+    ns = argparse.Namespace(lockstep=True, sim=True, connect="", baud=None, rate=200.0,
+                            signing_key_file=str(key), signing_key_raw=False)
+    common.check_link_args(ns)
+    common.check_link_args(ns)  # a second check (the TUI re-reads options) does not repeat it
+    err = capsys.readouterr().err
+    assert err.count("warning: signing key file") == (1 if warned else 0), err
+    if warned:
+        assert str(key) in err and f"{mode:04o}" in err and "chmod 600" in err

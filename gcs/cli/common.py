@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import sys
 import tempfile
 from dataclasses import replace
 
@@ -13,10 +14,10 @@ from controllers.cascade import ControllerKind
 from controllers.types import SetpointMode
 from gcs.flight.options import FlightOptions, check_control_rate
 from gcs.flight.payload import max_payload_g
-from gcs.flight.setup import signing_config
 from gcs.flight.summary import format_summary
 from gcs.scenarios import Scenario, load_scenario, parse_payload_schedule
-from link.transport import parse_url
+from link.transport import SigningConfig, parse_url
+from link.transport.signing import key_file_mode_warning
 from sim_vehicle.cli import (  # the project's one set of argparse value types
     finite_float,
     nonnegative_float,
@@ -81,6 +82,9 @@ def link_flags() -> argparse.ArgumentParser:
     p.add_argument("--signing-key-file", default=None, metavar="FILE",
                    help="MAVLink 2 signing key (64 hex characters or 32 raw bytes): sign everything sent and "
                         "reject unsigned or badly signed telemetry; with --sim the emulator uses the same key")
+    p.add_argument("--signing-key-raw", action="store_true",
+                   help="the key file is exactly 32 raw bytes, even if they look like hex characters (without "
+                        "this flag a 32-character hex-looking file is refused as ambiguous)")
     rate_flag(p)
     return p
 
@@ -133,11 +137,25 @@ def check_link_args(args: argparse.Namespace) -> None:
         except ValueError as exc:
             raise UsageError(f"--connect: {exc}") from None
     control_rate_from_args(args)
+    if args.signing_key_raw and not args.signing_key_file:
+        raise UsageError("--signing-key-raw needs --signing-key-file")
     if args.signing_key_file:
         try:
-            signing_config(args.signing_key_file)
+            SigningConfig.from_key_file(args.signing_key_file, raw=args.signing_key_raw)
         except (OSError, ValueError) as exc:
             raise UsageError(f"--signing-key-file: {exc}") from None
+        warn_key_file_mode(args.signing_key_file)
+
+
+_mode_warned: set[str] = set()
+
+
+def warn_key_file_mode(path: str) -> None:
+    """On stderr, once per file and process: the key file is readable by its group or by everyone."""
+    warning = key_file_mode_warning(path)
+    if warning and os.path.realpath(path) not in _mode_warned:
+        _mode_warned.add(os.path.realpath(path))
+        print(f"fxt: {warning}", file=sys.stderr)
 
 
 def check_log_dir(path: str) -> None:
@@ -180,6 +198,8 @@ def options_from_args(args: argparse.Namespace, **extra) -> FlightOptions:
     check_link_args(args)
     if args.log:
         check_log_dir(args.log)
+    if args.signing_key_raw and args.sim:  # the bundled emulator reads the same file the same way
+        extra["sim_extra_args"] = (*extra.get("sim_extra_args", ()), "--signing-key-raw")
     return FlightOptions(connect_url=args.connect, sim=args.sim, lockstep=args.lockstep,
                          controller=args.controller, setpoint=args.setpoint, rate_hz=args.rate, seed=args.seed,
                          noise=args.noise, log_dir=args.log, baud=args.baud,

@@ -17,7 +17,7 @@ from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
-__all__ = ["SigningConfig", "Signer", "signing_timestamp_now", "SIGNING_EPOCH_UNIX_S", "SIGNING_UNITS_PER_S",
+__all__ = ["SigningConfig", "Signer", "key_file_mode_warning", "signing_timestamp_now", "SIGNING_EPOCH_UNIX_S", "SIGNING_UNITS_PER_S",
            "NEW_STREAM_MAX_AGE", "MAX_SIGNING_STREAMS"]
 
 log = logging.getLogger("link.transport")
@@ -67,22 +67,53 @@ class SigningConfig:
 
     @staticmethod
     def from_key_file(path: str | os.PathLike, link_id: int = 0,
-                      timestamp_file: str | None = None) -> "SigningConfig":
-        """Read a key file holding 64 hex characters (surrounding whitespace ignored) or 32 raw bytes."""
+                      timestamp_file: str | None = None, *, raw: bool | None = None) -> "SigningConfig":
+        """Read a key file: 64 hex characters (surrounding whitespace ignored) or 32 raw bytes.
+
+        ``raw=None`` (what runs after the command line was checked): 64 hex characters, else exactly 32
+        bytes taken raw. ``raw=False`` (the command-line check without ``--signing-key-raw``): as None,
+        but 32 bytes that all look like hex digits are refused as ambiguous (most likely half of a hex
+        key, never a random raw key). ``raw=True`` (``--signing-key-raw``): exactly 32 bytes, taken raw."""
+        name = os.fspath(path)
         with open(path, "rb") as f:
             data = f.read(4096)
-        if len(data) == 32:
-            key = data
-        else:
-            text = data.strip()
+        if raw:
+            if len(data) != 32:
+                raise ValueError(f"signing key file {name!r} must be exactly 32 raw bytes with --signing-key-raw "
+                                 f"(found {len(data)} bytes)")
+            return SigningConfig(key=data, link_id=link_id, timestamp_file=timestamp_file)
+        text = data.strip()
+        key = b""
+        if len(text) == 64:
             try:
-                key = bytes.fromhex(text.decode("ascii")) if len(text) == 64 else b""
+                key = bytes.fromhex(text.decode("ascii"))
             except (UnicodeDecodeError, ValueError):
                 key = b""
-            if len(key) != 32:
-                raise ValueError(f"signing key file {os.fspath(path)!r} must hold 64 hex characters or "
-                                 f"32 raw bytes (found {len(data)} bytes)")
+        if len(key) != 32 and len(data) == 32:
+            if raw is False and all(c in _HEX_DIGITS for c in data):
+                raise ValueError(f"signing key file {name!r} holds 32 hex characters: a key is 64 hex characters "
+                                 f"(or 32 raw bytes: say so with --signing-key-raw)")
+            key = data
+        if len(key) != 32:
+            raise ValueError(f"signing key file {name!r} must hold 64 hex characters or "
+                             f"32 raw bytes (found {len(data)} bytes)")
         return SigningConfig(key=key, link_id=link_id, timestamp_file=timestamp_file)
+
+
+_HEX_DIGITS = frozenset(b"0123456789abcdefABCDEF")
+
+
+def key_file_mode_warning(path: str | os.PathLike) -> str | None:
+    """A warning when the key file can be read by its group or by others (POSIX mode bits), else None."""
+    try:
+        mode = os.stat(path).st_mode
+    except OSError:
+        return None  # reading it reports the problem
+    if mode & 0o044:
+        who = " and ".join(w for bit, w in ((0o040, "its group"), (0o004, "everyone")) if mode & bit)
+        return (f"warning: signing key file {os.fspath(path)} is readable by {who} (mode {mode & 0o777:04o}); "
+                f"chmod 600 it")
+    return None
 
 
 class Signer:
