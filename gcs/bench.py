@@ -6,8 +6,14 @@ Benchmarks measure; they never decide a test's outcome. Each figure is printed i
 
 from __future__ import annotations
 
+import contextlib
+import json
 import math
+import os
+import signal
 import statistics
+import subprocess
+import sys
 import time
 from dataclasses import replace
 from typing import Callable
@@ -170,15 +176,127 @@ BENCHES: dict[str, Callable[[bool], dict]] = {
     "lockstep": _bench_lockstep,
     "memory": _bench_memory,
     "tui": _bench_tui,
+    "load": lambda quick: bench_load(quick),  # the CLI passes --load-flights / --load-hogs
 }
-DEFAULT_BENCHES = ("cascade", "sim", "codec", "loop", "lockstep", "memory")  # tui: on request (--only tui)
+DEFAULT_BENCHES = ("cascade", "sim", "codec", "loop", "lockstep", "memory")  # tui, load: on request (--only)
 
 
 def format_table(results: dict) -> str:
     lines = [f"{'figure':34s} value"]
     for key, value in results.items():
-        if isinstance(value, float):
+        if key == "load_per_flight":
+            lines.append(format_load_flights(value))
+        elif isinstance(value, float):
             lines.append(f"{key:34s} {value:12.3f}")
         else:
             lines.append(f"{key:34s} {value!s:>12}")
     return "\n".join(lines)
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Load: real-time flights on a busy machine (issue 11). A benchmark: it reports, it never passes or fails.
+
+LOAD_SCENARIOS = ("paper-30g", "step")  # alternating, flight 1 first
+HOG_CODE = "while 1: pass"
+
+
+def load_flight_record(index: int, scenario: str, returncode: int | None, stdout: str, stderr: str) -> dict:
+    """One load flight's figures from its ``fxt fly --sim --json`` run: outcome (ok / crashed / diverged /
+    failed from the JSON; "refused" when no JSON came: the flight never started; "timeout"), the abort reason
+    (the last "error:" line on stderr), the altitude's max |error| (altitude.max_abs_m, m)."""
+    summary = None
+    try:
+        summary = json.loads(stdout) if stdout.strip() else None
+    except ValueError:
+        summary = None
+    errors = [line.split("error:", 1)[1].strip() for line in stderr.splitlines() if "error:" in line]
+    if returncode is None:
+        outcome = "timeout"
+    elif isinstance(summary, dict):
+        outcome = str(summary.get("outcome", "failed"))
+    else:
+        outcome = "refused"
+    altitude = summary.get("altitude") if isinstance(summary, dict) else None
+    excursion = altitude.get("max_abs_m") if isinstance(altitude, dict) else None
+    return {"flight": index, "scenario": scenario, "outcome": outcome, "exit": returncode,
+            "reason": errors[-1] if errors and outcome != "ok" else "",
+            "max_excursion_m": float(excursion) if isinstance(excursion, (int, float)) else None}
+
+
+def aggregate_load(records: list[dict]) -> dict:
+    """Totals of load flights: counts per kind, and the largest altitude excursion (m) of any flight."""
+    excursions = [r["max_excursion_m"] for r in records if r["max_excursion_m"] is not None]
+    return {
+        "load_flights": len(records),
+        "load_ok": sum(r["outcome"] == "ok" for r in records),
+        "load_crashes": sum(r["outcome"] == "crashed" for r in records),
+        "load_aborts": sum(r["outcome"] in ("failed", "diverged", "timeout") for r in records),
+        "load_refused": sum(r["outcome"] == "refused" for r in records),
+        "load_max_excursion_m": max(excursions) if excursions else None,
+    }
+
+
+def format_load_flights(records: list[dict]) -> str:
+    """The per-flight table of the load benchmark."""
+    lines = [f"{'flight':>6s}  {'scenario':10s} {'outcome':9s} {'max exc. mm':>11s}  abort reason"]
+    for r in records:
+        exc = "-" if r["max_excursion_m"] is None else f"{r['max_excursion_m'] * 1e3:11.0f}"
+        lines.append(f"{r['flight']:6d}  {r['scenario']:10s} {r['outcome']:9s} {exc:>11s}  {r['reason'] or '-'}")
+    return "\n".join(lines)
+
+
+def _stop_group(proc: subprocess.Popen, grace_s: float) -> None:
+    """End a process we started in its own session (and what it started), by its id: SIGTERM, then SIGKILL."""
+    if proc.poll() is not None:
+        return
+    with contextlib.suppress(ProcessLookupError):
+        os.killpg(proc.pid, signal.SIGTERM)
+    try:
+        proc.wait(grace_s)
+    except subprocess.TimeoutExpired:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+
+
+def fly_under_load(flights: int, hogs: int, say: Callable[[str], None] | None = None) -> list[dict]:
+    """Fly ``flights`` real-time ``fxt fly --sim --json`` flights one after the other (scenarios
+    LOAD_SCENARIOS alternating) while ``hogs`` busy-loop processes run; the hogs are started here and
+    ended here, by PID, whatever happens."""
+    hog_procs: list[subprocess.Popen] = []
+    records = []
+    try:
+        for _ in range(hogs):
+            hog_procs.append(subprocess.Popen([sys.executable, "-c", HOG_CODE], stdin=subprocess.DEVNULL,
+                                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        for i in range(flights):
+            scenario = LOAD_SCENARIOS[i % len(LOAD_SCENARIOS)]
+            timeout_s = load_scenario(scenario).duration_s + 120.0
+            proc = subprocess.Popen([sys.executable, "-m", "gcs", "fly", "--sim", "--scenario", scenario, "--json"],
+                                    stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                    text=True, start_new_session=True)
+            try:
+                out, err = proc.communicate(timeout=timeout_s)
+                code: int | None = proc.returncode
+            except subprocess.TimeoutExpired:
+                _stop_group(proc, 30.0)
+                out, err = proc.communicate()
+                code = None
+            finally:
+                _stop_group(proc, 30.0)
+            records.append(load_flight_record(i + 1, scenario, code, out, err))
+            if say:
+                r = records[-1]
+                say(f"load flight {i + 1}/{flights} ({scenario}, {hogs} hogs): {r['outcome']}")
+    finally:
+        for hog in hog_procs:
+            hog.kill()
+            hog.wait()
+    return records
+
+
+def bench_load(quick: bool, flights: int | None = None, hogs: int = 3) -> dict:
+    """``--only load``: real-time flights with CPU hogs; per-flight records and totals."""
+    n = flights if flights is not None else (2 if quick else 4)
+    records = fly_under_load(n, hogs, say=lambda text: print(text, file=sys.stderr, flush=True))
+    return {"load_per_flight": records, "load_hogs": hogs, **aggregate_load(records)}

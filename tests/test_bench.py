@@ -19,3 +19,57 @@ def test_bench_unknown_subset_is_a_usage_error():
     proc = subprocess.run([sys.executable, "-m", "gcs", "bench", "--only", "warp"], capture_output=True, text=True,
                           timeout=60)
     assert proc.returncode == 2 and "unknown benchmark" in proc.stderr
+
+
+# ---------------------------------------------------------------------------------------------------------
+# The load benchmark's records and report (no flights, no hogs: its parsing and aggregation only)
+
+
+def _fly_json(outcome: str, max_abs_m: float) -> str:
+    return json.dumps({"scenario": "step", "outcome": outcome, "altitude": {"max_abs_m": max_abs_m, "rms_m": 0.01}})
+
+
+def test_load_records_classify_outcomes_and_take_the_altitude_excursion():
+    from gcs.bench import load_flight_record
+
+    ok = load_flight_record(1, "paper-30g", 0, _fly_json("ok", 0.0421), "fxt fly: landing\n")
+    assert ok == {"flight": 1, "scenario": "paper-30g", "outcome": "ok", "exit": 0, "reason": "",
+                  "max_excursion_m": 0.0421}
+    crash = load_flight_record(2, "step", 1, _fly_json("crashed", 0.9),
+                               "fxt fly: error: vehicle reported a crash\n")
+    assert crash["outcome"] == "crashed" and crash["reason"] == "vehicle reported a crash"
+    abort = load_flight_record(3, "paper-30g", 1, _fly_json("failed", 0.2),
+                               "x\nfxt fly: error: produce stalled 155 ms > 100 ms\n")
+    assert abort["outcome"] == "failed" and abort["reason"] == "produce stalled 155 ms > 100 ms"
+    refused = load_flight_record(4, "step", 1, "", "fxt fly: error: no thrust scale: MPC_THR_HOVER = None\n")
+    assert refused["outcome"] == "refused" and refused["max_excursion_m"] is None
+    assert "no thrust scale" in refused["reason"]
+    timeout = load_flight_record(5, "step", None, "not json", "")
+    assert timeout["outcome"] == "timeout" and timeout["max_excursion_m"] is None
+
+
+def test_load_totals_and_table():
+    from gcs.bench import aggregate_load, format_load_flights, format_table, load_flight_record
+
+    records = [load_flight_record(1, "paper-30g", 0, _fly_json("ok", 0.03), ""),
+               load_flight_record(2, "step", 1, _fly_json("crashed", 0.7), "fxt fly: error: vehicle reported a crash"),
+               load_flight_record(3, "paper-30g", 1, _fly_json("failed", 0.2), "fxt fly: error: link lost"),
+               load_flight_record(4, "step", 1, "", "fxt fly: error: no thrust scale"),
+               load_flight_record(5, "step", None, "", "")]
+    totals = aggregate_load(records)
+    assert totals == {"load_flights": 5, "load_ok": 1, "load_crashes": 1, "load_aborts": 2, "load_refused": 1,
+                      "load_max_excursion_m": 0.7}
+    assert aggregate_load([])["load_max_excursion_m"] is None
+    table = format_load_flights(records)
+    lines = table.splitlines()
+    assert len(lines) == 6 and "abort reason" in lines[0]
+    assert lines[2].split()[:4] == ["2", "step", "crashed", "700"] and lines[2].endswith("vehicle reported a crash")
+    assert lines[4].split()[3] == "-"  # no excursion from a refused flight
+    full = format_table({"load_per_flight": records, "load_hogs": 3, **totals})
+    assert table in full and "load_crashes" in full
+
+
+def test_load_flags_are_checked():
+    proc = subprocess.run([sys.executable, "-m", "gcs", "bench", "--only", "load", "--load-flights", "0"],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and "--load-flights" in proc.stderr

@@ -8,16 +8,21 @@ import os
 import platform
 
 from gcs import exit_codes
-from gcs.bench import BENCHES, DEFAULT_BENCHES, format_table
-from gcs.cli.common import UsageError
+from gcs.bench import BENCHES, DEFAULT_BENCHES, bench_load, format_table
+from gcs.cli.common import UsageError, nonnegative_int, positive_int
 
 
 def add_bench_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quick", action="store_true", help="shorter runs (about 20 s in all)")
     p.add_argument("--json", action="store_true", help="print one JSON object with every figure")
     p.add_argument("--only", default=None,
-                   help="comma-separated subset of cascade,sim,codec,loop,lockstep,memory,tui "
-                        "(default: all but tui, which adds a headless dashboard run)")
+                   help="comma-separated subset of cascade,sim,codec,loop,lockstep,memory,tui,load "
+                        "(default: all but tui, which adds a headless dashboard run, and load)")
+    p.add_argument("--load-flights", type=positive_int, default=None, metavar="N",
+                   help="load: real-time `fxt fly --sim` flights, paper-30g and step alternating, one after "
+                        "the other (default 4; 2 with --quick)")
+    p.add_argument("--load-hogs", type=nonnegative_int, default=3, metavar="K",
+                   help="load: CPU busy-loop processes running during the flights (default 3)")
 
 
 def run_bench(args: argparse.Namespace) -> int:
@@ -29,7 +34,10 @@ def run_bench(args: argparse.Namespace) -> int:
             raise UsageError(f"unknown benchmark(s) {unknown}; choose from {sorted(BENCHES)}")
     results: dict = {}
     for name in selected:
-        results.update(BENCHES[name](args.quick))
+        if name == "load":
+            results.update(bench_load(args.quick, flights=args.load_flights, hogs=args.load_hogs))
+        else:
+            results.update(BENCHES[name](args.quick))
     results["machine"] = f"{platform.processor() or platform.machine()}, {os.cpu_count()} cpu, Python {platform.python_version()}"
     if args.json:
         print(json.dumps(results, indent=2, default=lambda x: None))
