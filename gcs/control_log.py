@@ -66,7 +66,7 @@ class ControlLog:
 
             self._writer = LogWriter("(temporary control CSV)", open_spill, _write_rows,
                                      flush_interval_s=flush_interval_s, max_queued=max_queued, report=report,
-                                     what="control log")
+                                     what="temporary control log", after_error="the flight goes on, its rows kept in memory")
         elif csv_path is not None:
             path = Path(csv_path)
             if path.parent and not path.parent.exists():
@@ -136,10 +136,17 @@ class ControlLog:
         if self._writer is not None and (self._rows is None or self._spill_failed):  # spilled: read it back
             self.flush()
             parts = []
-            if self._path is not None and self._count and os.path.exists(self._path):
-                parts.append(read_csv(self._path))
-            if self._rows:
-                data = np.asarray(self._rows, dtype=float)
+            if self._path is not None and self._count:
+                written = _read_back(self._path)
+                if written is not None and "t_s" in written:
+                    parts.append(written)
+            # what the writer held when the disk failed, then what came after (t_s increases: drop
+            # rows the file already holds)
+            rows = list(self._writer.unwritten) + (self._rows or [])
+            last_t = parts[0]["t_s"][-1] if parts and len(parts[0]["t_s"]) else -math.inf
+            rows = [r for r in rows if r[0] > last_t]
+            if rows:
+                data = np.asarray(rows, dtype=float)
                 parts.append({name: data[:, i] for i, name in enumerate(COLUMNS)})
             if not parts:
                 return {name: np.zeros(0) for name in COLUMNS}
@@ -148,6 +155,15 @@ class ControlLog:
             return {name: np.zeros(0) for name in COLUMNS}
         data = np.asarray(self._rows, dtype=float)
         return {name: data[:, i] for i, name in enumerate(COLUMNS)}
+
+
+def _read_back(path: str) -> dict[str, np.ndarray] | None:
+    """The rows a stopped or finished CSV holds, or None when nothing readable reached it (not even the
+    header: the disk was full from the start, or the file is gone)."""
+    try:
+        return read_csv(path)
+    except (OSError, StopIteration, ValueError):
+        return None
 
 
 def _open_text(path: str) -> IO[str]:

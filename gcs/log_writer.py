@@ -5,7 +5,9 @@ blocks and never touches the disk. The thread encodes and writes the items and f
 at least every ``flush_interval_s`` (no fsync: the page cache survives a killed process, and an fsync
 would only slow the thread). A full queue drops items: counted (``dropped``) and reported once at
 close. A disk error (ENOSPC, EIO, EROFS ...) stops this log: reported once, naming the path, and
-``error`` holds it; the producers go on, their items are discarded from then on.
+``error`` holds it and ``unwritten`` the items not known to be in the file (some may be: a buffer can
+fail half-written); the producers go on, their items are
+discarded from then on.
 """
 
 from __future__ import annotations
@@ -43,16 +45,21 @@ class LogWriter:
 
     def __init__(self, path: str, file: IO[Any] | Callable[[], IO[Any]], write_batch: Callable[[IO[Any], list], None], *,
                  flush_interval_s: float = 0.5, max_queued: int = DEFAULT_MAX_QUEUED,
-                 report: Callable[[str], None] | None = None, what: str = "log") -> None:
+                 report: Callable[[str], None] | None = None, what: str = "log",
+                 after_error: str = "the flight goes on without it") -> None:
         if max_queued < 1:
             raise ValueError(f"max_queued must be >= 1, got {max_queued}")
         self.path = path
         self.what = what
+        self.after_error = after_error  # the end of the one-line disk-error report
         self.flush_interval_s = float(flush_interval_s)
         self.max_queued = int(max_queued)
         self.dropped = 0
         self.written = 0
         self.error: OSError | None = None
+        self.unwritten: list = []  # after a disk error: the items not known to be in the file
+        self._batch: list = []
+        self._unflushed: list = []  # written into the file's buffer since the last successful flush
         self._file: IO[Any] | None = None if callable(file) else file
         self._open = file if callable(file) else None
         self._write_batch = write_batch
@@ -113,6 +120,9 @@ class LogWriter:
         if self._open is not None:
             try:
                 self._file = self._open()
+                name = getattr(self._file, "name", None)
+                if isinstance(name, str):  # a file created here (a temporary one): report its real path
+                    self.path = name
             except OSError as exc:
                 self._fail(exc)
         while True:
@@ -126,6 +136,7 @@ class LogWriter:
                     now = time.monotonic()
                     if closing or requested > self._served or now - last_flush >= self.flush_interval_s:
                         self._file.flush()
+                        self._unflushed = []
                         last_flush = now
                     if closing:
                         self._file.close()
@@ -141,13 +152,17 @@ class LogWriter:
     def _drain(self) -> None:
         queue = self._queue
         while queue:
-            batch = [queue.popleft() for _ in range(min(len(queue), 512))]
+            self._batch = batch = [queue.popleft() for _ in range(min(len(queue), 512))]
             self._write_batch(self._file, batch)
+            self._unflushed += batch
+            self._batch = []
             self.written += len(batch)
 
     def _fail(self, exc: OSError) -> None:
         self.error = exc
         self._stopped = True
+        self.unwritten = self._unflushed + self._batch + list(self._queue)
+        self._batch, self._unflushed = [], []
         self._queue.clear()
         f, self._file = self._file, None
         if f is not None:
@@ -156,5 +171,5 @@ class LogWriter:
             except OSError:
                 pass
         reason = exc.strerror or str(exc)
-        self._report(f"{self.what} stopped: cannot write {self.path}: {reason} "
-                     f"(errno {exc.errno}); the flight goes on without it")
+        self._report(f"{self.what} stopped: cannot write {self.path}: {reason} (errno {exc.errno}); "
+                     f"{self.after_error}")

@@ -27,8 +27,9 @@ FRAME = bytes([0xFD, 9, 0, 0, 0, 1, 1, 0, 0, 0]) + bytes(9) + bytes(2)  # a HEAR
 class FailingFile(io.RawIOBase):
     """A file whose writes succeed for ``ok_bytes`` bytes, then raise OSError(code) (a full disk ...)."""
 
-    def __init__(self, code: int = errno.ENOSPC, ok_bytes: int = 0, text: bool = False) -> None:
-        self.code, self.ok_bytes, self.text, self.bytes = code, ok_bytes, text, 0
+    def __init__(self, code: int = errno.ENOSPC, ok_bytes: int = 0, sink: str | None = None) -> None:
+        self.code, self.ok_bytes, self.bytes = code, ok_bytes, 0
+        self.sink = open(sink, "wb", buffering=0) if sink else None  # where the accepted bytes land
         self.writer_threads: set[str] = set()
 
     def writable(self) -> bool:
@@ -39,6 +40,8 @@ class FailingFile(io.RawIOBase):
         if self.bytes + len(data) > self.ok_bytes:
             raise OSError(self.code, os.strerror(self.code))
         self.bytes += len(data)
+        if self.sink is not None:
+            self.sink.write(data)
         return len(data)
 
     def flush(self) -> None:
@@ -79,8 +82,8 @@ def test_control_csv_disk_full_keeps_the_flight_metrics_whole(tmp_path):
     log.close()
     assert len(reports) == 1 and str(path) in reports[0] and "No space left" in reports[0]
     t = log.columns()["t_s"]
-    # the rows after the failure stay in memory: the metrics of the flight stay computable
-    assert len(t) >= 400 - 12 and t[-1] == pytest.approx(399 * 0.005)
+    # the rows the writer held and those after the failure stay in memory: the flight's metrics stay whole
+    assert len(t) == 400 and t[-1] == pytest.approx(399 * 0.005) and (t[1:] > t[:-1]).all()
 
 
 def test_read_only_directory_at_run_time_is_one_report(tmp_path):
@@ -140,6 +143,21 @@ def test_rows_reach_the_file_through_the_writer_thread(tmp_path):
     assert len(read_csv(path)["t_s"]) == 300  # flushed to the OS: another reader sees every row
     log.close()
     assert threads and "MainThread" not in threads
+
+
+def test_without_log_a_full_temporary_disk_keeps_every_row_in_memory(monkeypatch):
+    reports: list[str] = []
+    monkeypatch.setattr(control_log, "_open_text",
+                        lambda p: io.TextIOWrapper(FailingFile(errno.ENOSPC, ok_bytes=2000, sink=p), newline=""))
+    log = ControlLog(keep_rows=False, report=reports.append)
+    for i in range(1000):
+        log.append(*_row_args(i * 0.005))
+        if i % 100 == 0:
+            log.flush()
+    log.close()
+    t = log.columns()["t_s"]
+    assert len(reports) == 1 and "temporary control log" in reports[0] and "kept in memory" in reports[0]
+    assert len(t) == 1000 and t[-1] == pytest.approx(999 * 0.005) and (t[1:] > t[:-1]).all()
 
 
 def test_without_log_the_spill_file_is_opened_off_the_callers_thread(monkeypatch):
