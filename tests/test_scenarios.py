@@ -211,11 +211,23 @@ def test_references_outside_the_envelope_are_refused_naming_the_field_and_limit(
     assert needle in str(info.value) and "references." in str(info.value) and "mine.json" in str(info.value)
 
 
+def test_an_air_start_must_be_reachable_by_its_take_off_climb(tmp_path):
+    from gcs.flight.segments import TAKEOFF_S, takeoff_scenario
+    from gcs.scenarios import AIR_START_CLIMB_S
+
+    assert TAKEOFF_S == AIR_START_CLIMB_S
+    ok = load_scenario(_write(tmp_path, {**USER, "references": {"h": 4.5}}))
+    takeoff_scenario(ok)  # the climb the flight builds passes the envelope too
+    with pytest.raises(ScenarioError, match="climb at up to 3.125 m/s > vz_max_m_s = 3"):
+        load_scenario(_write(tmp_path, {**USER, "references": {"h": 5.0}}))
+
+
 def test_a_custom_envelope_is_applied_by_the_loader(tmp_path):
     from controllers.envelope import FlightEnvelope
 
     path = _write(tmp_path, {**USER, "references": {"h": 12.0}})
-    assert load_scenario(path, envelope=FlightEnvelope(h_max_m=15.0)).initial_altitude_m == 12.0
+    custom = FlightEnvelope(h_max_m=15.0, vz_max_m_s=8.0)
+    assert load_scenario(path, envelope=custom).initial_altitude_m == 12.0
     with pytest.raises(ScenarioError, match="h_max_m = 10"):
         load_scenario(path)
 

@@ -50,6 +50,9 @@ class ScenarioError(ValueError):
 
 MAX_FILE_BYTES = 1 << 20  # a scenario is a page of JSON; anything bigger is not one
 MAX_NESTING = 32  # the deepest real file nests 6 levels (references.h.segments[i].points[j])
+# The climb an "air" start is flown from (gcs.flight.segments.TAKEOFF_S, a test keeps them equal): a C^2
+# quintic from the ground to h(0), whose peak vertical speed 1.875 h(0) / AIR_START_CLIMB_S must fit too.
+AIR_START_CLIMB_S = 3.0
 
 
 def _num(v: Any) -> bool:
@@ -289,7 +292,13 @@ def scenario_from_dict(d: Any, source: str = "<dict>", default_name: str | None 
             payload_event_t_s=d.get("payload_event_t_s"),
             source=source,
         )
-        check_trajectory(scenario.references, scenario.duration_s, envelope or FlightEnvelope.mambo())
+        envelope = envelope or FlightEnvelope.mambo()
+        check_trajectory(scenario.references, scenario.duration_s, envelope)
+        climb_m_s = 1.875 * scenario.initial_altitude_m / AIR_START_CLIMB_S
+        if scenario.start == "air" and climb_m_s > envelope.vz_max_m_s:
+            raise ScenarioError(f"references.h: start 'air' at h(0) = {scenario.initial_altitude_m:g} m needs a "
+                                f"{AIR_START_CLIMB_S:g} s climb at up to {climb_m_s:g} m/s > vz_max_m_s = "
+                                f"{envelope.vz_max_m_s:g} m/s (flight envelope)")
         return scenario
     except ValueError as exc:  # ScenarioError and the references' ValueError
         raise ScenarioError(f"{source}: {exc}") from None
