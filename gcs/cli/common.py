@@ -5,16 +5,19 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+import sys
+import tempfile
 from dataclasses import replace
 
 from controllers.cascade import ControllerKind
 from controllers.types import SetpointMode
 from gcs.flight.options import FlightOptions, check_control_rate
 from gcs.flight.payload import max_payload_g
-from gcs.flight.setup import signing_config
 from gcs.flight.summary import format_summary
 from gcs.scenarios import Scenario, load_scenario, parse_payload_schedule
-from link.transport import parse_url
+from link.transport import SigningConfig, parse_url
+from link.transport.signing import key_file_mode_warning
 from sim_vehicle.cli import (  # the project's one set of argparse value types
     finite_float,
     nonnegative_float,
@@ -26,7 +29,7 @@ from sim_vehicle.params import NoiseConfig, SimConfig
 
 __all__ = ["UsageError", "CONTROLLERS", "SETPOINT_MODES", "finite_float", "nonnegative_float", "nonnegative_int",
            "positive_float", "positive_int", "flight_flags", "link_flags", "scenario_from_args",
-           "check_link_args", "control_rate_from_args", "sim_config_from_args", "options_from_args",
+           "check_link_args", "check_log_dir", "control_rate_from_args", "sim_config_from_args", "options_from_args",
            "print_summary"]
 
 CONTROLLERS = tuple(k.value for k in ControllerKind)
@@ -79,6 +82,9 @@ def link_flags() -> argparse.ArgumentParser:
     p.add_argument("--signing-key-file", default=None, metavar="FILE",
                    help="MAVLink 2 signing key (64 hex characters or 32 raw bytes): sign everything sent and "
                         "reject unsigned or badly signed telemetry; with --sim the emulator uses the same key")
+    p.add_argument("--signing-key-raw", action="store_true",
+                   help="the key file is exactly 32 raw bytes, even if they look like hex characters (without "
+                        "this flag a 32-character hex-looking file is refused as ambiguous)")
     rate_flag(p)
     return p
 
@@ -131,11 +137,53 @@ def check_link_args(args: argparse.Namespace) -> None:
         except ValueError as exc:
             raise UsageError(f"--connect: {exc}") from None
     control_rate_from_args(args)
+    if args.signing_key_raw and not args.signing_key_file:
+        raise UsageError("--signing-key-raw needs --signing-key-file")
     if args.signing_key_file:
         try:
-            signing_config(args.signing_key_file)
+            SigningConfig.from_key_file(args.signing_key_file, raw=args.signing_key_raw)
         except (OSError, ValueError) as exc:
             raise UsageError(f"--signing-key-file: {exc}") from None
+        warn_key_file_mode(args.signing_key_file)
+
+
+_mode_warned: set[str] = set()
+
+
+def warn_key_file_mode(path: str) -> None:
+    """On stderr, once per file and process: the key file is readable by its group or by everyone."""
+    warning = key_file_mode_warning(path)
+    if warning and os.path.realpath(path) not in _mode_warned:
+        _mode_warned.add(os.path.realpath(path))
+        print(f"fxt: {warning}", file=sys.stderr)
+
+
+def check_log_dir(path: str) -> None:
+    """``--log DIR`` must name a directory this process can create files in (UsageError naming DIR
+    otherwise: DIR is a file, under a file, in /proc, read-only ...). Checked by writing and removing a
+    probe file; directories created for the probe are removed again, so a refused DIR changes nothing."""
+    created: list[str] = []
+    try:
+        missing, parent = [], os.path.abspath(path)
+        while not os.path.isdir(parent):
+            if os.path.lexists(parent):
+                kind = "is not a directory" if parent == os.path.abspath(path) else f"is under a file ({parent})"
+                raise UsageError(f"--log {path}: {kind}")
+            missing.append(parent)
+            parent = os.path.dirname(parent)
+        for d in reversed(missing):
+            os.mkdir(d)
+            created.append(d)
+        with tempfile.TemporaryFile(dir=path, prefix=".fxt-probe-"):
+            pass
+    except OSError as exc:
+        raise UsageError(f"--log {path}: cannot write there: {exc.strerror or exc}") from None
+    finally:
+        for d in reversed(created):
+            try:
+                os.rmdir(d)
+            except OSError:
+                pass
 
 
 def sim_config_from_args(args: argparse.Namespace) -> SimConfig:
@@ -148,6 +196,10 @@ def options_from_args(args: argparse.Namespace, **extra) -> FlightOptions:
     """FlightOptions from the link and control flags of ``fly`` / ``tui`` (checked first: UsageError);
     ``extra``: the command's own options (``verbose``, ``autopilot`` ...)."""
     check_link_args(args)
+    if args.log:
+        check_log_dir(args.log)
+    if args.signing_key_raw and args.sim:  # the bundled emulator reads the same file the same way
+        extra["sim_extra_args"] = (*extra.get("sim_extra_args", ()), "--signing-key-raw")
     return FlightOptions(connect_url=args.connect, sim=args.sim, lockstep=args.lockstep,
                          controller=args.controller, setpoint=args.setpoint, rate_hz=args.rate, seed=args.seed,
                          noise=args.noise, log_dir=args.log, baud=args.baud,
