@@ -9,8 +9,16 @@ import signal
 import sys
 
 from gcs import exit_codes
-from gcs.cli.common import UsageError, options_from_args, positive_float, print_summary, scenario_from_args
+from gcs.cli.common import (
+    UsageError,
+    nonnegative_float,
+    options_from_args,
+    positive_float,
+    print_summary,
+    scenario_from_args,
+)
 from gcs.flight.headless import SetupFailed, fly_async
+from gcs.flight.interrupts import Interrupts
 from link.session import VehicleTimeout
 
 
@@ -27,6 +35,9 @@ def add_fly_arguments(p: argparse.ArgumentParser) -> None:
                         "SIM_THR_MAX_N, else MPC_THR_HOVER / MOT_THST_HOVER with the nominal 69 g)")
     p.add_argument("--personality", choices=("px4", "ardupilot"), default="px4",
                    help="with --sim: the bundled emulator behaves like PX4 (default) or ArduPilot Copter")
+    p.add_argument("--recover-timeout", type=nonnegative_float, default=60.0, metavar="S",
+                   help="after a link drop, keep re-sending LAND until the vehicle acknowledges it for up to S s "
+                        "(default 60); a vehicle left armed is reported (VEHICLE STILL ARMED) with exit status 3")
 
 
 def _check_fly_args(args: argparse.Namespace) -> None:
@@ -41,13 +52,17 @@ def _check_fly_args(args: argparse.Namespace) -> None:
 def run_fly(args: argparse.Namespace) -> int:
     scenario = scenario_from_args(args)
     opts = options_from_args(args, vehicle_timeout_s=args.vehicle_timeout, autopilot=args.autopilot,
-                             max_thrust_n=args.max_thrust, personality=args.personality)
+                             max_thrust_n=args.max_thrust, personality=args.personality,
+                             recover_timeout_s=args.recover_timeout)
     _check_fly_args(args)
     loop = asyncio.new_event_loop()
-    task = loop.create_task(fly_async(scenario, opts))
+    interrupts = Interrupts(lambda: task.cancel())
+    task = loop.create_task(fly_async(scenario, opts, interrupts=interrupts))
+    # The first Ctrl-C / SIGTERM lands (cancels the flight, whose finally lands); while landing the
+    # next says how to stop waiting, the one after stops waiting (gcs.flight.interrupts).
     for sig in (signal.SIGINT, signal.SIGTERM):
         with contextlib.suppress(NotImplementedError, RuntimeError):
-            loop.add_signal_handler(sig, task.cancel)
+            loop.add_signal_handler(sig, interrupts)
     try:
         outcome = loop.run_until_complete(_shielded(task))
     except VehicleTimeout as exc:
@@ -63,10 +78,22 @@ def run_fly(args: argparse.Namespace) -> int:
         print(f"fxt fly: error: cannot open {opts.connect_url}: {exc}", file=sys.stderr)
         return exit_codes.FAILED
     finally:
-        loop.close()
+        _close_loop(loop)
     notes = [f"logs: {opts.log_dir}/flight.tlog, {opts.log_dir}/control.csv"] if opts.log_dir else []
     print_summary(outcome.result.summary(), args.json, *notes)
     return outcome.exit_code
+
+
+def _close_loop(loop: asyncio.AbstractEventLoop) -> None:
+    """Finish whatever the flight left on the loop (none expected) so nothing is destroyed pending."""
+    leftover = asyncio.all_tasks(loop)
+    for t in leftover:
+        t.cancel()
+    with contextlib.suppress(Exception):
+        if leftover:
+            loop.run_until_complete(asyncio.gather(*leftover, return_exceptions=True))
+        loop.run_until_complete(loop.shutdown_asyncgens())
+    loop.close()
 
 
 async def _shielded(task: asyncio.Task):

@@ -12,7 +12,7 @@ import contextlib
 import math
 import os
 import time
-from typing import Any, Callable
+from typing import Any, Awaitable, Callable
 
 from controllers.cascade import ControllerKind
 from controllers.types import AxisRef, Reference
@@ -37,13 +37,33 @@ OFFBOARD_WAIT_S = 3.0  # HEARTBEAT is 1 Hz: the mode change shows within about a
 LAND_TIMEOUT_S = 60.0
 
 
-async def wait_for(predicate: Callable[[], bool], timeout_s: float, poll_s: float = 0.02) -> bool:
+async def wait_for(predicate: Callable[[], bool], timeout_s: float, poll_s: float = 0.02,
+                   stop: asyncio.Event | None = None) -> bool:
+    """Poll ``predicate`` every ``poll_s`` s for up to ``timeout_s`` s (or until ``stop`` is set);
+    whether it held."""
     deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
+    while time.monotonic() < deadline and not (stop is not None and stop.is_set()):
         if predicate():
             return True
-        await asyncio.sleep(poll_s)
+        await asyncio.sleep(min(poll_s, max(0.0, deadline - time.monotonic())))
     return predicate()
+
+
+async def _unless_stopped(aw: Awaitable[Any], stop: asyncio.Event | None) -> Any:
+    """``await aw``, or None as soon as ``stop`` is set (``aw`` is then cancelled)."""
+    if stop is None:
+        return await aw
+    task = asyncio.ensure_future(aw)
+    stopper = asyncio.ensure_future(stop.wait())
+    try:
+        await asyncio.wait({task, stopper}, return_when=asyncio.FIRST_COMPLETED)
+    finally:
+        stopper.cancel()
+        if not task.done():
+            task.cancel()
+            with contextlib.suppress(BaseException):
+                await task
+    return None if task.cancelled() else task.result()
 
 
 class FlightActions:
@@ -305,29 +325,74 @@ class FlightActions:
         self._say("landing")
         return ActionResult(True, "landing")
 
-    async def land_and_disarm(self, *, airborne: bool = True, timeout_s: float = LAND_TIMEOUT_S) -> bool:
+    async def land_and_disarm(self, *, airborne: bool = True, timeout_s: float = LAND_TIMEOUT_S,
+                              recover_timeout_s: float | None = None, stop: asyncio.Event | None = None) -> bool:
         """Land (when ``airborne``), wait for the vehicle to be on the ground and disarmed (disarming it
-        there if it does not itself). True when disarmed."""
+        there if it does not itself). True when disarmed.
+
+        The link may be down or the vehicle stalled: LAND (the profile's) is then re-sent until the
+        vehicle acknowledges it once it answers again, for up to ``recover_timeout_s`` (default
+        ``opts.recover_timeout_s``); the landing and the disarm then have ``timeout_s``, link drops
+        meanwhile waited out within it. ``stop`` set (a third Ctrl-C): stop waiting at once."""
         session = self.session
-        with contextlib.suppress(Exception):
-            if airborne and session.state.connected:
-                await self.land()
-        if self.phase is not Phase.LANDING:
+        st = session.state
+        recover_s = self.opts.recover_timeout_s if recover_timeout_s is None else recover_timeout_s
+        need_land = airborne
+        if not need_land and self.phase is not Phase.LANDING:
             self._set_phase(Phase.IDLE)
-        if not session.state.connected:
-            return not session.state.armed
-        with contextlib.suppress(Exception):
-            if session.state.armed:
-                landed = await wait_for(lambda: not session.state.armed or session.state.landed_state == "ON_GROUND",
-                                         timeout_s, poll_s=0.05)
-                if landed and session.state.armed:
-                    await wait_for(lambda: not session.state.armed, 3.0, poll_s=0.05)
-                if session.state.armed and session.state.landed_state == "ON_GROUND":
-                    await session.disarm()
-        if self.phase is Phase.LANDING and not session.state.armed:
+        reach_by = time.monotonic() + recover_s  # LAND acknowledged by then, or give up
+        land_by: float | None = None  # landed and disarmed by then
+        attempts = 0
+        while not (stop is not None and stop.is_set()):
+            if st.connected and not st.armed:
+                break
+            now = time.monotonic()
+            if not need_land and land_by is None:
+                land_by = now + timeout_s
+            deadline = reach_by if land_by is None else land_by
+            if now >= deadline:
+                break
+            if not st.connected:
+                await wait_for(lambda: st.connected, deadline - now, poll_s=0.05, stop=stop)
+                continue
+            if need_land:
+                attempts += 1
+                res = await _unless_stopped(self._land_once(), stop)
+                if self.phase is not Phase.LANDING:
+                    self._set_phase(Phase.IDLE)  # no setpoints into a mode that may be ignoring them
+                if res is None:
+                    break
+                if res.ok:
+                    need_land = False
+                    if attempts > 1:
+                        self._say(f"{res.message} (LAND acknowledged after {attempts} attempts)")
+                elif attempts == 1 or attempts % 5 == 0:
+                    self._say(f"{res.message}: re-sending LAND for up to {max(0.0, reach_by - now):.0f} s more")
+                if not res.ok:
+                    await wait_for(lambda: False, 0.25, stop=stop)  # a refusal comes at once: do not flood
+                continue
+            # LAND acknowledged (or not needed): wait for the ground, a disarm, or a link drop.
+            on_ground = await wait_for(lambda: not st.connected or not st.armed or st.landed_state == "ON_GROUND",
+                                       deadline - now, poll_s=0.05, stop=stop)
+            if not on_ground or not st.connected or not st.armed:
+                continue
+            if await wait_for(lambda: not st.armed or not st.connected, 3.0, poll_s=0.05, stop=stop):
+                continue  # disarmed itself (or the link dropped: wait for it above)
+            if st.landed_state == "ON_GROUND" and not (stop is not None and stop.is_set()):
+                with contextlib.suppress(Exception):
+                    await _unless_stopped(session.disarm(), stop)
+                # Its HEARTBEAT (1 Hz) shows the disarm.
+                await wait_for(lambda: not st.armed or not st.connected, 2.0, poll_s=0.05, stop=stop)
+        if self.phase is not Phase.IDLE and (self.phase is not Phase.LANDING or not st.armed):
             self._set_phase(Phase.IDLE)
-        self._say(f"{'disarmed' if not session.state.armed else 'still armed!'} ({session.state.landed_state})")
-        return not session.state.armed
+        self._say(f"{'disarmed' if not st.armed else 'still armed!'} ({st.landed_state})")
+        return not st.armed
+
+    async def _land_once(self) -> ActionResult:
+        try:
+            return await self.land()
+        except Exception as exc:  # noqa: BLE001 - a failed attempt, retried
+            return ActionResult(False, f"LAND not sent ({type(exc).__name__}: {exc})")
 
     async def emergency_disarm(self) -> ActionResult:
         """Force disarm at once (MAV_CMD_COMPONENT_ARM_DISARM with 21196): the motors stop."""

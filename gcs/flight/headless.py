@@ -5,7 +5,12 @@ HEARTBEAT.autopilot: ``link.profiles``) and say why, ask for the telemetry it ne
 scale, set the parameters the flight needs (ArduPilot: GUID_OPTIONS bit 3, ATC_ANGLE_BOOST 0), reach
 the offboard mode armed (PX4: stream setpoints > 1 s, arm, OFFBOARD; ArduPilot: GUIDED, then arm with
 the pre-arm retry), take off under the controller, fly the scenario, land, disarm, restore the
-parameters. Ctrl-C at any point lands first (and still restores). The flight itself is
+parameters. Ctrl-C at any point lands first (a second says how to stop waiting, a third stops
+waiting: :mod:`gcs.flight.interrupts`). After a link drop the landing re-sends LAND until the vehicle
+answers again (``recover_timeout_s``). The parameters are restored only once the vehicle is
+disarmed; a vehicle left armed (or unknown: link lost) is said loudly on stderr
+(``VEHICLE STILL ARMED ...``, :mod:`gcs.flight.left_armed`), ``"vehicle_left_armed"`` in the JSON,
+exit status 3 (130 still when interrupted). The flight itself is
 ``gcs.flight.core.FlightCore`` (the same phases, driver and cascade the dashboard flies, here on this
 process's main loop); its control period is the one ``fxt simulate`` runs (``Cascade.step`` on the
 scenario's references, logged by ``ControlLog``). Pacing is ``link.streamer`` (absolute deadlines in
@@ -20,12 +25,15 @@ import time
 
 from controllers.types import SetpointMode
 from gcs import exit_codes
+from gcs.flight.control_params import FlightParamsGuard
 from gcs.flight.core import FlightCore
+from gcs.flight.interrupts import Interrupts
+from gcs.flight.left_armed import VehicleLeft
 from gcs.flight.launch import open_vehicle_link
 from gcs.flight.options import FlightOptions
 from gcs.flight.phases import FlightError
 from gcs.flight.result import FlightOutcome, SimulationResult, result_from_core
-from gcs.flight.setup import apply_flight_params, prepare_vehicle, restore_flight_params
+from gcs.flight.setup import prepare_vehicle
 from gcs.scenarios import Scenario
 from link.profiles import UnsupportedAutopilot, UnsupportedSetup
 from link.session import ParamRejected, ParamTimeout, SampleTimeout, TelemetryDenied, VehicleSession
@@ -47,7 +55,7 @@ def _say(opts: FlightOptions, text: str) -> None:
 
 
 async def _fly_with_session(session: VehicleSession, scenario: Scenario, opts: FlightOptions,
-                            *, payload_via_param: bool) -> FlightOutcome:
+                            *, payload_via_param: bool, interrupts: Interrupts | None = None) -> FlightOutcome:
     state = await session.wait_vehicle(opts.vehicle_timeout_s)
     _say(opts, f"vehicle {state.system_id} found (autopilot {state.autopilot}, type {state.vehicle_type}, "
                f"mode {state.mode_name})")
@@ -68,21 +76,41 @@ async def _fly_with_session(session: VehicleSession, scenario: Scenario, opts: F
             await session.next_sample(wait_s, after=0)
         except SampleTimeout as exc:
             raise SetupFailed(f"{exc}: no position estimate (LOCAL_POSITION_NED with ATTITUDE)") from None
+    params = FlightParamsGuard(session, profile, say)
     try:
-        saved = await apply_flight_params(session, profile, say)
+        await params.take()
     except (UnsupportedSetup, ParamRejected, ParamTimeout) as exc:
         raise SetupFailed(str(exc)) from None
+    outcome = None
     try:
-        return await _fly_prepared(session, scenario, opts, setup, payload_via_param=payload_via_param)
+        outcome = await _fly_prepared(session, scenario, opts, setup, payload_via_param=payload_via_param,
+                                      interrupts=interrupts)
     finally:
-        # After the disarm (the flight's own finally), on success, failure or interrupt.
-        restored = await restore_flight_params(session, saved, say)
-        if saved and any(p.changed for p in saved) and not restored:
+        # After the disarm (the flight's own finally), on success, failure or interrupt; never while
+        # the vehicle is armed (GUID_OPTIONS restored under a hovering ArduPilot makes thrust a climb rate).
+        had_changes = bool(params.changed)
+        restored = await params.give_back()
+        if had_changes and not restored and not session.state.armed:
             say("warning: some parameters were not restored (see above)")
+    return _report_left(session, outcome, params)
+
+
+def _report_left(session: VehicleSession, outcome: FlightOutcome, params: FlightParamsGuard) -> FlightOutcome:
+    """Say loudly (stderr, whatever the verbosity) when the vehicle is left armed; exit status 3
+    unless interrupted; ``vehicle_left_armed`` in the result."""
+    left = VehicleLeft.of(session, params.left_text())
+    outcome.result.extra["vehicle_left_armed"] = left.armed
+    if left.armed:
+        print(left.message(), file=sys.stderr, flush=True)
+        if outcome.exit_code != exit_codes.INTERRUPTED:
+            outcome.exit_code = exit_codes.VEHICLE_ARMED
+            if not outcome.reason:
+                outcome.reason = "vehicle left armed"
+    return outcome
 
 
 async def _fly_prepared(session: VehicleSession, scenario: Scenario, opts: FlightOptions, setup,
-                        *, payload_via_param: bool) -> FlightOutcome:
+                        *, payload_via_param: bool, interrupts: Interrupts | None = None) -> FlightOutcome:
     model = setup.model
     profile = setup.profile
     csv_path = os.path.join(opts.log_dir, "control.csv") if opts.log_dir else None
@@ -117,7 +145,10 @@ async def _fly_prepared(session: VehicleSession, scenario: Scenario, opts: Fligh
         _say(opts, "interrupted: landing")
     finally:
         flight_wall_s = time.monotonic() - wall0
-        await core.land_and_disarm(airborne=core.offboard_confirmed)
+        if interrupts is not None:
+            interrupts.landing = True  # from now on Ctrl-C only says how to stop waiting, then stops it
+        await core.land_and_disarm(airborne=core.offboard_confirmed,
+                                   stop=interrupts.stop_waiting if interrupts is not None else None)
         await core.stop()
 
     if core.crashed and exit_code == exit_codes.OK:
@@ -131,12 +162,13 @@ async def _fly_prepared(session: VehicleSession, scenario: Scenario, opts: Fligh
     return FlightOutcome(result, exit_code, reason, list(core.statustexts))
 
 
-async def fly_async(scenario: Scenario, opts: FlightOptions) -> FlightOutcome:
-    """Connect (or start the bundled emulator), fly, land; always clean up what was started."""
+async def fly_async(scenario: Scenario, opts: FlightOptions, *, interrupts: Interrupts | None = None) -> FlightOutcome:
+    """Connect (or start the bundled emulator), fly, land; always clean up what was started.
+    ``interrupts``: the signal handler's state (``fxt fly``), for the second and third Ctrl-C."""
     async with open_vehicle_link(opts, sim_payload_g=scenario.payload_g_at(0.0),
                                  say=lambda text: _say(opts, text)) as link:
         return await _fly_with_session(link.session, scenario, opts,
-                                       payload_via_param=opts.sim or opts.sim_in_process)
+                                       payload_via_param=opts.sim or opts.sim_in_process, interrupts=interrupts)
 
 
 def fly_scenario(scenario: Scenario, *, controller: str = "fxt", setpoint: str = "attitude", seed: int = 0,

@@ -94,6 +94,9 @@ class FlightOptions:
     autopilot: Autopilot = Autopilot.AUTO
     max_thrust_n: float | None = None
     personality: Personality = Personality.PX4
+    # After a link drop, how long the landing re-sends LAND until the vehicle acknowledges it, s
+    # (``fxt fly --recover-timeout``); the landing itself then has LAND_TIMEOUT_S.
+    recover_timeout_s: float = 60.0
 
     def __post_init__(self) -> None:
         self.controller = ControllerKind(self.controller)
