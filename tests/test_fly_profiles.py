@@ -163,6 +163,8 @@ def test_cli_profile_errors_and_usage():
 
 
 def test_dashboard_engine_flies_ardupilot_and_shows_the_profile_and_thrust_scale():
+    """Connecting changes nothing on the vehicle (issue 16, "fxt tui --connect"): GUID_OPTIONS /
+    ATC_ANGLE_BOOST are written when the dashboard takes control (the take-off) and restored on quit."""
     eng = FlightEngine(FlightOptions(sim_in_process=True, lockstep=True, verbose=False,
                                      personality="ardupilot")).start()
     try:
@@ -170,9 +172,10 @@ def test_dashboard_engine_flies_ardupilot_and_shows_the_profile_and_thrust_scale
         s = eng.snapshot()
         assert s.autopilot_profile == "ArduPilot Copter" and s.thrust_scale_source.startswith("SIM_THR_MAX_N")
         server = eng.link.server
-        assert server.params.get("GUID_OPTIONS") == 8
+        assert server.params.get("GUID_OPTIONS") == 0 and server.params.get("ATC_ANGLE_BOOST") == 1
         res = eng.takeoff().result(60)
         assert res.ok, res.message
+        assert server.params.get("GUID_OPTIONS") == 8 and server.params.get("ATC_ANGLE_BOOST") == 0
         assert eng.wait_until(lambda s: s.phase == "hover" and abs(s.h_m - 1.0) < 0.05, 30)
         assert eng.snapshot().mode == "GUIDED"
     finally:

@@ -18,13 +18,14 @@ from typing import Any, Awaitable, Callable
 from gcs.engine import poll_snapshot
 from gcs.flight.actions import LAND_TIMEOUT_S
 from gcs.flight.board import Board, EngineEvent, EngineSnapshot
+from gcs.flight.control_params import FlightParamsGuard
 from gcs.flight.core import ENGINE_STALL_TIMEOUT_S, FlightCore
 from gcs.flight.launch import VehicleLink, open_vehicle_link
 from gcs.flight.options import FlightOptions
 from gcs.flight.payload import max_payload_g, parse_payload_g
-from gcs.flight.phases import ActionResult, FlightError
+from gcs.flight.phases import ActionResult, FlightError, Phase
 from gcs.flight.segments import HOVER_ALT_M
-from gcs.flight.setup import apply_flight_params, prepare_vehicle, restore_flight_params
+from gcs.flight.setup import prepare_vehicle
 from gcs.scenarios import Scenario
 from link.session import ParamRejected, ParamTimeout, VehicleTimeout
 
@@ -151,7 +152,6 @@ class ThreadFlightEngine:
                 say = lambda text: self.board.event("info", text)  # noqa: E731
                 try:
                     setup = await prepare_vehicle(session, opts, say)
-                    saved = await apply_flight_params(session, setup.profile, say)
                 except (ValueError, RuntimeError, ParamTimeout, ParamRejected) as exc:
                     self._status("error", str(exc))
                     return
@@ -159,6 +159,12 @@ class ThreadFlightEngine:
                                   restart_driver=True, land_on_failure=True, live_bounds=True,
                                   driver_stall_timeout_s=ENGINE_STALL_TIMEOUT_S, board=self.board,
                                   max_payload_g_value=self.max_payload_g, thrust_scale=setup.scale)
+                # Watching changes nothing on the vehicle: its flight parameters are written when the
+                # dashboard takes control (arm, take-off, a scenario from the ground) and given back
+                # once it is landed and disarmed, or on quit (never while armed).
+                params = FlightParamsGuard(session, setup.profile, say)
+                core.flight_params = params
+                give_back = asyncio.ensure_future(params.watch(lambda: core.phase is Phase.IDLE))
                 try:
                     await core.probe_payload()
                     core.start()
@@ -176,8 +182,13 @@ class ThreadFlightEngine:
                             await core.land_and_disarm(airborne=core.airborne)
                     await core.stop()
                 finally:
+                    give_back.cancel()
+                    with contextlib.suppress(BaseException):
+                        await give_back
                     with contextlib.suppress(Exception):
-                        await restore_flight_params(session, saved, say)
+                        if not await params.give_back() and session.state.armed:
+                            self.board.event("error", f"vehicle still armed: flight parameters not restored: "
+                                                      f"{params.left_text()}")
         except OSError as exc:
             self._status("error", f"cannot open {opts.connect_url}: {exc}")
         finally:

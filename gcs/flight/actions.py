@@ -12,7 +12,7 @@ import contextlib
 import math
 import os
 import time
-from typing import Any, Awaitable, Callable
+from typing import TYPE_CHECKING, Any, Awaitable, Callable
 
 from controllers.cascade import ControllerKind
 from controllers.types import AxisRef, Reference
@@ -31,6 +31,9 @@ from gcs.flight.segments import (
 from gcs.scenarios import Scenario, load_scenario
 from gcs.tlog import TlogWriter
 from link.session import ArmingRefused, ParamRejected, ParamTimeout, SessionClosed
+
+if TYPE_CHECKING:
+    from gcs.flight.control_params import FlightParamsGuard
 
 
 OFFBOARD_WAIT_S = 3.0  # HEARTBEAT is 1 Hz: the mode change shows within about a second
@@ -67,7 +70,31 @@ async def _unless_stopped(aw: Awaitable[Any], stop: asyncio.Event | None) -> Any
 
 
 class FlightActions:
-    """The commands of :class:`gcs.flight.core.FlightCore` (which holds the state they use)."""
+    """The commands of :class:`gcs.flight.core.FlightCore` (which holds the state they use).
+
+    ``flight_params``: set by a host that changes the vehicle's flight parameters only when it takes
+    control (the dashboard): arming and entering the offboard mode write them first, and a failed
+    attempt that leaves the vehicle disarmed gives them back. None (``fxt fly``): the host writes
+    them itself before the flight."""
+
+    flight_params: "FlightParamsGuard | None" = None
+
+    async def _take_control(self) -> None:
+        """The flight parameters before anything arms or flies (FlightError when they cannot be set)."""
+        guard = self.flight_params
+        if guard is None:
+            return
+        try:
+            await guard.take()
+        except (ValueError, RuntimeError, ParamRejected, ParamTimeout) as exc:
+            raise FlightError(f"flight parameters not set: {exc}") from None
+
+    async def _control_not_taken(self) -> None:
+        """Taking control failed: give the parameters back if the vehicle stayed disarmed."""
+        guard = self.flight_params
+        if guard is not None and not self.session.state.armed:
+            with contextlib.suppress(Exception):
+                await guard.give_back()
 
     async def _wait_prestream(self) -> None:
         t_start = self.t
@@ -99,6 +126,8 @@ class FlightActions:
         self._yaw_q.reset()
         epoch = self._epoch
         try:
+            await self._take_control()
+            self._check_epoch(epoch)
             if prof.mode_before_arming:
                 self._set_phase(Phase.PRESTREAM)
                 await self._switch_to_offboard(epoch)
@@ -118,6 +147,7 @@ class FlightActions:
         except BaseException:
             if self.phase is Phase.PRESTREAM and epoch == self._epoch:
                 self._set_phase(Phase.IDLE)
+            await self._control_not_taken()
             raise
         if session.state.mode_name != off:
             raise FlightError(f"vehicle left {off} while arming (mode {session.state.mode_name})")
@@ -176,9 +206,14 @@ class FlightActions:
             return ActionResult(False, "no vehicle link")
         if st.armed:
             return ActionResult(True, "already armed")
+        try:
+            await self._take_control()
+        except FlightError as exc:
+            return ActionResult(False, str(exc))
         res = await self.session.arm()
         if res.accepted:
             return ActionResult(True, "armed (take off within 10 s or the vehicle disarms)")
+        await self._control_not_taken()
         why = st.last_flag_text or (self.statustexts[-1] if self.statustexts else "")
         return ActionResult(False, f"arm refused ({res.result_name}){': ' + why if why else ''}")
 

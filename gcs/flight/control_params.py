@@ -30,7 +30,8 @@ class FlightParamsGuard:
         self.say = say or (lambda text: None)
         self._saved: list[SavedParam] = []
         self._lock = asyncio.Lock()
-        self.taken = 0  # how many times control was taken (tests, reports)
+        self._armed_since_take = False
+        self.taken = 0  # how many times the parameters were written (tests, reports)
 
     @property
     def changed(self) -> list[SavedParam]:
@@ -47,6 +48,7 @@ class FlightParamsGuard:
                 return
             fresh = await apply_flight_params(self.session, self.profile, self.say)
             self._saved = [left.get(p.name, p) for p in fresh]
+            self._armed_since_take = False
             self.taken += 1
 
     async def give_back(self, only_if: Callable[[], bool] | None = None) -> bool:
@@ -64,6 +66,20 @@ class FlightParamsGuard:
             self._saved = [] if restored else [p for p in self.changed
                                                if not _same(params.get(p.name), p.previous)]
             return not self._saved
+
+    async def watch(self, idle: Callable[[], bool], poll_s: float = 0.2) -> None:
+        """Give the parameters back once the vehicle, armed after they were taken, is seen disarmed
+        with ``idle()`` true (the app no longer controls it: landed, disarmed, or a take-off that
+        never flew). Runs until cancelled."""
+        while True:
+            st = self.session.state
+            if self.changed:
+                if st.armed:
+                    self._armed_since_take = True
+                elif self._armed_since_take and st.connected and idle():
+                    if not await self.give_back(only_if=lambda: self._armed_since_take and idle()):
+                        self._armed_since_take = False  # not retried until the next flight or the quit
+            await asyncio.sleep(poll_s)
 
     def left_text(self) -> str:
         """The parameters still changed, each with the user's value, for a report ("" if none)."""

@@ -1,0 +1,160 @@
+"""Giving the vehicle back (issues 11 and 16): flight parameters written only when the app takes
+control and restored only once the vehicle is disarmed; after a link drop LAND is re-sent until the
+vehicle acknowledges it; a vehicle left armed is said loudly (exit status 3); Ctrl-C while landing
+says how to stop waiting, and the next one stops waiting cleanly (exit 130).
+
+In-process flights run against the emulator (``SimServer``) with the fault proxy between it and the
+app; subprocess ones are ``fxt fly`` itself (signals) and ``fxt sim`` (SIGSTOP). Timing is never
+asserted in wall time: what is checked is the order of events and the vehicle's state."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import io
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+
+from gcs import exit_codes
+from gcs.engine.thread import ThreadFlightEngine
+from gcs.flight.headless import fly_async
+from gcs.flight.interrupts import ALREADY_LANDING, Interrupts
+from gcs.flight.left_armed import VehicleLeft
+from gcs.flight.options import FlightOptions
+from gcs.scenarios import scenario_from_dict
+from link.faults import FaultProxy
+from sim_vehicle.mavlink_server import SimServer, SimServerConfig
+
+FXT = [sys.executable, "-m", "gcs"]
+
+HOVER = scenario_from_dict({
+    "name": "hover-from-ground", "duration_s": 10.0, "start": "ground", "metrics_from_s": 3.0,
+    "references": {"x": 0.0, "y": 0.0, "yaw": 0.0,
+                   "h": {"initial": 0.0, "segments": [{"type": "quintic", "t0": 0.0, "t1": 2.0, "to": 1.0}]}},
+})
+
+
+def _free_udp_port() -> int:
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+# ---- the pieces ------------------------------------------------------------------------------------
+
+
+def test_interrupts_first_cancels_second_warns_third_stops_waiting():
+    cancels = []
+    out = io.StringIO()
+    it = Interrupts(lambda: cancels.append(1), out=out)
+    it()
+    assert cancels == [1] and not it.stop_waiting.is_set() and out.getvalue() == ""
+    it.landing = True  # the flight's finally started landing
+    it()
+    assert ALREADY_LANDING in out.getvalue() and not it.stop_waiting.is_set()
+    it()
+    assert it.stop_waiting.is_set() and cancels == [1]  # never a second cancel
+    it()  # later ones change nothing
+    assert out.getvalue().count("\n") == 2
+
+
+def test_interrupt_while_already_landing_by_itself_only_warns():
+    cancels = []
+    it = Interrupts(lambda: cancels.append(1), out=io.StringIO())
+    it.landing = True  # the scenario ended: the flight lands on its own
+    it()
+    assert cancels == [] and it.warned and not it.stop_waiting.is_set()
+
+
+def test_vehicle_left_message_names_altitude_mode_link_and_age():
+    left = VehicleLeft(armed=True, h_m=1.234, mode="GUIDED", link_up=False, last_seen_s=4.25,
+                       params_left="GUID_OPTIONS = 8 (set it back to 0)")
+    msg = left.message()
+    assert msg.splitlines()[0] == "VEHICLE STILL ARMED: h=1.23 m, mode GUIDED, link lost, last seen 4.2 s ago"
+    assert "GUID_OPTIONS = 8 (set it back to 0)" in msg
+    assert VehicleLeft(armed=False, h_m=0.0, mode="LAND", link_up=True, last_seen_s=0.1).message() == ""
+
+
+# ---- the dashboard: parameters only while it controls the vehicle -----------------------------------
+
+
+class _ParamSpy:
+    """Samples (armed, GUID_OPTIONS, ATC_ANGLE_BOOST) of the in-process emulator from a thread."""
+
+    def __init__(self, server) -> None:
+        self.server = server
+        self.seen: list[tuple[bool, float, float]] = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            s = self.server
+            self.seen.append((bool(s.commander.armed), s.params.get("GUID_OPTIONS"), s.params.get("ATC_ANGLE_BOOST")))
+            time.sleep(0.002)
+
+    def stop(self) -> list[tuple[bool, float, float]]:
+        self._stop.set()
+        self._thread.join(2.0)
+        return self.seen
+
+
+def test_dashboard_changes_parameters_only_while_in_control_and_restores_after_the_disarm():
+    eng = ThreadFlightEngine(FlightOptions(sim_in_process=True, lockstep=True, verbose=False,
+                                           personality="ardupilot")).start()
+    spy = None
+    try:
+        assert eng.wait_until(lambda s: s.status == "connected", 15), eng.snapshot().detail
+        server = eng.link.server
+        spy = _ParamSpy(server)
+        time.sleep(0.5)  # just watching a disarmed vehicle
+        assert server.params.get("GUID_OPTIONS") == 0 and server.params.get("ATC_ANGLE_BOOST") == 1
+        for flight in range(2):  # twice: given back after the first, taken again for the second
+            res = eng.takeoff().result(60)
+            assert res.ok, res.message
+            assert eng.wait_until(lambda s: s.phase == "hover" and abs(s.h_m - 1.0) < 0.05, 30)
+            assert (server.params.get("GUID_OPTIONS"), server.params.get("ATC_ANGLE_BOOST")) == (8, 0)
+            res = eng.land().result(30)
+            assert res.ok, res.message
+            assert eng.wait_until(lambda s: not s.armed and s.phase == "idle", 60), eng.snapshot().phase
+            # Given back once landed and disarmed, while the dashboard keeps running.
+            assert eng.wait_until(lambda s: server.params.get("GUID_OPTIONS") == 0
+                                  and server.params.get("ATC_ANGLE_BOOST") == 1, 10), flight
+        assert eng.core.flight_params.taken == 2
+        seen = spy.stop()
+    finally:
+        if spy is not None:
+            spy.stop()
+        eng.close()
+    armed = [(g, b) for a, g, b in seen if a]
+    assert armed and set(armed) == {(8.0, 0.0)}  # never armed with the user's values: never restored in the air
+    assert server.params.get("GUID_OPTIONS") == 0 and server.params.get("ATC_ANGLE_BOOST") == 1
+
+
+def test_dashboard_quit_while_hovering_lands_then_restores():
+    eng = ThreadFlightEngine(FlightOptions(sim_in_process=True, lockstep=True, verbose=False,
+                                           personality="ardupilot")).start()
+    try:
+        assert eng.wait_until(lambda s: s.status == "connected", 15), eng.snapshot().detail
+        server = eng.link.server
+        res = eng.start_scenario("hover").result(60)  # a scenario from the ground takes control too
+        assert res.ok, res.message
+        assert eng.wait_until(lambda s: s.armed and s.h_m > 0.5, 30)
+        assert server.params.get("GUID_OPTIONS") == 8
+        spy = _ParamSpy(server)
+    finally:
+        eng.close()
+    seen = spy.stop()
+    assert not server.commander.armed
+    assert {(g, b) for a, g, b in seen if a} <= {(8.0, 0.0)}
+    assert server.params.get("GUID_OPTIONS") == 0 and server.params.get("ATC_ANGLE_BOOST") == 1
