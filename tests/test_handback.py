@@ -158,3 +158,89 @@ def test_dashboard_quit_while_hovering_lands_then_restores():
     assert not server.commander.armed
     assert {(g, b) for a, g, b in seen if a} <= {(8.0, 0.0)}
     assert server.params.get("GUID_OPTIONS") == 0 and server.params.get("ATC_ANGLE_BOOST") == 1
+
+
+# ---- a link drop during the flight (the fault proxy between emulator and app) -------------------------
+
+
+@contextlib.asynccontextmanager
+async def ardupilot_rig():
+    """The ArduPilot personality (GUID_TIMEOUT: holds its altitude armed, as ArduCopter does) behind
+    the fault proxy; the app listens on ``url``. Yields (proxy, server, url, events [(sim t, text)])."""
+    gport = _free_udp_port()
+    proxy = FaultProxy(("127.0.0.1", 0), ("127.0.0.1", gport))
+    await proxy.start()
+    server = SimServer(SimServerConfig(mavlink_url=f"udpout:127.0.0.1:{proxy.listen_address[1]}",
+                                       personality="ardupilot", arming_delay_s=0.5, land_speed_m_s=1.0))
+    events: list[tuple[float, str]] = []
+    server.on_event = lambda e: events.append((e.t_s, e.text))
+    await server.start()
+    try:
+        yield proxy, server, f"udpin:127.0.0.1:{gport}", events
+    finally:
+        await server.stop()
+        await proxy.stop()
+
+
+async def _param_watch(server, seen: list) -> None:
+    while True:
+        seen.append((bool(server.commander.armed), server.params.get("GUID_OPTIONS"), server.vehicle.t_s))
+        await asyncio.sleep(0.005)
+
+
+@pytest.mark.realtime
+@pytest.mark.timeout(120)
+async def test_6s_link_cut_land_resent_after_it_then_disarmed_then_params_restored():
+    """Issue 16 row "6 s TCP cut": LAND is sent while the link is down and lost; it must be re-sent
+    once the link is back, and the parameters restored only after the disarm (never while hovering)."""
+    async with ardupilot_rig() as (proxy, server, url, events):
+        cut = {}
+
+        async def cutter():
+            while not (server.commander.armed and -server.vehicle.body.position_ned_m[2] > 0.8):
+                await asyncio.sleep(0.01)
+            await asyncio.sleep(1.0)
+            cut["start"] = server.vehicle.t_s
+            proxy.cut(6.0)  # both directions: nothing reaches either side
+            while proxy.is_cut("to_target") or proxy.is_cut("to_client"):
+                await asyncio.sleep(0.01)
+            cut["end"] = server.vehicle.t_s
+
+        seen: list = []
+        watch = asyncio.ensure_future(_param_watch(server, seen))
+        task = asyncio.ensure_future(cutter())
+        try:
+            out = await fly_async(HOVER, FlightOptions(connect_url=url, verbose=False))
+        finally:
+            watch.cancel()
+        await task
+        assert out.exit_code == exit_codes.FAILED, out.reason  # the flight failed (link lost)...
+        assert out.result.summary()["vehicle_left_armed"] is False  # ...but the vehicle was brought down
+        land_t = [t for t, text in events if text == "Mode LAND"]
+        assert land_t and land_t[0] > cut["end"], (land_t, cut)  # LAND got through only after the cut
+        assert not server.commander.armed and server.vehicle.on_ground and not server.vehicle.crashed
+        # Hovering at the vehicle's own GUID_TIMEOUT hold all through the cut: never restored while armed.
+        assert not [s for s in seen if s[0] and s[1] != 8.0]
+        assert server.params.get("GUID_OPTIONS") == 0 and server.params.get("ATC_ANGLE_BOOST") == 1
+
+
+@pytest.mark.realtime
+@pytest.mark.timeout(120)
+async def test_link_lost_for_longer_than_recover_timeout_leaves_params_and_says_vehicle_still_armed(capfd):
+    async with ardupilot_rig() as (proxy, server, url, events):
+        async def cutter():
+            while not (server.commander.armed and -server.vehicle.body.position_ned_m[2] > 0.8):
+                await asyncio.sleep(0.01)
+            await asyncio.sleep(1.0)
+            proxy.cut(12.0)
+
+        task = asyncio.ensure_future(cutter())
+        out = await fly_async(HOVER, FlightOptions(connect_url=url, verbose=False, recover_timeout_s=4.0))
+        await task
+        err = capfd.readouterr().err
+        assert out.exit_code == exit_codes.VEHICLE_ARMED, out.reason
+        assert out.result.summary()["vehicle_left_armed"] is True
+        assert "VEHICLE STILL ARMED: h=" in err and "mode GUIDED, link lost, last seen" in err, err
+        assert "GUID_OPTIONS = 8 (set it back to 0)" in err and "ATC_ANGLE_BOOST = 0 (set it back to 1)" in err
+        assert server.commander.armed and server.params.get("GUID_OPTIONS") == 8  # not touched while armed
+        assert not [t for t, text in events if text == "Mode LAND"]
