@@ -244,3 +244,96 @@ async def test_link_lost_for_longer_than_recover_timeout_leaves_params_and_says_
         assert "GUID_OPTIONS = 8 (set it back to 0)" in err and "ATC_ANGLE_BOOST = 0 (set it back to 1)" in err
         assert server.commander.armed and server.params.get("GUID_OPTIONS") == 8  # not touched while armed
         assert not [t for t, text in events if text == "Mode LAND"]
+
+
+# ---- subprocesses: fxt fly against fxt sim (SIGSTOP), fxt fly --sim (Ctrl-C) ------------------------
+
+
+class _Proc:
+    """A subprocess whose stderr lines are collected by a thread (``wait_line`` waits for one)."""
+
+    def __init__(self, argv: list[str], **kw) -> None:
+        self.proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw)
+        self.lines: list[str] = []
+        self._cv = threading.Condition()
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+
+    def _read(self) -> None:
+        for line in self.proc.stderr:
+            with self._cv:
+                self.lines.append(line.rstrip("\n"))
+                self._cv.notify_all()
+
+    def wait_line(self, needle: str, timeout_s: float) -> str:
+        deadline = time.monotonic() + timeout_s
+        with self._cv:
+            while True:
+                for line in self.lines:
+                    if needle in line:
+                        return line
+                left = deadline - time.monotonic()
+                if left <= 0 or self.proc.poll() is not None and not self._reader.is_alive():
+                    raise AssertionError(f"no line with {needle!r} in:\n" + "\n".join(self.lines))
+                self._cv.wait(min(left, 0.1))
+
+    def finish(self, timeout_s: float) -> tuple[int, str, str]:
+        out = self.proc.stdout.read() if self.proc.wait(timeout_s) is not None else ""
+        self._reader.join(5.0)
+        return self.proc.returncode, out, "\n".join(self.lines)
+
+    def kill(self) -> None:
+        if self.proc.poll() is None:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(self.proc.pid, signal.SIGCONT)
+            self.proc.kill()
+            self.proc.wait(10)
+
+
+def _fly_against_sim_with_sigstop(*fly_args: str) -> tuple[int, dict, str]:
+    """``fxt fly`` against an ``fxt sim --personality ardupilot`` stopped (SIGSTOP) for 3 s while
+    hovering. Returns the exit status, the JSON and fxt fly's stderr."""
+    port = _free_udp_port()
+    sim = _Proc([*FXT, "sim", "--mavlink", f"udpout:127.0.0.1:{port}", "--personality", "ardupilot",
+                 "--arming-delay", "0.5"])
+    fly = None
+    try:
+        fly = _Proc([*FXT, "fly", "--connect", f"udpin:127.0.0.1:{port}", "--scenario", "hover", "--duration", "20",
+                     "--json", *fly_args])
+        fly.wait_line("GUIDED: flying hover", 60)
+        time.sleep(4.0)  # climbed and hovering
+        os.kill(sim.proc.pid, signal.SIGSTOP)
+        try:
+            time.sleep(3.0)
+        finally:
+            os.kill(sim.proc.pid, signal.SIGCONT)
+        code, out, err = fly.finish(120)
+        return code, json.loads(out), err
+    finally:
+        if fly is not None:
+            fly.kill()
+        sim.kill()
+
+
+@pytest.mark.realtime
+@pytest.mark.timeout(200)
+def test_emulator_sigstop_3s_landing_recovers_then_disarms_then_restores():
+    """Issue 11 row "emulator SIGSTOP 3 s": LAND unanswered while the vehicle is stopped is re-sent
+    until it is acknowledged; the vehicle (ArduPilot: holds on GUID_TIMEOUT) lands, disarms, then the
+    parameters come back. The flight still failed (its telemetry stopped)."""
+    code, summary, err = _fly_against_sim_with_sigstop()
+    assert code == exit_codes.FAILED, err
+    assert summary["vehicle_left_armed"] is False and summary["outcome"] == "failed"
+    assert "VEHICLE STILL ARMED" not in err
+    assert err.index("disarmed (ON_GROUND)") < err.index("restored GUID_OPTIONS = 0, ATC_ANGLE_BOOST = 1"), err
+
+
+@pytest.mark.realtime
+@pytest.mark.timeout(200)
+def test_emulator_sigstop_3s_beyond_recover_timeout_exits_3_saying_vehicle_still_armed():
+    code, summary, err = _fly_against_sim_with_sigstop("--recover-timeout", "1")
+    assert code == exit_codes.VEHICLE_ARMED == 3, err
+    assert summary["vehicle_left_armed"] is True
+    line = next(ln for ln in err.splitlines() if ln.startswith("VEHICLE STILL ARMED: "))
+    assert " m, mode GUIDED, link " in line and " ago" in line, line
+    assert "GUID_OPTIONS = 8 (set it back to 0)" in err and "restored GUID_OPTIONS" not in err
