@@ -337,3 +337,53 @@ def test_emulator_sigstop_3s_beyond_recover_timeout_exits_3_saying_vehicle_still
     line = next(ln for ln in err.splitlines() if ln.startswith("VEHICLE STILL ARMED: "))
     assert " m, mode GUIDED, link " in line and " ago" in line, line
     assert "GUID_OPTIONS = 8 (set it back to 0)" in err and "restored GUID_OPTIONS" not in err
+
+
+def _fly_sim_and_interrupt() -> _Proc:
+    """``fxt fly --sim`` (ArduPilot personality), real time, interrupted once while hovering."""
+    fly = _Proc([*FXT, "fly", "--sim", "--personality", "ardupilot", "--scenario", "hover", "--duration", "30"])
+    fly.wait_line("GUIDED: flying hover", 60)
+    time.sleep(3.0)  # climbed and hovering
+    fly.proc.send_signal(signal.SIGINT)
+    fly.wait_line("fxt fly: landing", 30)  # LAND accepted: the vehicle is landing
+    return fly
+
+
+def _clean_exit(err: str) -> None:
+    assert "Task was destroyed" not in err and "Traceback" not in err, err
+    assert "interrupted before the flight started" not in err, err
+
+
+@pytest.mark.realtime
+@pytest.mark.timeout(180)
+def test_third_ctrl_c_while_landing_stops_waiting_cleanly_and_leaves_params_of_the_armed_vehicle():
+    fly = _fly_sim_and_interrupt()
+    try:
+        fly.proc.send_signal(signal.SIGINT)
+        fly.wait_line("already landing; press Ctrl-C again to stop waiting (the vehicle keeps landing on its own)", 10)
+        fly.proc.send_signal(signal.SIGINT)
+        code, _, err = fly.finish(60)
+    finally:
+        fly.kill()
+    assert code == exit_codes.INTERRUPTED == 130, err
+    _clean_exit(err)
+    assert "stopped waiting for the landing" in err
+    # Still landing when the app stopped: armed, so the parameters were left, and said.
+    assert "VEHICLE STILL ARMED: h=" in err and "GUID_OPTIONS = 8 (set it back to 0)" in err, err
+    assert "restored GUID_OPTIONS" not in err
+
+
+@pytest.mark.realtime
+@pytest.mark.timeout(180)
+def test_second_ctrl_c_while_landing_only_warns_then_lands_disarms_and_restores():
+    fly = _fly_sim_and_interrupt()
+    try:
+        fly.proc.send_signal(signal.SIGINT)
+        code, _, err = fly.finish(90)
+    finally:
+        fly.kill()
+    assert code == exit_codes.INTERRUPTED, err
+    _clean_exit(err)
+    assert "already landing; press Ctrl-C again to stop waiting" in err
+    assert err.index("disarmed (ON_GROUND)") < err.index("restored GUID_OPTIONS = 0, ATC_ANGLE_BOOST = 1"), err
+    assert "VEHICLE STILL ARMED" not in err
