@@ -3,7 +3,9 @@
 
 Exit status (:mod:`gcs.exit_codes`): 0 on success, 2 on bad usage (argparse's convention, also for
 values it cannot check, such as an unknown scenario), 1 on a failed flight (crash, divergence,
-vehicle lost), 130 when interrupted.
+vehicle lost), 3 when ``fxt fly`` ends with the vehicle still armed (or its state unknown: link lost;
+said on stderr as ``VEHICLE STILL ARMED ...``, ``"vehicle_left_armed": true`` in ``--json``), 130
+when interrupted.
 """
 
 from __future__ import annotations
