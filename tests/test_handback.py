@@ -84,6 +84,68 @@ def test_vehicle_left_message_names_altitude_mode_link_and_age():
     assert VehicleLeft(armed=False, h_m=0.0, mode="LAND", link_up=True, last_seen_s=0.1).message() == ""
 
 
+class _FakeParamSession:
+    """Just what FlightParamsGuard uses of a session: its state (armed, params) and the two calls.
+    ``fail_restore``: names whose restore the vehicle does not confirm."""
+
+    def __init__(self) -> None:
+        from link.state import VehicleState
+
+        self.state = VehicleState(armed=False, params={"GUID_OPTIONS": 0.0, "ATC_ANGLE_BOOST": 1.0})
+        self.fail_restore: set[str] = set()
+        self.writes: list[tuple[str, float]] = []
+
+    async def apply_flight_params(self, profile):
+        from link.session import SavedParam
+
+        saved = []
+        for name, flight in (("GUID_OPTIONS", 8.0), ("ATC_ANGLE_BOOST", 0.0)):
+            previous = self.state.params[name]
+            changed = previous != flight
+            if changed:
+                self.state.params[name] = flight
+                self.writes.append((name, flight))
+            saved.append(SavedParam(name, previous, flight, 9, changed))
+        return saved
+
+    async def restore_params(self, saved):
+        problems = []
+        for p in reversed(saved):
+            if not p.changed:
+                continue
+            if p.name in self.fail_restore:
+                problems.append(f"{p.name} not restored to {p.previous:g}: set it by hand")
+                continue
+            self.state.params[p.name] = p.previous
+            self.writes.append((p.name, p.previous))
+        return problems
+
+
+async def test_flight_params_guard_never_restores_while_armed_and_keeps_the_users_values():
+    from gcs.flight.control_params import FlightParamsGuard
+    from link.profiles import ARDUPILOT
+
+    s = _FakeParamSession()
+    guard = FlightParamsGuard(s, ARDUPILOT)
+    await guard.take()
+    await guard.take()  # taking control again while holding it writes nothing
+    assert s.writes == [("GUID_OPTIONS", 8.0), ("ATC_ANGLE_BOOST", 0.0)] and guard.taken == 1
+    s.state.armed = True
+    assert await guard.give_back() is False  # armed: left as they are
+    assert s.state.params == {"GUID_OPTIONS": 8.0, "ATC_ANGLE_BOOST": 0.0}
+    assert guard.left_text() == "GUID_OPTIONS = 8 (set it back to 0), ATC_ANGLE_BOOST = 0 (set it back to 1)"
+    s.state.armed = False
+    assert await guard.give_back(only_if=lambda: False) is False  # the host says it is not idle
+    s.fail_restore = {"GUID_OPTIONS"}
+    assert await guard.give_back() is False  # one not confirmed: it stays listed
+    assert s.state.params == {"GUID_OPTIONS": 8.0, "ATC_ANGLE_BOOST": 1.0}
+    assert guard.left_text() == "GUID_OPTIONS = 8 (set it back to 0)"
+    await guard.take()  # the next flight: the user's 0 is still what is restored, not the 8 left on it
+    s.fail_restore = set()
+    assert await guard.give_back() is True
+    assert s.state.params == {"GUID_OPTIONS": 0.0, "ATC_ANGLE_BOOST": 1.0} and guard.left_text() == ""
+
+
 # ---- the dashboard: parameters only while it controls the vehicle -----------------------------------
 
 

@@ -30,6 +30,7 @@ class FlightParamsGuard:
         self.say = say or (lambda text: None)
         self._saved: list[SavedParam] = []
         self._lock = asyncio.Lock()
+        self._held = False  # the flight values are on the vehicle (take() done, no give-back since)
         self._armed_since_take = False
         self.taken = 0  # how many times the parameters were written (tests, reports)
 
@@ -43,11 +44,12 @@ class FlightParamsGuard:
         :func:`~gcs.flight.setup.apply_flight_params` raises (ParamRejected, ParamTimeout,
         UnsupportedSetup when the vehicle would read thrust as a climb rate), the ones written undone."""
         async with self._lock:
-            left = {p.name: p for p in self.changed}  # a failed restore: keep the user's values
-            if self._saved and len(left) == len(self._saved):
+            if self._held:
                 return
+            left = {p.name: p for p in self.changed}  # a failed restore: keep the user's values
             fresh = await apply_flight_params(self.session, self.profile, self.say)
             self._saved = [left.get(p.name, p) for p in fresh]
+            self._held = True
             self._armed_since_take = False
             self.taken += 1
 
@@ -56,15 +58,17 @@ class FlightParamsGuard:
         once the lock is held, is False). True when nothing is left changed."""
         async with self._lock:
             if not self.changed:
-                self._saved = []
+                self._saved, self._held = [], False
                 return True
             if self.session.state.armed or (only_if is not None and not only_if()):
                 return False
             restored = await restore_flight_params(self.session, self._saved, self.say)
             params = self.session.state.params
-            # Keep what did not come back (restore_params says which, with the value to set by hand).
+            # Keep what did not come back (restore_params says which, with the value to set by hand);
+            # the next take() writes them all again, keeping the user's values of these.
             self._saved = [] if restored else [p for p in self.changed
                                                if not _same(params.get(p.name), p.previous)]
+            self._held = False
             return not self._saved
 
     async def watch(self, idle: Callable[[], bool], poll_s: float = 0.2) -> None:
