@@ -230,10 +230,13 @@ class ThreadFlightEngine:
                 return f": {tail}"
         return ""
 
-    def close(self, *, land: bool = True, timeout_s: float = LAND_TIMEOUT_S + 30.0) -> None:
-        """Land first (when ``land`` and airborne), stop the loop, the emulator, the thread."""
+    def close(self, *, land: bool = True, timeout_s: float | None = None) -> None:
+        """Land first (when ``land`` and airborne), stop the loop, the emulator, the thread.
+        ``timeout_s`` (default: the landing's budgets, recover_timeout_s + LAND_TIMEOUT_S, + 30 s)."""
         if self._thread is None:
             return
+        if timeout_s is None:
+            timeout_s = self.opts.recover_timeout_s + LAND_TIMEOUT_S + 30.0
         self._close_land = land
         if self.loop is not None and not self._done.is_set():
             with contextlib.suppress(RuntimeError):
