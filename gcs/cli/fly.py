@@ -9,9 +9,17 @@ import signal
 import sys
 
 from gcs import exit_codes
-from gcs.cli.common import UsageError, options_from_args, positive_float, print_summary, scenario_from_args
 from controllers.tuning import PRESETS
+from gcs.cli.common import (
+    UsageError,
+    nonnegative_float,
+    options_from_args,
+    positive_float,
+    print_summary,
+    scenario_from_args,
+)
 from gcs.flight.headless import SetupFailed, fly_async
+from gcs.flight.interrupts import Interrupts
 from gcs.flight.setup import load_tuning
 from link.session import VehicleTimeout
 
@@ -37,6 +45,9 @@ def add_fly_arguments(p: argparse.ArgumentParser) -> None:
                    help="never command more than this normalised collective thrust (default 0.9; 0.2..1)")
     p.add_argument("--accept-degraded", action="store_true",
                    help="exit 0 for a flight that completed but missed its quality limits (default: exit 4)")
+    p.add_argument("--recover-timeout", type=nonnegative_float, default=60.0, metavar="S",
+                   help="after a link drop, keep re-sending LAND until the vehicle acknowledges it for up to S s "
+                        "(default 60); a vehicle left armed is reported (VEHICLE STILL ARMED) with exit status 3")
 
 
 def _check_fly_args(args: argparse.Namespace) -> None:
@@ -59,14 +70,18 @@ def run_fly(args: argparse.Namespace) -> int:
     try:
         opts = options_from_args(args, vehicle_timeout_s=args.vehicle_timeout, autopilot=args.autopilot,
                                  max_thrust_n=args.max_thrust, personality=args.personality, tuning=args.tuning,
-                                 thrust_ceiling=args.thrust_ceiling, accept_degraded=args.accept_degraded)
+                                 thrust_ceiling=args.thrust_ceiling, accept_degraded=args.accept_degraded,
+                                 recover_timeout_s=args.recover_timeout)
     except ValueError as exc:
         raise UsageError(str(exc)) from None
     loop = asyncio.new_event_loop()
-    task = loop.create_task(fly_async(scenario, opts))
+    interrupts = Interrupts(lambda: task.cancel())
+    task = loop.create_task(fly_async(scenario, opts, interrupts=interrupts))
+    # The first Ctrl-C / SIGTERM lands (cancels the flight, whose finally lands); while landing the
+    # next says how to stop waiting, the one after stops waiting (gcs.flight.interrupts).
     for sig in (signal.SIGINT, signal.SIGTERM):
         with contextlib.suppress(NotImplementedError, RuntimeError):
-            loop.add_signal_handler(sig, task.cancel)
+            loop.add_signal_handler(sig, interrupts)
     try:
         outcome = loop.run_until_complete(_shielded(task))
     except VehicleTimeout as exc:
@@ -82,10 +97,22 @@ def run_fly(args: argparse.Namespace) -> int:
         print(f"fxt fly: error: cannot open {opts.connect_url}: {exc}", file=sys.stderr)
         return exit_codes.FAILED
     finally:
-        loop.close()
+        _close_loop(loop)
     notes = [f"logs: {opts.log_dir}/flight.tlog, {opts.log_dir}/control.csv"] if opts.log_dir else []
     print_summary(outcome.result.summary(), args.json, *notes)
     return outcome.exit_code
+
+
+def _close_loop(loop: asyncio.AbstractEventLoop) -> None:
+    """Finish whatever the flight left on the loop (none expected) so nothing is destroyed pending."""
+    leftover = asyncio.all_tasks(loop)
+    for t in leftover:
+        t.cancel()
+    with contextlib.suppress(Exception):
+        if leftover:
+            loop.run_until_complete(asyncio.gather(*leftover, return_exceptions=True))
+        loop.run_until_complete(loop.shutdown_asyncgens())
+    loop.close()
 
 
 async def _shielded(task: asyncio.Task):

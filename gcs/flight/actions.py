@@ -12,7 +12,7 @@ import contextlib
 import math
 import os
 import time
-from typing import Any, Callable
+from typing import TYPE_CHECKING, Any, Awaitable, Callable
 
 from controllers.cascade import ControllerKind
 from controllers.types import AxisRef, Reference
@@ -32,22 +32,69 @@ from gcs.scenarios import Scenario, load_scenario
 from gcs.tlog import TlogWriter
 from link.session import ArmingRefused, ParamRejected, ParamTimeout, SessionClosed
 
+if TYPE_CHECKING:
+    from gcs.flight.control_params import FlightParamsGuard
+
 
 OFFBOARD_WAIT_S = 3.0  # HEARTBEAT is 1 Hz: the mode change shows within about a second
 LAND_TIMEOUT_S = 60.0
 
 
-async def wait_for(predicate: Callable[[], bool], timeout_s: float, poll_s: float = 0.02) -> bool:
+async def wait_for(predicate: Callable[[], bool], timeout_s: float, poll_s: float = 0.02,
+                   stop: asyncio.Event | None = None) -> bool:
+    """Poll ``predicate`` every ``poll_s`` s for up to ``timeout_s`` s (or until ``stop`` is set);
+    whether it held."""
     deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
+    while time.monotonic() < deadline and not (stop is not None and stop.is_set()):
         if predicate():
             return True
-        await asyncio.sleep(poll_s)
+        await asyncio.sleep(min(poll_s, max(0.0, deadline - time.monotonic())))
     return predicate()
 
 
+async def _unless_stopped(aw: Awaitable[Any], stop: asyncio.Event | None) -> Any:
+    """``await aw``, or None as soon as ``stop`` is set (``aw`` is then cancelled)."""
+    if stop is None:
+        return await aw
+    task = asyncio.ensure_future(aw)
+    stopper = asyncio.ensure_future(stop.wait())
+    try:
+        await asyncio.wait({task, stopper}, return_when=asyncio.FIRST_COMPLETED)
+    finally:
+        stopper.cancel()
+        if not task.done():
+            task.cancel()
+            with contextlib.suppress(BaseException):
+                await task
+    return None if task.cancelled() else task.result()
+
+
 class FlightActions:
-    """The commands of :class:`gcs.flight.core.FlightCore` (which holds the state they use)."""
+    """The commands of :class:`gcs.flight.core.FlightCore` (which holds the state they use).
+
+    ``flight_params``: set by a host that changes the vehicle's flight parameters only when it takes
+    control (the dashboard): arming and entering the offboard mode write them first, and a failed
+    attempt that leaves the vehicle disarmed gives them back. None (``fxt fly``): the host writes
+    them itself before the flight."""
+
+    flight_params: "FlightParamsGuard | None" = None
+
+    async def _take_control(self) -> None:
+        """The flight parameters before anything arms or flies (FlightError when they cannot be set)."""
+        guard = self.flight_params
+        if guard is None:
+            return
+        try:
+            await guard.take()
+        except (ValueError, RuntimeError, ParamRejected, ParamTimeout) as exc:
+            raise FlightError(f"flight parameters not set: {exc}") from None
+
+    async def _control_not_taken(self) -> None:
+        """Taking control failed: give the parameters back if the vehicle stayed disarmed."""
+        guard = self.flight_params
+        if guard is not None and not self.session.state.armed:
+            with contextlib.suppress(Exception):
+                await guard.give_back()
 
     async def _wait_prestream(self) -> None:
         t_start = self.t
@@ -79,6 +126,8 @@ class FlightActions:
         self.handed_over = False
         epoch = self._epoch
         try:
+            await self._take_control()
+            self._check_epoch(epoch)
             if prof.mode_before_arming:
                 self._set_phase(Phase.PRESTREAM)
                 await self._switch_to_offboard(epoch)
@@ -98,6 +147,7 @@ class FlightActions:
         except BaseException:
             if self.phase is Phase.PRESTREAM and epoch == self._epoch:
                 self._set_phase(Phase.IDLE)
+            await self._control_not_taken()
             raise
         if session.state.mode_name != off:
             raise FlightError(f"vehicle left {off} while arming (mode {session.state.mode_name})")
@@ -156,9 +206,14 @@ class FlightActions:
             return ActionResult(False, "no vehicle link")
         if st.armed:
             return ActionResult(True, "already armed")
+        try:
+            await self._take_control()
+        except FlightError as exc:
+            return ActionResult(False, str(exc))
         res = await self.session.arm()
         if res.accepted:
             return ActionResult(True, "armed (take off within 10 s or the vehicle disarms)")
+        await self._control_not_taken()
         why = st.last_flag_text or (self.statustexts[-1] if self.statustexts else "")
         return ActionResult(False, f"arm refused ({res.result_name}){': ' + why if why else ''}")
 
@@ -361,29 +416,74 @@ class FlightActions:
         self._say("landing")
         return ActionResult(True, "landing")
 
-    async def land_and_disarm(self, *, airborne: bool = True, timeout_s: float = LAND_TIMEOUT_S) -> bool:
+    async def land_and_disarm(self, *, airborne: bool = True, timeout_s: float = LAND_TIMEOUT_S,
+                              recover_timeout_s: float | None = None, stop: asyncio.Event | None = None) -> bool:
         """Land (when ``airborne``), wait for the vehicle to be on the ground and disarmed (disarming it
-        there if it does not itself). True when disarmed."""
+        there if it does not itself). True when disarmed.
+
+        The link may be down or the vehicle stalled: LAND (the profile's) is then re-sent until the
+        vehicle acknowledges it once it answers again, for up to ``recover_timeout_s`` (default
+        ``opts.recover_timeout_s``); the landing and the disarm then have ``timeout_s``, link drops
+        meanwhile waited out within it. ``stop`` set (a third Ctrl-C): stop waiting at once."""
         session = self.session
-        with contextlib.suppress(Exception):
-            if airborne and session.state.connected:
-                await self.land()
-        if self.phase is not Phase.LANDING:
+        st = session.state
+        recover_s = self.opts.recover_timeout_s if recover_timeout_s is None else recover_timeout_s
+        need_land = airborne
+        if not need_land and self.phase is not Phase.LANDING:
             self._set_phase(Phase.IDLE)
-        if not session.state.connected:
-            return not session.state.armed
-        with contextlib.suppress(Exception):
-            if session.state.armed:
-                landed = await wait_for(lambda: not session.state.armed or session.state.landed_state == "ON_GROUND",
-                                         timeout_s, poll_s=0.05)
-                if landed and session.state.armed:
-                    await wait_for(lambda: not session.state.armed, 3.0, poll_s=0.05)
-                if session.state.armed and session.state.landed_state == "ON_GROUND":
-                    await session.disarm()
-        if self.phase is Phase.LANDING and not session.state.armed:
+        reach_by = time.monotonic() + recover_s  # LAND acknowledged by then, or give up
+        land_by: float | None = None  # landed and disarmed by then
+        attempts = 0
+        while not (stop is not None and stop.is_set()):
+            if st.connected and not st.armed:
+                break
+            now = time.monotonic()
+            if not need_land and land_by is None:
+                land_by = now + timeout_s
+            deadline = reach_by if land_by is None else land_by
+            if now >= deadline:
+                break
+            if not st.connected:
+                await wait_for(lambda: st.connected, deadline - now, poll_s=0.05, stop=stop)
+                continue
+            if need_land:
+                attempts += 1
+                res = await _unless_stopped(self._land_once(), stop)
+                if self.phase is not Phase.LANDING:
+                    self._set_phase(Phase.IDLE)  # no setpoints into a mode that may be ignoring them
+                if res is None:
+                    break
+                if res.ok:
+                    need_land = False
+                    if attempts > 1:
+                        self._say(f"{res.message} (LAND acknowledged after {attempts} attempts)")
+                elif attempts == 1 or attempts % 5 == 0:
+                    self._say(f"{res.message}: re-sending LAND for up to {max(0.0, reach_by - now):.0f} s more")
+                if not res.ok:
+                    await wait_for(lambda: False, 0.25, stop=stop)  # a refusal comes at once: do not flood
+                continue
+            # LAND acknowledged (or not needed): wait for the ground, a disarm, or a link drop.
+            on_ground = await wait_for(lambda: not st.connected or not st.armed or st.landed_state == "ON_GROUND",
+                                       deadline - now, poll_s=0.05, stop=stop)
+            if not on_ground or not st.connected or not st.armed:
+                continue
+            if await wait_for(lambda: not st.armed or not st.connected, 3.0, poll_s=0.05, stop=stop):
+                continue  # disarmed itself (or the link dropped: wait for it above)
+            if st.landed_state == "ON_GROUND" and not (stop is not None and stop.is_set()):
+                with contextlib.suppress(Exception):
+                    await _unless_stopped(session.disarm(), stop)
+                # Its HEARTBEAT (1 Hz) shows the disarm.
+                await wait_for(lambda: not st.armed or not st.connected, 2.0, poll_s=0.05, stop=stop)
+        if self.phase is not Phase.IDLE and (self.phase is not Phase.LANDING or not st.armed):
             self._set_phase(Phase.IDLE)
-        self._say(f"{'disarmed' if not session.state.armed else 'still armed!'} ({session.state.landed_state})")
-        return not session.state.armed
+        self._say(f"{'disarmed' if not st.armed else 'still armed!'} ({st.landed_state})")
+        return not st.armed
+
+    async def _land_once(self) -> ActionResult:
+        try:
+            return await self.land()
+        except Exception as exc:  # noqa: BLE001 - a failed attempt, retried
+            return ActionResult(False, f"LAND not sent ({type(exc).__name__}: {exc})")
 
     async def emergency_disarm(self) -> ActionResult:
         """Force disarm at once (MAV_CMD_COMPONENT_ARM_DISARM with 21196): the motors stop."""

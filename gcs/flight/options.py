@@ -98,6 +98,9 @@ class FlightOptions:
     tuning: str = "auto"  # a controllers.tuning preset name, a tuning JSON file, or auto (from the vehicle)
     thrust_ceiling: float = 0.9  # collective thrust never commanded above this (normalised, 0..1]
     accept_degraded: bool = False  # exit 0 for a degraded (not failed) flight
+    # After a link drop, how long the landing re-sends LAND until the vehicle acknowledges it, s
+    # (``fxt fly --recover-timeout``); the landing itself then has LAND_TIMEOUT_S.
+    recover_timeout_s: float = 60.0
 
     def __post_init__(self) -> None:
         if not (isinstance(self.thrust_ceiling, (int, float)) and math.isfinite(self.thrust_ceiling)

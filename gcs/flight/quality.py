@@ -20,8 +20,9 @@ DEFAULT_LIMITS = QualityLimits()
 _BUILTIN: dict[str, dict[str, Any]] = {
     # a raw 0.5 m altitude step: the error is the step itself, and the thrust saturates while it climbs
     "step": {"altitude_rms_m": None, "altitude_max_m": None, "thrust_saturation_duty": 0.10},
-    # a raw 0.5 rad yaw step: the yaw error is the step itself
-    "yaw-step": {"yaw_rms_deg": None, "yaw_max_deg": None},
+    # a raw 0.5 rad yaw step: the yaw error is the step itself, and its decay (a few seconds on a
+    # slow autopilot yaw, ArduCopter SITL: 2.1 deg at 0.1 Hz) reads as low-frequency power
+    "yaw-step": {"yaw_rms_deg": None, "yaw_max_deg": None, "yaw_cycle_deg": 5.0},
     "hover": {"altitude_rms_m": 0.005},
 }
 
