@@ -104,3 +104,21 @@ def test_a_step_after_the_end_of_the_flight_is_not_checked():
     check_trajectory(traj(h=AxisTrajectory(1.0, (Step(20.0, 50.0),))), 10.0, ENV)
     with pytest.raises(EnvelopeError):
         check_trajectory(traj(h=AxisTrajectory(1.0, (Step(20.0, 50.0),))), 20.0, ENV)
+
+
+def test_the_control_period_clamps_a_reference_outside_the_envelope_and_counts_it():
+    from controllers.types import AxisRef, Reference, StateEstimate
+    from gcs.flight.period import ControlPeriod
+    from gcs.scenarios import scenario_from_dict
+
+    period = ControlPeriod.with_cascade(scenario_from_dict(
+        {"name": "hold", "duration_s": 5.0, "start": "air", "references": {"h": 1.0}}))
+
+    class Far:  # a trajectory the loader never saw (hand-made, or a bug): 1 km up
+        def sample(self, t):
+            return Reference(h=AxisRef(1000.0))
+
+    period._refs = Far()
+    period.tick(0.0, StateEstimate(z_m=-1.0))
+    assert period.clamped_periods == 1 and period.last_ref.h.pos == period.envelope.h_max_m
+    assert period.log.columns()["h_ref_m"][-1] == period.envelope.h_max_m  # what was flown is logged

@@ -157,6 +157,8 @@ async def _fly_prepared(session: VehicleSession, scenario: Scenario, opts: Fligh
     result = result_from_core(core, scenario, model, session, flight_wall_s, exit_code, reason)
     result.extra["vehicle"] = setup.report()
     result.extra["loop"]["held_periods"] = core.held_periods
+    run = core.run or core.last_run
+    result.extra["loop"]["envelope_clamped_periods"] = run.period.clamped_periods if run is not None else 0
     if exit_code == exit_codes.OK and result.verdict.outcome != "ok":
         reasons = "; ".join(result.verdict.reasons)
         _say(opts, f"flight {result.verdict.outcome}: {reasons}")

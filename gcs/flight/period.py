@@ -9,6 +9,7 @@ setpoint goes, so all of them fly exactly this code.
 from __future__ import annotations
 
 from controllers.cascade import Cascade, CascadeGains, ControllerKind
+from controllers.envelope import FlightEnvelope
 from controllers.model import NominalModel
 from controllers.types import Reference, Setpoint, SetpointMode, StateEstimate
 from gcs.control_log import ControlLog
@@ -26,7 +27,8 @@ class ControlPeriod:
     so starting a scenario never resets what the laws have learnt. ``payload_g`` is what the log's
     payload column carries (the caller updates it when the payload changes)."""
 
-    __slots__ = ("scenario", "cascade", "log", "dt", "payload_g", "diverged", "last_ref", "_refs", "_metrics_from_s")
+    __slots__ = ("scenario", "cascade", "log", "dt", "payload_g", "diverged", "last_ref", "_refs", "_metrics_from_s",
+                 "envelope", "clamped_periods")
 
     def __init__(self, scenario: Scenario, cascade: Cascade, *, rate_hz: float = 200.0,
                  log: ControlLog | None = None, payload_g: float | None = None) -> None:
@@ -41,6 +43,10 @@ class ControlPeriod:
         self.last_ref: Reference | None = None  # the reference of the last tick
         self._refs = scenario.references
         self._metrics_from_s = scenario.metrics_from_s
+        # scenarios are checked against the envelope when loaded; at run time a reference outside
+        # it (a hand-made Scenario, a transition) is clamped, counted and reported, never flown
+        self.envelope = FlightEnvelope.mambo()
+        self.clamped_periods = 0
 
     @classmethod
     def with_cascade(cls, scenario: Scenario, *, model: NominalModel | None = None,
@@ -53,7 +59,10 @@ class ControlPeriod:
     def tick(self, t_s: float, state: StateEstimate, dt: float | None = None) -> Setpoint:
         """Compute and log the setpoint for scenario time ``t_s`` from the latest state estimate;
         ``dt`` (s) the time since the previous sample (default one period)."""
-        ref = self.last_ref = self._refs.sample(t_s)
+        ref, clamped = self.envelope.clamp(self._refs.sample(t_s))
+        if clamped:
+            self.clamped_periods += 1
+        self.last_ref = ref
         sp = self.cascade.step(state, ref, self.dt if dt is None else dt)
         if not (abs(sp.e_h_m) < DIVERGED_ALTITUDE_ERROR_M) and t_s >= self._metrics_from_s:
             self.diverged = True  # also catches NaN
