@@ -50,6 +50,7 @@ from typing import Any, Callable
 from link.transport import MavEndpoint, mavlink
 from sim_vehicle import streams
 from sim_vehicle.mavftp import ftp_reply
+from sim_vehicle.pacing import Pacer
 from sim_vehicle.param_bindings import build_parameter_table
 from sim_vehicle.personality.base import SetpointVerdict
 from sim_vehicle.personality.common import FORCE_MAGIC, CommandResult, Event, Severity, as_int
@@ -87,7 +88,6 @@ CMD_REQUEST_AUTOPILOT_CAPABILITIES = 520
 _STATE_COMMANDS = frozenset({CMD_COMPONENT_ARM_DISARM, CMD_DO_SET_MODE, CMD_NAV_TAKEOFF, CMD_NAV_LAND,
                              CMD_DO_FLIGHTTERMINATION})
 
-_MAX_CATCHUP_TICKS = 200  # real time: ticks run per wake-up at most before re-basing the clock
 _PARAMS_PER_BURST = 4  # PARAM_REQUEST_LIST pacing: this many per housekeeping period and link
 _HOUSEKEEPING_S = 0.01
 
@@ -128,7 +128,8 @@ class SimServer:
     """
 
     def __init__(self, config: SimServerConfig | None = None, *,
-                 on_event: Callable[[Event], None] | None = None) -> None:
+                 on_event: Callable[[Event], None] | None = None,
+                 monotonic: Callable[[], float] = time.monotonic) -> None:
         self.config = cfg = config if config is not None else SimServerConfig()
         if not isinstance(cfg, SimServerConfig):
             raise ValueError(f"config must be a SimServerConfig, got {type(cfg).__name__}")
@@ -156,6 +157,9 @@ class SimServer:
         self._next_hb_wall = 0.0
         self._statustext_id = 0
         self._load = streams.LoadMeter()
+        self._monotonic = monotonic  # the real-time clock (s); injectable for tests
+        self.pacer = Pacer(self.dt_s / cfg.speed)
+        self._overrunning = False
 
     @property
     def _sp(self) -> Any:
@@ -261,30 +265,44 @@ class SimServer:
     # ---- the clock ------------------------------------------------------------------------
     async def _clock(self) -> None:
         cfg = self.config
-        period = self.dt_s / cfg.speed
-        next_t: float | None = None
         sleep = asyncio.sleep
-        mono = time.monotonic
+        mono = self._monotonic
+        pacer = self.pacer
         while not self._halted:
             now = mono()
             if cfg.lockstep:
                 idle = now - self._last_sp_wall
                 if idle < cfg.lockstep_idle_s:
-                    next_t = None  # setpoints drive the clock; re-check when they may have stopped
+                    pacer.restart()  # setpoints drive the clock; re-check when they may have stopped
                     await sleep(cfg.lockstep_idle_s - idle)
                     continue
-            if next_t is None:
-                next_t = now
-            n = 0
-            while now >= next_t and n < _MAX_CATCHUP_TICKS and not self._halted:
-                self.tick()
-                next_t += period
-                n += 1
-            if now - next_t > 0.25:
-                self.counters["overruns"] += 1
-                next_t = now  # overloaded: drop the backlog instead of bursting
-            delay = next_t - mono()
-            await sleep(delay if delay > 0 else 0)
+            self.wake(now)
+            await sleep(pacer.delay_s(mono()))
+
+    def wake(self, now_s: float) -> int:
+        """One wake-up of the real-time clock at monotonic time ``now_s`` (s): advance every control
+        period owed (:class:`~sim_vehicle.pacing.Pacer`) in sub-steps of one period, telemetry
+        only for the newest; a late wake-up is an overrun (counted, STATUSTEXT once per run of
+        late wake-ups). Returns the periods advanced."""
+        pacer = self.pacer
+        skipped = pacer.skipped_s
+        n = pacer.wake(now_s)
+        if n == 0:
+            return 0
+        if pacer.overran:
+            self.counters["overruns"] += 1
+            if not self._overrunning:
+                self._overrunning = True
+                lost = pacer.skipped_s - skipped
+                self._event(Severity.WARNING, f"Emulator overrun: {pacer.last_behind_s * 1e3:.0f} ms late"
+                            + (f", {lost:.1f} s skipped" if lost > 0 else ""))
+        else:
+            self._overrunning = False
+        for i in range(n):
+            if self._halted:
+                break
+            self.tick(telemetry=i == n - 1)
+        return n
 
     async def _housekeeping(self) -> None:
         while True:
@@ -298,8 +316,9 @@ class SimServer:
             await asyncio.sleep(_HOUSEKEEPING_S)
 
     # ---- one control period ---------------------------------------------------------------
-    def tick(self) -> None:
-        """Advance one control period: physics, measurement, personality (commander, command), telemetry."""
+    def tick(self, telemetry: bool = True) -> None:
+        """Advance one control period: physics, measurement, personality (commander, command),
+        telemetry (unless ``telemetry`` is False: a silent catch-up sub-step of ``wake``)."""
         w0 = time.perf_counter()
         v = self.vehicle
         v.step(self.dt_s)
@@ -309,7 +328,7 @@ class SimServer:
         est = v.measure()
         self._est = est
         self.personality.step(est)
-        if self.links:
+        if telemetry and self.links:
             self._send_streams(t, est)
         self._flush_events()
         d = self.config.duration_s
@@ -390,7 +409,8 @@ class SimServer:
         raise KeyError(mid)
 
     def _sys_status(self) -> Any:
-        return streams.sys_status(self._load.permille(), self.links[0].ep.stats if self.links else None)
+        return streams.sys_status(self._load.permille(), self.links[0].ep.stats if self.links else None,
+                                  overruns=self.counters["overruns"])
 
     def _home_position(self) -> Any:
         return streams.home_position(self.config, self.vehicle.t_s)

@@ -94,12 +94,13 @@ def home_position(cfg: "SimServerConfig", t_s: float) -> Any:
         0.0, 0.0, 0.0, (1.0, 0.0, 0.0, 0.0), 0.0, 0.0, 0.0, int(t_s * 1e6))
 
 
-def sys_status(load_permille: int, stats: Any) -> Any:
-    """SYS_STATUS with the CPU load (permille) and the first link's drop rate and errors."""
+def sys_status(load_permille: int, stats: Any, overruns: int = 0) -> Any:
+    """SYS_STATUS with the CPU load (permille), the first link's drop rate and errors
+    (errors_comm), and the emulator's real-time overruns (errors_count1)."""
     drop = int(min(10000, round(stats.loss_pct() * 100.0))) if stats else 0
     errors = min(65535, stats.bad_frames) if stats else 0
     return mavlink.MAVLink_sys_status_message(SENSORS, SENSORS, SENSORS, load_permille,
-                                              4000, -1, -1, drop, errors, 0, 0, 0, 0)
+                                              4000, -1, -1, drop, errors, min(65535, overruns), 0, 0, 0)
 
 
 def autopilot_version(capabilities: int, flight_sw_version: int) -> Any:
