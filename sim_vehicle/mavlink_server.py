@@ -160,6 +160,8 @@ class SimServer:
         self._monotonic = monotonic  # the real-time clock (s); injectable for tests
         self.pacer = Pacer(self.dt_s / cfg.speed)
         self._overrunning = False
+        self._controller: tuple[int, int] | None = None  # (sysid, compid) flying the offboard mode
+        self._warned_sources: set[tuple[int, int]] = set()
 
     @property
     def _sp(self) -> Any:
@@ -281,8 +283,9 @@ class SimServer:
 
     def wake(self, now_s: float) -> int:
         """One wake-up of the real-time clock at monotonic time ``now_s`` (s): advance every control
-        period owed (:class:`~sim_vehicle.pacing.Pacer`) in sub-steps of one period, telemetry
-        only for the newest; a late wake-up is an overrun (counted, STATUSTEXT once per run of
+        period owed (:class:`~sim_vehicle.pacing.Pacer`) in sub-steps of one period. On time (a
+        few periods per wake-up at speed > 1) each sends its telemetry; a late wake-up sends
+        telemetry only for the newest period (no burst of stale samples). A late wake-up is an overrun (counted, STATUSTEXT once per run of
         late wake-ups). Returns the periods advanced."""
         pacer = self.pacer
         skipped = pacer.skipped_s
@@ -298,10 +301,11 @@ class SimServer:
                             + (f", {lost:.1f} s skipped" if lost > 0 else ""))
         else:
             self._overrunning = False
+        late = pacer.overran  # a catch-up: only its newest period is news to a client
         for i in range(n):
             if self._halted:
                 break
-            self.tick(telemetry=i == n - 1)
+            self.tick(telemetry=not late or i == n - 1)
         return n
 
     async def _housekeeping(self) -> None:
@@ -446,7 +450,7 @@ class SimServer:
         if not self._for_us(m.target_system, m.target_component):
             self.counters["setpoints_not_for_us"] += 1
             return
-        if self._stale(m.time_boot_ms):
+        if not self._from_controller(m) or self._stale(m.time_boot_ms):
             return
         self._setpoint_verdict(self.personality.parse_attitude_target(m))
 
@@ -457,9 +461,32 @@ class SimServer:
         if not self.personality.flies_actuator_targets:
             self.counters["setpoints_unsupported"] += 1
             return
-        if m.group_mlx == 0 and self._stale(m.time_usec // 1000):
+        if not self._from_controller(m) or (m.group_mlx == 0 and self._stale(m.time_usec // 1000)):
             return
         self._setpoint_verdict(self.personality.parse_actuator_target(m))
+
+    def _from_controller(self, m) -> bool:
+        """One controller per vehicle (issue 11): while the offboard mode (PX4 OFFBOARD, ArduPilot
+        GUIDED) is active, the first (sysid, compid) whose setpoint arrives is in control; setpoints
+        from any other source are rejected (not applied, no proof of life, no lockstep period;
+        setpoints get no COMMAND_ACK) with one STATUSTEXT per source. Outside that mode any
+        source may stream (proof of life before the switch)."""
+        src = (m.get_srcSystem(), m.get_srcComponent())
+        if not self.personality.offboard_mode_active():
+            self._controller = None
+            self._warned_sources.clear()
+            return True
+        if self._controller is None:
+            self._controller = src
+            return True
+        if src == self._controller:
+            return True
+        self.counters["setpoints_second_source"] += 1
+        if src not in self._warned_sources:
+            self._warned_sources.add(src)
+            self._event(Severity.WARNING, f"Offboard: second setpoint source {src[0]}/{src[1]} ignored")
+            self._flush_events()
+        return False
 
     def _setpoint_verdict(self, verdict: SetpointVerdict) -> None:
         if verdict is SetpointVerdict.ACCEPTED:

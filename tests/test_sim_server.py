@@ -613,3 +613,32 @@ def test_subprocess_starts_and_stops_cleanly_on_sigterm():
             proc.wait()
     assert proc.returncode == 0, err
     assert "stopped at" in out
+
+
+async def test_a_second_setpoint_source_is_refused_while_offboard():
+    """One controller per vehicle (issue 11): in OFFBOARD the first source in control flies; another
+    (sysid, compid) is rejected with one STATUSTEXT, never applied, never proof of life."""
+    server, client = await make()
+    other = Client(server.local_addresses[0][1], sysid=246, compid=191)
+    other.send(other.mav.heartbeat_encode(6, 8, 0, 0, 0))
+    try:
+        await stream_and_tick(server, client, 20, 0.0)
+        await stream_and_tick(server, other, 5, 0.0)  # outside OFFBOARD any source is proof of life
+        assert (await client.command(400, 1.0)).result == R.MAV_RESULT_ACCEPTED
+        assert (await client.command(176, 1.0, 6.0, 0.0)).result == R.MAV_RESULT_ACCEPTED
+        await stream_and_tick(server, client, 10, 0.3)
+        assert server.personality.setpoint.thrust == pytest.approx(0.3)
+        for _ in range(5):
+            other.setpoint(0.9)
+        text = await client.wait_for("STATUSTEXT", lambda m: "second setpoint source" in m.text)
+        assert text.text == "Offboard: second setpoint source 246/191 ignored"
+        await asyncio.sleep(0.05)
+        assert server.counters["setpoints_second_source"] == 5
+        assert server.personality.setpoint.thrust == pytest.approx(0.3)  # never applied
+        assert not [a for a in other.of("COMMAND_ACK") if a.target_system == 246]  # setpoints get no ACK
+        assert sum("second setpoint source" in m.text for m in client.of("STATUSTEXT")) == 1  # once
+        await stream_and_tick(server, client, 3, 0.35)
+        assert server.personality.setpoint.thrust == pytest.approx(0.35)  # the controller still flies
+    finally:
+        other.close()
+        await teardown(server, client)

@@ -226,6 +226,9 @@ class ArduPilotPersonality(Personality):
         if c.mode is not before:
             self.mode_changed()
 
+    def offboard_mode_active(self) -> bool:
+        return self.commander.mode is CopterMode.GUIDED
+
     def mode_changed(self) -> None:
         self.guided.state = _G_HOLD  # a new GUIDED starts holding position, without a target
 

@@ -153,6 +153,10 @@ class Personality:
         """Legacy SET_MODE."""
         raise NotImplementedError
 
+    def offboard_mode_active(self) -> bool:
+        """Whether the mode that flies external setpoints is on (PX4 OFFBOARD, ArduPilot GUIDED)."""
+        return False
+
     def mode_changed(self) -> None:
         """Called after a command changed the commander's mode."""
 

@@ -111,6 +111,9 @@ class Px4Personality(Personality):
             return CommandResult.DENIED
         return self.commander.request_mode(t_s, FlightMode.from_main_sub(p[1], p[2])).result
 
+    def offboard_mode_active(self) -> bool:
+        return self.commander.mode is FlightMode.OFFBOARD
+
     def takeoff_command(self, t_s: float) -> CommandResult:
         return self.commander.request_takeoff(t_s).result
 
