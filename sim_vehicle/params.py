@@ -40,7 +40,9 @@ from dataclasses import dataclass, field
 
 from controllers.model import NominalModel, require_nonnegative, require_positive
 
-__all__ = ["VehicleParams", "NoiseConfig", "WindConfig", "SimConfig"]
+__all__ = ["VehicleParams", "NoiseConfig", "WindConfig", "SimConfig", "VEHICLE_PRESETS"]
+
+VEHICLE_PRESETS = ("mambo", "px4-sih")  # VehicleParams.preset names (fxt sim --vehicle)
 
 _PAYLOAD_REF_KG = 0.030  # control-spec §4 quotes the payload effects per 30 g
 _NOMINAL_YAW_LIMIT_NM = NominalModel().yaw_torque_limit_nm  # the yaw law's headroom with 30 g
@@ -76,6 +78,8 @@ class VehicleParams:
     payload_yaw_bias_nm_per_kg / payload_yaw_ripple_nm_per_kg: yaw disturbance torque per kg of
         payload (N m/kg): bias + ripple * sin(2 pi f t); 5e-5 and 2e-5 N m per 30 g.
     payload_yaw_ripple_hz: frequency f of the ripple (Hz).
+    angular_drag_nm_per_rad_s: first-order angular damper, torque = -drag * body rate (N m per
+        rad/s, each axis; SIH_KDW); 0 for the Mambo model.
     """
 
     mass_kg: float = 0.069
@@ -95,6 +99,7 @@ class VehicleParams:
     payload_yaw_bias_nm_per_kg: float = 5.0e-5 / _PAYLOAD_REF_KG
     payload_yaw_ripple_nm_per_kg: float = 2.0e-5 / _PAYLOAD_REF_KG
     payload_yaw_ripple_hz: float = 1.5
+    angular_drag_nm_per_rad_s: float = 0.0
 
     def __post_init__(self) -> None:
         for name in (
@@ -105,7 +110,7 @@ class VehicleParams:
         for name in (
             "rotor_min_thrust_n", "linear_drag_n_per_m_s", "max_payload_kg",
             "payload_inertia_frac_per_kg", "payload_yaw_bias_nm_per_kg",
-            "payload_yaw_ripple_nm_per_kg", "payload_yaw_ripple_hz",
+            "payload_yaw_ripple_nm_per_kg", "payload_yaw_ripple_hz", "angular_drag_nm_per_rad_s",
         ):
             require_nonnegative(name, getattr(self, name))
         _require(self.rotor_min_thrust_n < self.rotor_max_thrust_n,
@@ -124,6 +129,26 @@ class VehicleParams:
     def mambo(cls) -> "VehicleParams":
         """The Parrot-Mambo-sized default: 69 g, published 63 g inertia, 20 ms motor lag."""
         return cls()
+
+    @classmethod
+    def px4_sih(cls) -> "VehicleParams":
+        """PX4 SITL's SIH quadrotor (simulator_sih/sih_params.c defaults, airframe 10040_sihsim_quadx):
+        mass 1 kg (SIH_MASS), inertia 0.025/0.025/0.030 kg m^2 (SIH_IXX/IYY/IZZ), 5 N per rotor
+        (SIH_T_MAX), reaction torque 0.1 N m at full thrust (SIH_Q_MAX: c = Q_MAX/T_MAX = 0.02 m),
+        lever 0.2 m per axis (SIH_L_ROLL/PITCH), rotor lag 0.05 s (SIH_T_TAU), linear drag 1.0 N
+        per m/s (SIH_KDV), angular damper 0.025 N m per rad/s (SIH_KDW). SIH's rotors stop at a
+        zero command (no armed idle thrust). Payload effects per kg as the Mambo model's."""
+        return cls(mass_kg=1.0, jxx_kg_m2=0.025, jyy_kg_m2=0.025, jzz_kg_m2=0.030, arm_xy_m=0.2,
+                   rotor_max_thrust_n=5.0, rotor_min_thrust_n=0.0, torque_coeff_m=0.02, motor_tau_s=0.05,
+                   linear_drag_n_per_m_s=1.0, angular_drag_nm_per_rad_s=0.025, max_payload_kg=0.5)
+
+    @classmethod
+    def preset(cls, name: str) -> "VehicleParams":
+        """A vehicle by name (``VEHICLE_PRESETS``: mambo, px4-sih); ValueError for another name."""
+        makers = {"mambo": cls.mambo, "px4-sih": cls.px4_sih}
+        if name not in makers:
+            raise ValueError(f"vehicle must be one of {', '.join(VEHICLE_PRESETS)}, got {name!r}")
+        return makers[name]()
 
     # ---- derived figures ----------------------------------------------------------------
     @property

@@ -60,7 +60,7 @@ class RigidBody:
         "wind_n", "wind_e", "wind_d",
         # derived constants
         "_mass", "_inv_mass", "_weight", "_jxx", "_jyy", "_jzz", "_ax", "_ay", "_az",
-        "_bx", "_by", "_bz", "_drag", "_g", "_xy", "_cs", "_tmax", "_tau", "_lag_dt", "_lag_a",
+        "_bx", "_by", "_bz", "_drag", "_kdw", "_g", "_xy", "_cs", "_tmax", "_tau", "_lag_dt", "_lag_a",
         "_lag_mean", "_ybias", "_yripple", "_yw", "_kd", "_step_k", "_dt_k",
     )
 
@@ -76,6 +76,7 @@ class RigidBody:
         self._tmax = params.rotor_max_thrust_n
         self._tau = params.motor_tau_s
         self._drag = params.linear_drag_n_per_m_s
+        self._kdw = params.angular_drag_nm_per_rad_s
         self._yw = _TWO_PI * params.payload_yaw_ripple_hz
         self._lag_dt = -1.0
         self._lag_a = 0.0
@@ -234,6 +235,13 @@ class RigidBody:
             # control-spec §4: bias + ripple per payload, evaluated at mid-step
             tz += self._ybias + self._yripple * math.sin(self._yw * (t0 + 0.5 * dt))
 
+        kw = self._kdw
+        if kw:
+            # angular damper (SIH_KDW) on the rates at the start of the step: its time constant
+            # J/kw (> 1 s for SIH) is a thousand physics steps, so holding it over a step is exact enough
+            tx -= kw * self._p
+            ty -= kw * self._q
+            tz -= kw * self._r
         jax, jay, jaz, bx, by, bz, inv_mass, kd = self._step_k
         ax, ay, az = jax * tx, jay * ty, jaz * tz
         tm = thrust * inv_mass  # specific thrust (m/s^2)

@@ -50,6 +50,13 @@ class SimServerConfig:
     personality: "px4" (default) or "ardupilot" (see the module docstring).
     arming_delay_s: ArduPilot only: sim time after boot until the EKF has a position estimate and
     arming is allowed (s, >= 0; ArduPilot SITL needs 35-45 s).
+    strict_attitude: the personality flies its autopilot's attitude structure (PX4: Px4Yaw and
+    PX4's yaw-rate loop with MC_* parameters; ArduPilot: ArduPilotYaw and the spool-up while
+    landed) instead of the emulator's own convention (default False until the app's yaw carriage
+    per autopilot lands; issue 16).
+    strict_streams: PX4: the stream rates of PX4's mavlink module per link (ONBOARD mode on the
+    offboard link, NORMAL on the GCS link, SET_MESSAGE_INTERVAL quantised to PX4's loop) instead
+    of every stream at the control rate (default False until the app asks PX4 for its rates).
     """
 
     mavlink_url: str = "udpout:127.0.0.1:14540"
@@ -76,8 +83,13 @@ class SimServerConfig:
     land_speed_m_s: float = 0.5
     personality: str = "px4"
     arming_delay_s: float = 3.0
+    strict_attitude: bool = False
+    strict_streams: bool = False
 
     def __post_init__(self) -> None:
+        for name in ("strict_attitude", "strict_streams"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"{name} must be a bool, got {getattr(self, name)!r}")
         if self.personality not in PERSONALITIES:
             raise ValueError(f"personality must be one of {', '.join(PERSONALITIES)}, got {self.personality!r}")
         a = self.arming_delay_s

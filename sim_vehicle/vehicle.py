@@ -94,7 +94,7 @@ class SimVehicle:
         "_cmd", "_yaw_rate_cmd", "_rotor_cmd", "_steps", "_phys_dt", "_onboard_dt", "_ratio",
         "_rate_hz", "_tlim", "_max_thrust", "_idle_cmd", "_zero_cmd",
         "_rate_p", "_rate_q", "_rate_r", "_wind_rng", "_gust", "_gust_a", "_gust_b",
-        "_wind_mean", "_gusty", "_jnom", "_step_dt", "_step_n", "_yaw_tracking",
+        "_wind_mean", "_gusty", "_jnom", "_step_dt", "_step_n", "_yaw_tracking", "_yaw_rate_loop",
     )
 
     def __init__(self, params: VehicleParams = VehicleParams.mambo(), config: SimConfig = SimConfig(),
@@ -113,6 +113,9 @@ class SimVehicle:
         # how the attitude setpoint's yaw and yaw rate become the rate loop's reference: the
         # emulator's own convention unless a personality sets its autopilot's (yaw_tracking.py)
         self._yaw_tracking = BodyRateYaw(gains.yaw_angle_kp, gains.max_yaw_rate_rad_s)
+        # the yaw-rate loop of the attitude mode: the attitude controller's own unless a
+        # personality sets its autopilot's (sim_vehicle.rate_loop)
+        self._yaw_rate_loop = None
         # body-rate loops of the rate mode: the attitude PID's damping gain as the rate P gain
         # (the cascade form of kp e + kd e_dot), a small integral to trim torque biases
         self._rate_p = PidAxis(PidGains(kp=gains.roll.kd, ki=gains.roll.kd, kd=0.0))
@@ -197,6 +200,8 @@ class SimVehicle:
     def _reset_loops(self) -> None:
         self.attitude.reset()
         self._yaw_tracking.reset(self.body.euler_rad[2])
+        if self._yaw_rate_loop is not None:
+            self._yaw_rate_loop.reset()
         self._rate_p.reset()
         self._rate_q.reset()
         self._rate_r.reset()
@@ -292,6 +297,22 @@ class SimVehicle:
                 raise TypeError(f"yaw_tracking needs reset/new_setpoint/update, got {type(model).__name__}")
         model.reset(self.body.euler_rad[2])
         self._yaw_tracking = model
+
+    @property
+    def yaw_rate_loop(self):
+        """The attitude mode's yaw-rate loop: None (the attitude controller's PI, default) or an
+        object with ``reset()`` and ``update(r_sp, r, dt) -> yaw torque (N m)`` (e.g.
+        sim_vehicle.rate_loop.Px4YawRateLoop). Setting it resets it."""
+        return self._yaw_rate_loop
+
+    @yaw_rate_loop.setter
+    def yaw_rate_loop(self, loop) -> None:
+        if loop is not None:
+            for name in ("reset", "update"):
+                if not callable(getattr(loop, name, None)):
+                    raise TypeError(f"yaw_rate_loop needs reset/update, got {type(loop).__name__}")
+            loop.reset()
+        self._yaw_rate_loop = loop
 
     # ---- commands (latched until replaced) ----------------------------------------------
     def set_attitude_target(self, roll_rad: float, pitch_rad: float, yaw_rad: float, thrust_norm: float,
@@ -421,6 +442,10 @@ class SimVehicle:
             tx, ty, tz = att.update_values(
                 c0, c1, yr, _atan2(2.0 * (qw * qx + qy * qz), 1.0 - 2.0 * (qx * qx + qy * qy)),
                 _asin(sp), body._p, body._q, body._r, self._onboard_dt, self._tlim)
+            if self._yaw_rate_loop is not None:
+                lz = self._tlim[2]
+                tz = self._yaw_rate_loop.update(yr, body._r, self._onboard_dt)
+                tz = lz if tz > lz else (-lz if tz < -lz else tz)
         else:  # rate mode, e = measured - reference
             dt = self._onboard_dt
             lx, ly, lz = self._tlim

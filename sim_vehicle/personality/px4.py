@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING, Any
 
 from link.transport import mavlink
 from link.wire.frames import euler_to_quaternion, quaternion_to_euler
-from sim_vehicle.param_table import BYTEWISE, ParameterTable
+from sim_vehicle.param_table import BYTEWISE, ParameterTable, ParamSpec
 from sim_vehicle.personality.base import (
     BASE_CAPABILITIES,
     IDENTITY_Q,
@@ -34,6 +34,7 @@ from sim_vehicle.personality.base import (
     SetpointVerdict,
 )
 from sim_vehicle.personality.common import CommandResult, FlightMode, as_int, clamp01, finite
+from sim_vehicle.personality.px4_attitude import Px4Attitude
 from sim_vehicle.personality.px4_commander import Commander, CommanderConfig
 
 if TYPE_CHECKING:
@@ -77,9 +78,17 @@ class Px4Personality(Personality):
             hover_thrust_norm=self.hover_thrust_norm))
         self.setpoint = OffboardSetpoint()
         self._sp_applied = False
+        # strict attitude: PX4's yaw tracking and yaw-rate loop (px4_attitude.py); else the
+        # emulator's own convention (body yaw rate tracked, yaw_tracking.BodyRateYaw)
+        self.attitude = Px4Attitude(vehicle) if config.strict_attitude else None
 
     # ---- parameters -----------------------------------------------------------------------
+    def parameter_specs(self, sim_specs: list[ParamSpec]) -> list[ParamSpec]:
+        return sim_specs + (self.attitude.specs() if self.attitude is not None else [])
+
     def bind_parameters(self, table: ParameterTable) -> None:
+        if self.attitude is not None:
+            self.attitude.bind(table)
         setter = self.commander_setter
         table.bind("COM_OF_LOSS_T", setter(offboard_loss_timeout_s=float))
         table.bind("COM_OBL_RC_ACT", setter(offboard_loss_action=int))
