@@ -18,7 +18,10 @@ corrected eqs. 4-5, E4/E5); the result drives ``SimVehicle.set_attitude_target``
 - LAND: the altitude reference descends at ``land_speed_m_s`` (kept within ``land_lead_m`` below the
   vehicle so the error stays bounded at touchdown); once the land detector reports ground contact,
   the thrust ramps to zero over ``land_ramp_s`` so maybe-landed / landed can follow.
-- Idle (rotors at the armed idle) when disarmed, or landed in HOLD/LAND.
+- RTL (PX4 RTL.cpp computeReturnAltitude, cone 45 deg): climb to the return altitude (never
+  down: ``rtl_return_alt_m`` far from home, less inside the RTL_MIN_DIST cone, twice the distance
+  within NAV_ACC_RAD), fly home at ``rtl_speed_m_s``, then descend and land as LAND does.
+- Idle (rotors at the armed idle) when disarmed, or landed in HOLD/LAND/RTL.
 
 Capture happens whenever the controller becomes active or the mode changes, so every mode starts
 from the vehicle's current state (no jump from a stale reference).
@@ -57,6 +60,9 @@ class AutopilotConfig:
     max_tilt_rad: tilt limit of the position loop (rad). tilt_floor_rad: thrust tilt compensation
         divides by max(cos(phi) cos(theta), cos(tilt_floor_rad)).
     xy_gains, z_gains: PID gains of the horizontal and vertical channels.
+    rtl_return_alt_m [RTL_RETURN_ALT] (m above home), rtl_min_dist_m [RTL_MIN_DIST] (m),
+    rtl_cone_deg [RTL_CONE_ANG] (deg), nav_acc_rad_m [NAV_ACC_RAD] (m): PX4's return altitude;
+    rtl_speed_m_s: ground speed of the return leg (m/s); home_tol_m: "at home" radius (m).
     """
 
     takeoff_alt_m: float = 1.0
@@ -69,10 +75,17 @@ class AutopilotConfig:
     tilt_floor_rad: float = math.radians(35.0)
     xy_gains: PidGains = field(default_factory=PidGains.position_default)
     z_gains: PidGains = field(default_factory=_altitude_gains)
+    rtl_return_alt_m: float = 60.0
+    rtl_min_dist_m: float = 10.0
+    rtl_cone_deg: float = 45.0
+    nav_acc_rad_m: float = 10.0
+    rtl_speed_m_s: float = 1.0
+    home_tol_m: float = 0.2
 
     def __post_init__(self) -> None:
         for name in ("takeoff_alt_m", "climb_speed_m_s", "land_speed_m_s", "land_lead_m", "land_ramp_s",
-                     "vertical_accel_m_s2"):
+                     "vertical_accel_m_s2", "rtl_return_alt_m", "rtl_min_dist_m", "rtl_cone_deg",
+                     "nav_acc_rad_m", "rtl_speed_m_s", "home_tol_m"):
             require_positive(name, getattr(self, name))
         for name in ("max_tilt_rad", "tilt_floor_rad"):
             v = getattr(self, name)
@@ -109,7 +122,7 @@ class Autopilot:
     __slots__ = (
         "config", "gravity", "max_thrust_n", "out", "_px", "_py", "_pz", "_mode", "_active",
         "_x_ref", "_y_ref", "_h_ref", "_yaw_ref", "_vh_ref", "_ramp", "_from_takeoff",
-        "_cos_floor",
+        "_cos_floor", "_rtl_phase", "_rtl_alt",
     )
 
     def __init__(self, max_thrust_n: float, gravity_m_s2: float = 9.81,
@@ -137,6 +150,8 @@ class Autopilot:
         self._x_ref = self._y_ref = self._h_ref = self._yaw_ref = self._vh_ref = 0.0
         self._ramp = 1.0
         self._from_takeoff = False
+        self._rtl_phase = "climb"
+        self._rtl_alt = 0.0
         self.out.idle = True
         self.out.thrust_norm = 0.0
 
@@ -174,6 +189,24 @@ class Autopilot:
         self._vh_ref = 0.0
         self._mode = mode
         self._active = True
+        if mode is FlightMode.RTL:
+            self._rtl_phase = "climb"
+            self._rtl_alt = self.return_altitude(est.x_m, est.y_m, h)
+
+    def return_altitude(self, x_m: float, y_m: float, h_m: float) -> float:
+        """PX4's RTL return altitude above home (m) from (x, y) (m, NED, home at 0, 0) at altitude
+        h_m (m): constrained to [h_m, RTL_RETURN_ALT] (RTL never descends to return)."""
+        c = self.config
+        d = math.hypot(x_m, y_m)
+        top = c.rtl_return_alt_m
+        if d <= c.nav_acc_rad_m:
+            alt = 2.0 * d
+        else:
+            alt = top
+            if d <= c.rtl_min_dist_m:
+                alt = min(d / math.tan(math.radians(min(max(c.rtl_cone_deg, 1.0), 89.0))), alt)
+            alt = max(alt, 2.0 * c.nav_acc_rad_m)
+        return min(max(alt, h_m), max(top, h_m))
 
     def update(self, mode: FlightMode, est: StateEstimate, dt: float, *, armed: bool, landed: bool,
                ground_contact: bool, mass_kg: float) -> AutopilotOutput:
@@ -185,7 +218,7 @@ class Autopilot:
         """
         out = self.out
         if (not armed or mode is FlightMode.OFFBOARD
-                or (landed and mode in (FlightMode.HOLD, FlightMode.LAND))):
+                or (landed and mode in (FlightMode.HOLD, FlightMode.LAND, FlightMode.RTL))):
             self._active = False
             out.idle = True
             out.thrust_norm = 0.0
@@ -206,7 +239,26 @@ class Autopilot:
             vr = min(self._vh_ref + dv, v_max)
             self._vh_ref = vr
             self._h_ref = min(target, self._h_ref + vr * dt)
-        elif mode is FlightMode.LAND:
+        elif mode is FlightMode.RTL and self._rtl_phase != "land":
+            if self._rtl_phase == "climb":
+                to_go = self._rtl_alt - self._h_ref
+                v_max = min(c.climb_speed_m_s, math.sqrt(2.0 * c.vertical_accel_m_s2 * to_go)) if to_go > 0 else 0.0
+                self._vh_ref = min(self._vh_ref + dv, v_max)
+                self._h_ref = min(self._rtl_alt, self._h_ref + self._vh_ref * dt)
+                if self._h_ref >= self._rtl_alt - 1e-6 and h >= self._rtl_alt - 0.1:
+                    self._rtl_phase = "return"
+            else:
+                self._vh_ref = 0.0
+                d = math.hypot(self._x_ref, self._y_ref)
+                step = c.rtl_speed_m_s * dt
+                if d > step:
+                    self._x_ref -= self._x_ref / d * step
+                    self._y_ref -= self._y_ref / d * step
+                else:
+                    self._x_ref = self._y_ref = 0.0
+                    if math.hypot(est.x_m, est.y_m) < c.home_tol_m:
+                        self._rtl_phase = "land"
+        elif mode is FlightMode.LAND or mode is FlightMode.RTL:
             vr = max(self._vh_ref - dv, -c.land_speed_m_s)
             self._vh_ref = vr
             self._h_ref = max(self._h_ref + vr * dt, h - c.land_lead_m)

@@ -80,6 +80,7 @@ def build_parameter_table(config: "SimServerConfig", vehicle: "SimVehicle",
         pos_std_m=sc.noise.pos_std_m, vel_std_m_s=sc.noise.vel_std_m_s, att_std_rad=sc.noise.att_std_rad,
         rate_std_rad_s=sc.noise.rate_std_rad_s, wind_ned_m_s=sc.wind.mean_ned_m_s,
         gust_std_m_s=sc.wind.gust_std_m_s, offboard_loss_timeout_s=config.offboard_loss_timeout_s,
+        offboard_loss_action=config.offboard_loss_action,
         takeoff_alt_m=config.takeoff_alt_m, land_speed_m_s=config.land_speed_m_s, seed=seed,
         control_rate_hz=sc.control_rate_hz, physics_rate_hz=sc.physics_rate_hz, system_id=config.system_id,
     )

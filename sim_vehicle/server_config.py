@@ -46,7 +46,9 @@ class SimServerConfig:
     DEFAULT_STREAM_RATES_HZ (msg id -> Hz; inf = every period, 0 = off).
     home_*: the geodetic home the NED origin maps to (PX4 SITL's default).
     offboard_loss_timeout_s, takeoff_alt_m, land_speed_m_s: starting COM_OF_LOSS_T,
-    MIS_TAKEOFF_ALT, MPC_LAND_SPEED (ArduPilot: LAND_SPEED).
+    MIS_TAKEOFF_ALT, MPC_LAND_SPEED (ArduPilot: LAND_SPEED). offboard_loss_action: PX4's starting
+    COM_OBL_RC_ACT: 4 Land (the emulator's default), 0 Position (PX4's default: RTL without RC),
+    3 RTL, 5 Hold.
     personality: "px4" (default) or "ardupilot" (see the module docstring).
     arming_delay_s: ArduPilot only: sim time after boot until the EKF has a position estimate and
     arming is allowed (s, >= 0; ArduPilot SITL needs 35-45 s).
@@ -85,8 +87,12 @@ class SimServerConfig:
     arming_delay_s: float = 3.0
     strict_attitude: bool = False
     strict_streams: bool = False
+    offboard_loss_action: int = 4
 
     def __post_init__(self) -> None:
+        if self.offboard_loss_action not in (0, 3, 4, 5) or isinstance(self.offboard_loss_action, bool):
+            raise ValueError(f"offboard_loss_action must be 0, 3, 4 or 5 (COM_OBL_RC_ACT), "
+                             f"got {self.offboard_loss_action!r}")
         for name in ("strict_attitude", "strict_streams"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name} must be a bool, got {getattr(self, name)!r}")

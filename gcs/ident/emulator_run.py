@@ -42,7 +42,7 @@ def ident_config(personality: str = "px4", vehicle: str = "px4-sih", **overrides
     ArduPilot EKF start."""
     cfg = SimServerConfig(mavlink_url="udpout:127.0.0.1:9", personality=personality,
                           vehicle=VehicleParams.preset(vehicle), strict_attitude=True, strict_streams=True,
-                          arming_delay_s=1.0)
+                          arming_delay_s=1.0, offboard_loss_action=0)
     return replace(cfg, **overrides)
 
 

@@ -27,6 +27,7 @@ class FlightMode(enum.Enum):
     HOLD = (Px4MainMode.AUTO, Px4AutoSubMode.LOITER)
     TAKEOFF = (Px4MainMode.AUTO, Px4AutoSubMode.TAKEOFF)
     LAND = (Px4MainMode.AUTO, Px4AutoSubMode.LAND)
+    RTL = (Px4MainMode.AUTO, Px4AutoSubMode.RTL)
     OFFBOARD = (Px4MainMode.OFFBOARD, Px4AutoSubMode.NONE)
 
     @property
@@ -66,6 +67,7 @@ _AUTO_SUBS = {
     Px4AutoSubMode.LOITER: FlightMode.HOLD,
     Px4AutoSubMode.TAKEOFF: FlightMode.TAKEOFF,
     Px4AutoSubMode.LAND: FlightMode.LAND,
+    Px4AutoSubMode.RTL: FlightMode.RTL,
 }
 
 

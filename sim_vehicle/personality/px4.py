@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING, Any
 
 from link.transport import mavlink
 from link.wire.frames import euler_to_quaternion, quaternion_to_euler
-from sim_vehicle.param_table import BYTEWISE, ParameterTable, ParamSpec
+from sim_vehicle.param_table import BYTEWISE, ParameterTable, ParamSpec, ParamType
 from sim_vehicle.personality.base import (
     BASE_CAPABILITIES,
     IDENTITY_Q,
@@ -75,6 +75,7 @@ class Px4Personality(Personality):
         super().__init__(config, vehicle)
         self.commander = Commander(CommanderConfig(
             offboard_loss_timeout_s=config.offboard_loss_timeout_s, takeoff_alt_m=config.takeoff_alt_m,
+            offboard_loss_action=config.offboard_loss_action,
             hover_thrust_norm=self.hover_thrust_norm))
         self.setpoint = OffboardSetpoint()
         self._sp_applied = False
@@ -84,7 +85,9 @@ class Px4Personality(Personality):
 
     # ---- parameters -----------------------------------------------------------------------
     def parameter_specs(self, sim_specs: list[ParamSpec]) -> list[ParamSpec]:
-        return sim_specs + (self.attitude.specs() if self.attitude is not None else [])
+        rtl = ParamSpec("RTL_RETURN_ALT", ParamType.REAL32, self.autopilot.config.rtl_return_alt_m, 0.0, 150.0,
+                        "m", "RTL: return altitude above home (reduced near home by RTL_CONE_ANG)")
+        return sim_specs + [rtl] + (self.attitude.specs() if self.attitude is not None else [])
 
     def bind_parameters(self, table: ParameterTable) -> None:
         if self.attitude is not None:
@@ -96,6 +99,8 @@ class Px4Personality(Personality):
         table.bind("COM_DISARM_PRFLT", setter(disarm_preflight_s=float))
         table.bind("MIS_TAKEOFF_ALT", self._set_takeoff_alt)
         table.bind("MPC_LAND_SPEED", self.set_land_speed)
+        table.bind("RTL_RETURN_ALT", lambda v: self.autopilot.set_config(
+            replace(self.autopilot.config, rtl_return_alt_m=float(v))))
 
     def _set_takeoff_alt(self, alt_m: float) -> None:
         self.commander.set_config(replace(self.commander.config, takeoff_alt_m=alt_m))

@@ -14,7 +14,14 @@ PX4 behaviour copied (reference/mavlink-notes.md, part 1 §2 and part 2 §3):
   setpoint counts as a starting stream (MAVSDK's set_*() then start()); otherwise
   TEMPORARILY_REJECTED (MAVSDK reports COMMAND_DENIED).
 - Offboard loss: no setpoint for ``COM_OF_LOSS_T`` (1.0 s) while in OFFBOARD -> the
-  ``COM_OBL_RC_ACT`` action (here 4 = Land by default, 5 = Hold), not deferred.
+  ``COM_OBL_RC_ACT`` action, not deferred: 0 (PX4's default, Position mode) has no RC to fly
+  with and falls back to RTL (failsafe.cpp checkModeFallback; PX4 SITL without RC measured
+  AUTO.RTL), 3 RTL, 4 Land (the emulator's default), 5 Hold.
+- Disarming (also forced, also by a crash) returns to the last mode the user chose that does not
+  prevent arming (UserModeIntention ``_nav_state_after_disarming``: HOLD or OFFBOARD, never LAND,
+  RTL or TAKEOFF): a vehicle flown in OFFBOARD that lands and disarms reads OFFBOARD again, as
+  PX4 SITL showed (custom_mode 393216 disarmed after LAND). Armed state, not the mode, says
+  whether setpoints are flown.
 - Land detector (PX4 ``MulticopterLandDetector``): ground contact (no vertical movement
   |vz| < LNDMC_Z_VEL_MAX 0.25 m/s, near the ground, low thrust or commanded descent) held 350 ms,
   then maybe-landed (also minimal thrust, no rotation above LNDMC_ROT_MAX 20 deg/s) held 250 ms,
@@ -45,17 +52,27 @@ from sim_vehicle.personality.common import (
     hysteresis,
 )
 
-__all__ = ["CommanderConfig", "Commander", "OBL_ACTION_LAND", "OBL_ACTION_HOLD"]
+__all__ = ["CommanderConfig", "Commander", "OBL_ACTION_POSITION", "OBL_ACTION_RTL", "OBL_ACTION_LAND",
+           "OBL_ACTION_HOLD", "OBL_ACTIONS"]
 
-OBL_ACTION_LAND = 4  # COM_OBL_RC_ACT values supported here (PX4 numbering)
+OBL_ACTION_POSITION = 0  # COM_OBL_RC_ACT values supported here (PX4 numbering)
+OBL_ACTION_RTL = 3
+OBL_ACTION_LAND = 4
 OBL_ACTION_HOLD = 5
+OBL_ACTIONS = (OBL_ACTION_POSITION, OBL_ACTION_RTL, OBL_ACTION_LAND, OBL_ACTION_HOLD)
+# the failsafe mode of each action without RC (Position mode needs sticks: RTL instead)
+_OBL_MODE = {OBL_ACTION_POSITION: FlightMode.RTL, OBL_ACTION_RTL: FlightMode.RTL,
+             OBL_ACTION_LAND: FlightMode.LAND, OBL_ACTION_HOLD: FlightMode.HOLD}
+_OBL_TEXT = {FlightMode.RTL: "returning", FlightMode.LAND: "landing", FlightMode.HOLD: "holding"}
+# modes that prevent arming or are take-off: never the mode after a disarm
+_NOT_AFTER_DISARM = (FlightMode.LAND, FlightMode.RTL, FlightMode.TAKEOFF)
 
 @dataclass(frozen=True, slots=True)
 class CommanderConfig:
     """Timing and thresholds (PX4 parameter names in brackets; s, m, m/s, rad/s).
 
     offboard_loss_timeout_s [COM_OF_LOSS_T]: no setpoint for this long in OFFBOARD -> action.
-    offboard_loss_action [COM_OBL_RC_ACT]: 4 = Land, 5 = Hold.
+    offboard_loss_action [COM_OBL_RC_ACT]: 0 = Position (RTL without RC), 3 = RTL, 4 = Land, 5 = Hold.
     proof_of_life_s, min_stream_rate_hz: OFFBOARD is available while a setpoint arrived within
         ``proof_of_life_s`` and the last setpoints came faster than ``min_stream_rate_hz``.
     disarm_land_s [COM_DISARM_LAND], disarm_preflight_s [COM_DISARM_PRFLT]: < 0 disables.
@@ -98,8 +115,9 @@ class CommanderConfig:
             check_finite(name, getattr(self, name))
         for name in ("ground_contact_s", "maybe_landed_s", "landed_s"):
             check(getattr(self, name) >= 0, f"{name} must be >= 0, got {getattr(self, name)!r}")
-        check(self.offboard_loss_action in (OBL_ACTION_LAND, OBL_ACTION_HOLD),
-               f"offboard_loss_action must be 4 (Land) or 5 (Hold), got {self.offboard_loss_action!r}")
+        check(self.offboard_loss_action in OBL_ACTIONS,
+               f"offboard_loss_action must be 0 (Position), 3 (RTL), 4 (Land) or 5 (Hold), "
+               f"got {self.offboard_loss_action!r}")
         check(self.hover_thrust_norm < 1.0, f"hover_thrust_norm must be < 1, got {self.hover_thrust_norm!r}")
 
 
@@ -118,7 +136,7 @@ class Commander(CommanderBase):
     """
 
     __slots__ = (
-        "maybe_landed", "_sp_times", "_sp_n", "_gc_since", "_ml_since", "_t",
+        "maybe_landed", "_sp_times", "_sp_n", "_gc_since", "_ml_since", "_t", "_mode_after_disarm",
     )
 
     config_type = CommanderConfig
@@ -133,6 +151,7 @@ class Commander(CommanderBase):
         self._gc_since: float | None = None
         self._ml_since: float | None = None
         self._t = 0.0
+        self._mode_after_disarm = self.boot_mode
 
     # ---- derived wire values ------------------------------------------------------------
     @property
@@ -180,8 +199,8 @@ class Commander(CommanderBase):
             return "not on the ground"
         if not (math.isfinite(payload_kg) and 0.0 <= payload_kg <= max_payload_kg):
             return f"payload {payload_kg * 1e3:.0f} g out of limits"
-        if self.mode is FlightMode.LAND:
-            return "in LAND mode, switch to HOLD"
+        if self.mode in (FlightMode.LAND, FlightMode.RTL):
+            return f"in {self.mode.name} mode, switch to HOLD"
         if self.mode is FlightMode.OFFBOARD and not self.offboard_signal_ok(t_s):
             return "no offboard setpoint stream"
         return ""
@@ -199,6 +218,8 @@ class Commander(CommanderBase):
             self._event(t_s, Severity.WARNING, "Offboard not available: no setpoints")
             return CommandOutcome(CommandResult.TEMPORARILY_REJECTED, reason)
         self._set_mode(t_s, mode)
+        if mode not in _NOT_AFTER_DISARM:
+            self._mode_after_disarm = mode
         return CommandOutcome(CommandResult.ACCEPTED)
 
     def request_takeoff(self, t_s: float) -> CommandOutcome:
@@ -223,8 +244,8 @@ class Commander(CommanderBase):
         self.failsafe = False
         self.has_flown = False
         self._event(t_s, severity, text)
-        if self.mode in (FlightMode.LAND, FlightMode.TAKEOFF):
-            self.mode = FlightMode.HOLD  # ready for the next flight: arming is denied in LAND
+        if self.mode is not self._mode_after_disarm:
+            self._set_mode(t_s, self._mode_after_disarm)  # PX4's user intention after a disarm
         self._set_landed(t_s, True)
         self.ground_contact = self.maybe_landed = True
         self._gc_since = self._ml_since = self._ld_since = None
@@ -263,12 +284,10 @@ class Commander(CommanderBase):
         # Offboard loss: checked every period, so it fires within COM_OF_LOSS_T + one period.
         if self.mode is FlightMode.OFFBOARD and t_s - self._sp_last > c.offboard_loss_timeout_s + EPS:
             if self.armed:
-                land = c.offboard_loss_action == OBL_ACTION_LAND
-                self._set_mode(t_s, FlightMode.LAND if land else FlightMode.HOLD, failsafe=True)
-                self._event(t_s, Severity.CRITICAL,
-                            "Failsafe: offboard lost, " + ("landing" if land else "holding"))
-            else:
-                self._set_mode(t_s, FlightMode.HOLD)
+                mode = _OBL_MODE[c.offboard_loss_action]
+                self._set_mode(t_s, mode, failsafe=True)
+                self._event(t_s, Severity.CRITICAL, "Failsafe: offboard lost, " + _OBL_TEXT[mode])
+            # disarmed: no failsafe action (failsafe framework: Action::None when disarmed), OFFBOARD stays
         if not self.armed:
             self._set_landed(t_s, True)
             self.landed_state = LandedState.ON_GROUND
@@ -306,7 +325,7 @@ class Commander(CommanderBase):
         low_thrust = finite and thrust_norm <= c.land_low_thrust_frac * c.hover_thrust_norm
         still = finite and abs(vz_m_s) < c.land_vz_max_m_s
         near = self._contact or (finite and alt_m <= c.near_ground_alt_m)
-        in_descend = self.mode is FlightMode.LAND  # "hit ground": commanded down but not moving
+        in_descend = self.mode in (FlightMode.LAND, FlightMode.RTL)  # "hit ground": commanded down, not moving
         gc_raw = near and still and (low_thrust or in_descend)
         self._gc_since, self.ground_contact = hysteresis(
             gc_raw, self.ground_contact, self._gc_since, t_s, c.ground_contact_s)
