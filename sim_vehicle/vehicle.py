@@ -341,6 +341,13 @@ class SimVehicle:
         self._mode = _ATTITUDE
         self._yaw_tracking.new_setpoint(y)
 
+    def set_collective_thrust(self, thrust_norm: float) -> None:
+        """A new collective thrust (0..1, clamped) for the latched attitude/rate/torque command,
+        leaving its angles and the yaw model's setpoint as they are (no new setpoint)."""
+        t = _clamp(_num("thrust_norm", thrust_norm), 0.0, 1.0)
+        c0, c1, c2, _ = self._cmd
+        self._cmd = (c0, c1, c2, t)
+
     def set_rate_target(self, p_rad_s: float, q_rad_s: float, r_rad_s: float, thrust_norm: float) -> None:
         """Track body rates (rad/s, FRD) with collective thrust ``thrust_norm`` in [0, 1]
         (clamped) (MAVSDK set_attitude_rate)."""

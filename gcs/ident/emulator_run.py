@@ -155,7 +155,10 @@ def run_emulator(config: SimServerConfig | None = None, *, land_wait_s: float = 
     if ap:
         msg = r.mav.param_set_encode(1, 1, b"GUID_OPTIONS", 8.0, mavlink.MAV_PARAM_TYPE_INT32)
         r._send(msg)
-    r.tick(10)
+    for _ in range(120):  # ArduPilot sends no position before its EKF origin (arming_delay_s)
+        r.tick(round(0.5 / server.dt_s))
+        if r.have_att and r.have_pos:
+            break
     if not (r.have_att and r.have_pos):
         raise RuntimeError("the emulator streams no ATTITUDE/LOCAL_POSITION_NED")
     x0, y0, yaw0 = r.st.x_m, r.st.y_m, r.st.yaw_rad

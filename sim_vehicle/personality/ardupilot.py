@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import logging
 import math
+from dataclasses import replace
 from typing import TYPE_CHECKING, Any, Callable
 
 from controllers.pid import PidAxis
@@ -35,7 +36,9 @@ from link.transport import mavlink
 from link.wire.frames import euler_to_quaternion, quaternion_to_euler
 from link.wire.modes import CopterMode
 from sim_vehicle.autopilot import AutopilotConfig
-from sim_vehicle.param_table import C_CAST, ParameterTable, ParamSpec, ardupilot_parameter_specs
+from sim_vehicle.param_table import C_CAST, ParameterTable, ParamSpec, ParamType, ardupilot_parameter_specs
+from sim_vehicle.vehicle import CommandMode
+from sim_vehicle.yaw_tracking import ArduPilotYaw, ArduPilotYawParams
 from sim_vehicle.personality.ardupilot_commander import CopterCommander, CopterConfig
 from sim_vehicle.personality.base import (
     BASE_CAPABILITIES,
@@ -165,13 +168,35 @@ class ArduPilotPersonality(Personality):
         self.angle_boost = True
         self.speed_up_m_s = 2.5
         self.speed_dn_m_s = 1.5
+        # strict attitude: ArduPilot's input shaping of the yaw (ArduPilotYaw) and its motor
+        # spool-up while landed (MOT_SPOOL_TIME); else the emulator's own convention
+        self.strict = config.strict_attitude
+        self.yaw_params = ArduPilotYawParams()
+        self.spool_time_s = 0.5  # MOT_SPOOL_TIME (s)
+        self._spool = 0.0  # 0 shut down .. 1 ground idle .. 2 throttle unlimited (ramps over spool_time_s each)
+        if self.strict:
+            vehicle.yaw_tracking = ArduPilotYaw(self.yaw_params)
 
     # ---- parameters -----------------------------------------------------------------------
     def parameter_specs(self, sim_specs: list[ParamSpec]) -> list[ParamSpec]:
         cfg = self.config
-        return ardupilot_parameter_specs(
+        specs = ardupilot_parameter_specs(
             sim_specs=sim_specs, hover_thrust_norm=self.hover_thrust_norm, arming_delay_s=float(cfg.arming_delay_s),
             land_speed_cm_s=int(round(cfg.land_speed_m_s * 100.0)), system_id=cfg.system_id)
+        if not self.strict:
+            return specs
+        y, R = self.yaw_params, ParamType.REAL32
+        return specs + [
+            ParamSpec("ATC_INPUT_TC", R, y.input_tc, 0.0, 1.0, "s", "Attitude control input time constant"),
+            ParamSpec("ATC_ACCEL_Y_MAX", R, round(math.degrees(y.accel_max_rad_s2) * 100.0, 3), 0.0, 72000.0,
+                      "cdeg/s/s", "Yaw acceleration max of the input shaping (0 = off)"),
+            ParamSpec("ATC_ANG_YAW_P", R, y.ang_yaw_p, 0.0, 12.0, "", "Yaw axis angle controller P gain"),
+            ParamSpec("MOT_SPOOL_TIME", R, self.spool_time_s, 0.05, 2.0, "s", "Spool-up time"),
+        ]
+
+    def _set_yaw_param(self, **change: float) -> None:
+        self.yaw_params = replace(self.yaw_params, **change)  # validates: ValueError leaves it
+        self.vehicle.yaw_tracking = ArduPilotYaw(self.yaw_params)
 
     def bind_parameters(self, table: ParameterTable) -> None:
         setter = self.commander_setter
@@ -192,6 +217,11 @@ class ArduPilotPersonality(Personality):
         table.bind("WPNAV_SPEED_UP", speed("speed_up_m_s"))
         table.bind("WPNAV_SPEED_DN", speed("speed_dn_m_s"))
         table.bind("LAND_SPEED", lambda v: self.set_land_speed(v * 0.01))
+        if self.strict:
+            table.bind("ATC_INPUT_TC", lambda v: self._set_yaw_param(input_tc=max(float(v), 0.01)))
+            table.bind("ATC_ACCEL_Y_MAX", lambda v: self._set_yaw_param(accel_max_rad_s2=math.radians(v * 0.01)))
+            table.bind("ATC_ANG_YAW_P", lambda v: self._set_yaw_param(ang_yaw_p=float(v)))
+            table.bind("MOT_SPOOL_TIME", lambda v: setattr(self, "spool_time_s", float(v)))
         self.guid_options = int(table.get("GUID_OPTIONS"))
         self.angle_boost = bool(int(table.get("ATC_ANGLE_BOOST")))
         self.speed_up_m_s = table.get("WPNAV_SPEED_UP") * 0.01
@@ -311,6 +341,7 @@ class ArduPilotPersonality(Personality):
             v.armed = armed
         mode = c.mode
         g = self.guided
+        self._advance_spool(armed, mode is CopterMode.GUIDED and g.state != _G_HOLD and g.value > 0.0)
         ap_mode = FlightMode.OFFBOARD  # the Autopilot idles and forgets its capture
         if armed:
             if mode is CopterMode.LOITER:
@@ -341,6 +372,22 @@ class ArduPilotPersonality(Personality):
             v.set_motors_idle()
             self.thrust_cmd = 0.0
 
+    def _advance_spool(self, armed: bool, wants_thrust: bool) -> None:
+        """AP_MotorsMulticopter's spool states (strict mode), one control period: shut down
+        while disarmed; arming spools to ground idle over MOT_SPOOL_TIME; on the ground a
+        positive thrust spools on to THROTTLE_UNLIMITED over MOT_SPOOL_TIME; airborne stays
+        unlimited; landed without thrust spools back down."""
+        if not armed:
+            self._spool = 0.0
+            return
+        step = self.dt_s / self.spool_time_s
+        if self._spool < 1.0:
+            self._spool = min(1.0, self._spool + step)
+        elif not self.commander.landed or wants_thrust:
+            self._spool = min(2.0, self._spool + step) if self.commander.landed else 2.0
+        else:
+            self._spool = max(1.0, self._spool - step)
+
     def _guided_apply(self, est: "StateEstimate", tick: bool) -> None:
         """Fly GUIDED's attitude target (or the timeout's level hold). ``tick``: a control period
         (the climb-rate loop advances); False: a new target applied at once between periods."""
@@ -354,6 +401,13 @@ class ArduPilotPersonality(Personality):
         h = -est.z_m
         if c.landed and not value > 0.0:
             v.set_motors_idle()  # on the ground only a positive thrust / climb rate takes off
+            self.thrust_cmd = 0.0
+            self._climb.reset(h)
+            return
+        if self.strict and c.landed and self._spool < 2.0:
+            # mode_guided.cpp angle_control_run: landed with a positive thrust -> zero throttle
+            # while the motors spool to THROTTLE_UNLIMITED (MOT_SPOOL_TIME), then take-off
+            v.set_motors_idle()
             self.thrust_cmd = 0.0
             self._climb.reset(h)
             return
@@ -376,6 +430,14 @@ class ArduPilotPersonality(Personality):
         if rate_mode:
             p, q, r = ff if ff is not None else (0.0, 0.0, 0.0)
             v.set_rate_target(p, q, r, thrust)
+        elif self.strict:
+            # the vehicle's ArduPilotYaw shapes the yaw towards q with the body yaw rate as
+            # feed-forward; a control period without a new target only updates the thrust (the
+            # desired attitude restarts from q only when a message arrives)
+            if tick and v.mode is CommandMode.ATTITUDE:
+                v.set_collective_thrust(thrust)
+            else:
+                v.set_attitude_target(roll, pitch, yaw, thrust, ff[2] if ff is not None else 0.0)
         else:
             yr = v.attitude.yaw_rate_from_angle(yaw, v.body.euler_rad[2])
             if ff is not None:
