@@ -17,6 +17,8 @@ import subprocess
 import sys
 from typing import Sequence
 
+from sim_vehicle.params import VEHICLE_PRESETS
+
 __all__ = ["add_sim_arguments", "run_sim", "config_from_args", "start_sim_subprocess",
            "parse_wind", "parse_noise", "NOISE_UNIT", "EXIT_OK", "EXIT_FAILED", "EXIT_USAGE"]
 
@@ -120,6 +122,9 @@ def add_sim_arguments(parser: argparse.ArgumentParser) -> None:
                    help="MAVLink 2 signing key file (64 hex characters or 32 raw bytes): sign and require "
                         "signatures on every link")
     a = parser.add_argument_group("autopilot personality")
+    a.add_argument("--vehicle", choices=VEHICLE_PRESETS, default="mambo",
+                   help="the emulated airframe: mambo (69 g Parrot-Mambo model, default), px4-sih (PX4 SITL's "
+                        "1 kg SIH quadrotor)")
     a.add_argument("--personality", choices=("px4", "ardupilot"), default="px4",
                    help="which autopilot to behave like (default px4): PX4 (HEARTBEAT autopilot 12, OFFBOARD, "
                         "streams unprompted, bytewise parameters) or ArduPilot Copter (autopilot 3, GUIDED, "
@@ -156,7 +161,7 @@ def config_from_args(args: argparse.Namespace):
     from sim_vehicle.mavlink_server import SimServerConfig
     from sim_vehicle.params import NoiseConfig, SimConfig, VehicleParams, WindConfig
 
-    vehicle = VehicleParams.mambo()
+    vehicle = VehicleParams.preset(getattr(args, "vehicle", "mambo") or "mambo")
     payload_g = float(getattr(args, "payload_g", 0.0) or 0.0)
     max_g = vehicle.max_payload_kg * 1e3
     if not 0.0 <= payload_g <= max_g:

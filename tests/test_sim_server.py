@@ -642,3 +642,16 @@ async def test_a_second_setpoint_source_is_refused_while_offboard():
     finally:
         other.close()
         await teardown(server, client)
+
+
+def test_vehicle_preset_flag_selects_the_airframe():
+    parser = __import__("argparse").ArgumentParser()
+    add_sim_arguments(parser)
+    cfg = config_from_args(parser.parse_args(["--vehicle", "px4-sih"]))
+    assert cfg.vehicle.mass_kg == 1.0 and cfg.vehicle.rotor_max_thrust_n == 5.0
+    assert cfg.vehicle.angular_drag_nm_per_rad_s == 0.025
+    assert config_from_args(parser.parse_args([])).vehicle.mass_kg == pytest.approx(0.069)
+    with pytest.raises(SystemExit):
+        parser.parse_args(["--vehicle", "x500"])
+    with pytest.raises(ValueError, match="vehicle must be one of"):
+        __import__("sim_vehicle.params", fromlist=["VehicleParams"]).VehicleParams.preset("x500")
