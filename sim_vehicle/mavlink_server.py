@@ -51,6 +51,7 @@ from link.transport import MavEndpoint, mavlink
 from sim_vehicle import streams
 from sim_vehicle.mavftp import ftp_reply
 from sim_vehicle.pacing import Pacer
+from sim_vehicle.px4_streams import PX4_NORMAL_RATES_HZ, PX4_ONBOARD_RATES_HZ, Px4StreamSchedule
 from sim_vehicle.param_bindings import build_parameter_table
 from sim_vehicle.personality.base import SetpointVerdict
 from sim_vehicle.personality.common import FORCE_MAGIC, CommandResult, Event, Severity, as_int
@@ -103,12 +104,14 @@ def _param_id(raw) -> str:
 class _Link:
     """One endpoint plus its own stream intervals (in control periods; 0 = off) and param queue."""
 
-    __slots__ = ("name", "ep", "every", "param_queue", "n_peers", "listening")
+    __slots__ = ("name", "ep", "every", "param_queue", "n_peers", "listening", "px4")
 
-    def __init__(self, name: str, ep: MavEndpoint, every: dict[int, int]) -> None:
+    def __init__(self, name: str, ep: MavEndpoint, every: dict[int, int],
+                 px4: dict[int, Px4StreamSchedule] | None = None) -> None:
         self.name = name
         self.ep = ep
         self.every = every
+        self.px4 = px4  # strict PX4 streams: PX4's schedule per stream instead of ``every``
         self.param_queue: collections.deque[int] = collections.deque()
         self.n_peers = 0
         self.listening = ep.url.scheme in ("udpin", "tcpin")
@@ -190,12 +193,22 @@ class SimServer:
                 ep = MavEndpoint(url, source_system=cfg.system_id, source_component=cfg.component_id,
                                  signing=cfg.signing)
                 ep.open()
-                links.append(_Link(name, ep, self._default_every()))
+                links.append(_Link(name, ep, self._default_every(), self._px4_schedules(name)))
         except Exception:
             for link in links:
                 link.ep.close()
             raise
         self.links = links
+
+    def _px4_schedules(self, link_name: str) -> dict[int, Px4StreamSchedule] | None:
+        """Strict PX4 streams: the ONBOARD mode's rates on the offboard link, NORMAL on the GCS
+        link (px4_streams.py); None otherwise."""
+        if not (self.config.strict_streams and self.personality.name == "px4"):
+            return None
+        return {mid: Px4StreamSchedule(hz) for mid, hz in self._px4_default_rates(link_name).items()}
+
+    def _px4_default_rates(self, link_name: str) -> dict[int, float]:
+        return dict(PX4_NORMAL_RATES_HZ if link_name == "gcs" else PX4_ONBOARD_RATES_HZ)
 
     def _default_every(self) -> dict[int, int]:
         return {mid: self._periods(hz) for mid, hz in self._rates.items()}
@@ -384,9 +397,15 @@ class SimServer:
         for link in self.links:
             every = link.every
             ep = link.ep
+            px4 = link.px4
             for mid in STREAM_ORDER:
-                k = every.get(mid, 0)
-                if k and n % k == 0 and mid not in hidden:
+                if px4 is not None:
+                    sched = px4.get(mid)
+                    send = sched is not None and sched.due(t)
+                else:
+                    k = every.get(mid, 0)
+                    send = k and n % k == 0
+                if send and mid not in hidden:
                     msg = cache.get(mid)
                     if msg is None:
                         msg = cache[mid] = self._build(mid, ms, est)
@@ -612,6 +631,17 @@ class SimServer:
         mid = as_int(mid_f)
         if mid is None or mid not in DEFAULT_STREAM_RATES_HZ or not math.isfinite(interval_us):
             return CommandResult.DENIED
+        if link.px4 is not None:
+            if interval_us == 0:
+                hz = self._px4_default_rates(link.name).get(mid, 0.0)
+            elif interval_us == -1:
+                hz = 0.0
+            elif interval_us > 0:
+                hz = 1e6 / interval_us
+            else:
+                return CommandResult.DENIED
+            link.px4.setdefault(mid, Px4StreamSchedule(0.0)).set_rate(hz)
+            return CommandResult.ACCEPTED
         if interval_us == 0:
             link.every[mid] = self._periods(self._rates[mid])
         elif interval_us == -1:

@@ -54,6 +54,7 @@ def test_a_stalled_server_advances_physics_by_the_stall_in_bounded_steps_and_sen
     link = _Link.__new__(_Link)
     link.name, link.ep, link.every, link.param_queue, link.n_peers, link.listening = (
         "mavlink", ep, server._default_every(), [], 0, False)
+    link.px4 = None
     server.links = [link]
     # on time: one period, one sample per wake-up
     for _ in range(20):

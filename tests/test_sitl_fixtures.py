@@ -8,6 +8,7 @@ Tolerances (emulator figure vs each SITL run's figure):
   final value (mean over the phase's last 0.5 s, fraction of the command): +-0.1.
 - offboard loss: the mode entered (exact custom_mode) and, for ArduPilot, the altitude held
   within 0.05 m over the 4 s without setpoints.
+- PX4 ATTITUDE rate when 200 Hz is asked for: +-2 Hz (SITL 124.4 Hz).
 
 The yaw-rate step's rise is taken to 90 % of the response's own final value (both recordings
 alike): on PX4 the response settles at 0.91 of the command, so the analysis's 10-90 %-of-command
@@ -42,6 +43,7 @@ OVERSHOOT_TOL_PCT = 12.0
 FINAL_TOL = 0.1
 PX4_RTL = 84148224  # AUTO.RTL
 AP_LAND = 9
+PX4_SITL_ATT_RATE_HZ = 124.4  # px4-1/px4-2 before compaction (README.md)
 
 
 def _rate_rise_to_own_final(rec) -> float | None:
@@ -92,6 +94,9 @@ def test_px4_sih_personality_matches_px4_sitl(px4_emulator, run):
     _close("yaw-rate step final", re_["final"], rs["final"], FINAL_TOL)
     assert sitl["offboard_loss"]["mode_after"] == PX4_RTL
     assert emu["offboard_loss"]["mode_after"] == PX4_RTL
+    # the 200 Hz requested of PX4's strict streams arrive at PX4's quantised rate (the fixtures are
+    # decimated: the full recordings' rate is in the README)
+    assert emu["att_rate_hz"] == pytest.approx(PX4_SITL_ATT_RATE_HZ, abs=2.0)
 
 
 def test_ardupilot_personality_matches_arducopter_sitl_on_offboard_loss(ap_emulator):

@@ -70,7 +70,7 @@ class _Runner:
         self.server = server
         self.ap = ardupilot
         self.ep = _CaptureEndpoint()
-        self.link = _Link("mavlink", self.ep, server._default_every())
+        self.link = _Link("mavlink", self.ep, server._default_every(), server._px4_schedules("mavlink"))
         server.links = [self.link]
         self.mav = mavlink.MAVLink(None, srcSystem=250, srcComponent=191)
         self.st = StateEstimate()

@@ -1,0 +1,84 @@
+"""The PX4 personality's strict streams: PX4's default rates per link and its scheduling quantisation."""
+
+from __future__ import annotations
+
+import pytest
+
+from link.transport import mavlink
+from sim_vehicle.mavlink_server import SimServer, SimServerConfig, _Link
+from sim_vehicle.personality.common import CommandResult
+from sim_vehicle.px4_streams import Px4StreamSchedule
+
+ATT, LPOS = mavlink.MAVLINK_MSG_ID_ATTITUDE, mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
+
+
+class _Capture:
+    stats = None
+
+    def __init__(self) -> None:
+        self.sent: list = []
+
+    def send(self, msg) -> bool:
+        self.sent.append(msg)
+        return True
+
+
+def _server(**cfg):
+    server = SimServer(SimServerConfig(**cfg))
+    links = []
+    for name in ("mavlink", "gcs"):
+        ep = _Capture()
+        links.append(_Link.__new__(_Link))
+        lk = links[-1]
+        lk.name, lk.ep, lk.every, lk.param_queue, lk.n_peers, lk.listening = (
+            name, ep, server._default_every(), [], 0, False)
+        lk.px4 = server._px4_schedules(name)
+    server.links = links
+    return server
+
+
+def _rate(link, kind: str, seconds: float) -> float:
+    return sum(m.get_type() == kind for m in link.ep.sent) / seconds
+
+
+def test_schedule_quantises_a_200_hz_request_to_pxs_loop():
+    s = Px4StreamSchedule(200.0)
+    n = sum(s.due(k * 0.005) for k in range(2000))  # 10 s of 5 ms control periods
+    assert n / 10.0 == pytest.approx(125.0, abs=1.0)  # SITL: 124.4 Hz
+    s = Px4StreamSchedule(30.0)
+    assert sum(s.due(k * 0.005) for k in range(2000)) / 10.0 == pytest.approx(30.0, abs=0.5)
+    s.set_rate(0.0)
+    assert not any(s.due(10.0 + k * 0.005) for k in range(100))
+
+
+def test_strict_px4_streams_onboard_and_normal_defaults_and_message_interval():
+    server = _server(strict_streams=True)
+    for _ in range(400):  # 2 s
+        server.tick()
+    onboard, gcs = server.links
+    assert _rate(onboard, "LOCAL_POSITION_NED", 2.0) == pytest.approx(30.0, abs=1.0)  # the 30 Hz of issue 16
+    assert _rate(onboard, "ATTITUDE", 2.0) == pytest.approx(100.0, abs=2.0)
+    assert _rate(gcs, "ATTITUDE", 2.0) == pytest.approx(15.0, abs=1.0)
+    assert _rate(gcs, "LOCAL_POSITION_NED", 2.0) == pytest.approx(1.0, abs=0.5)
+    assert server._set_message_interval(onboard, LPOS, 5000.0) is CommandResult.ACCEPTED
+    assert server._set_message_interval(gcs, ATT, -1.0) is CommandResult.ACCEPTED
+    onboard.ep.sent.clear()
+    gcs.ep.sent.clear()
+    for _ in range(400):
+        server.tick()
+    assert _rate(onboard, "LOCAL_POSITION_NED", 2.0) == pytest.approx(125.0, abs=2.0)  # per link, quantised
+    assert _rate(gcs, "ATTITUDE", 2.0) == 0.0
+    assert _rate(gcs, "LOCAL_POSITION_NED", 2.0) == pytest.approx(1.0, abs=0.5)  # the other link unchanged
+    assert server._set_message_interval(onboard, LPOS, 0.0) is CommandResult.ACCEPTED  # back to the default
+    onboard.ep.sent.clear()
+    for _ in range(400):
+        server.tick()
+    assert _rate(onboard, "LOCAL_POSITION_NED", 2.0) == pytest.approx(30.0, abs=1.0)
+
+
+def test_without_strict_streams_the_emulator_streams_at_the_control_rate():
+    server = _server()
+    assert server.links[0].px4 is None
+    for _ in range(200):
+        server.tick()
+    assert _rate(server.links[0], "LOCAL_POSITION_NED", 1.0) == 200.0
