@@ -16,7 +16,9 @@ corrected eqs. 4-5, E4/E5); the result drives ``SimVehicle.set_attitude_target``
   to HOLD near the top.
 - HOLD: hold the position and yaw captured on entry (after TAKEOFF: the take-off altitude).
 - LAND: the altitude reference descends at ``land_speed_m_s`` (kept within ``land_lead_m`` below the
-  vehicle so the error stays bounded at touchdown); once the land detector reports ground contact,
+  vehicle so the error stays bounded at touchdown), its smoothed trajectory starting from the
+  measured vertical velocity and acceleration as PX4's FlightTaskAuto does (jerk-limited by
+  ``land_jerk_m_s3``, MPC_JERK_AUTO): entering LAND while accelerating upward climbs first; once the land detector reports ground contact,
   the thrust ramps to zero over ``land_ramp_s`` so maybe-landed / landed can follow.
 - RTL (PX4 RTL.cpp computeReturnAltitude, cone 45 deg): climb to the return altitude (never
   down: ``rtl_return_alt_m`` far from home, less inside the RTL_MIN_DIST cone, twice the distance
@@ -63,6 +65,7 @@ class AutopilotConfig:
     rtl_return_alt_m [RTL_RETURN_ALT] (m above home), rtl_min_dist_m [RTL_MIN_DIST] (m),
     rtl_cone_deg [RTL_CONE_ANG] (deg), nav_acc_rad_m [NAV_ACC_RAD] (m): PX4's return altitude;
     rtl_speed_m_s: ground speed of the return leg (m/s); home_tol_m: "at home" radius (m).
+    land_jerk_m_s3 [MPC_JERK_AUTO]: jerk limit of LAND's vertical trajectory (m/s^3).
     """
 
     takeoff_alt_m: float = 1.0
@@ -75,6 +78,7 @@ class AutopilotConfig:
     tilt_floor_rad: float = math.radians(35.0)
     xy_gains: PidGains = field(default_factory=PidGains.position_default)
     z_gains: PidGains = field(default_factory=_altitude_gains)
+    land_jerk_m_s3: float = 4.0
     rtl_return_alt_m: float = 60.0
     rtl_min_dist_m: float = 10.0
     rtl_cone_deg: float = 45.0
@@ -85,7 +89,7 @@ class AutopilotConfig:
     def __post_init__(self) -> None:
         for name in ("takeoff_alt_m", "climb_speed_m_s", "land_speed_m_s", "land_lead_m", "land_ramp_s",
                      "vertical_accel_m_s2", "rtl_return_alt_m", "rtl_min_dist_m", "rtl_cone_deg",
-                     "nav_acc_rad_m", "rtl_speed_m_s", "home_tol_m"):
+                     "nav_acc_rad_m", "rtl_speed_m_s", "home_tol_m", "land_jerk_m_s3"):
             require_positive(name, getattr(self, name))
         for name in ("max_tilt_rad", "tilt_floor_rad"):
             v = getattr(self, name)
@@ -122,7 +126,7 @@ class Autopilot:
     __slots__ = (
         "config", "gravity", "max_thrust_n", "out", "_px", "_py", "_pz", "_mode", "_active",
         "_x_ref", "_y_ref", "_h_ref", "_yaw_ref", "_vh_ref", "_ramp", "_from_takeoff",
-        "_cos_floor", "_rtl_phase", "_rtl_alt",
+        "_cos_floor", "_rtl_phase", "_rtl_alt", "_ah_ref", "_a_up", "_prev_vh",
     )
 
     def __init__(self, max_thrust_n: float, gravity_m_s2: float = 9.81,
@@ -152,6 +156,9 @@ class Autopilot:
         self._from_takeoff = False
         self._rtl_phase = "climb"
         self._rtl_alt = 0.0
+        self._ah_ref = 0.0  # LAND's reference vertical acceleration (m/s^2, up)
+        self._a_up = 0.0  # measured vertical acceleration, low-passed (m/s^2, up)
+        self._prev_vh: float | None = None
         self.out.idle = True
         self.out.thrust_norm = 0.0
 
@@ -187,6 +194,11 @@ class Autopilot:
             self._x_ref, self._y_ref, self._yaw_ref = est.x_m, est.y_m, est.yaw_rad
             self._h_ref = h
         self._vh_ref = 0.0
+        self._ah_ref = 0.0
+        if mode is FlightMode.LAND:
+            # FlightTaskAuto: the trajectory starts from the vehicle's velocity and acceleration
+            self._vh_ref = -est.vz_m_s
+            self._ah_ref = self._a_up
         self._mode = mode
         self._active = True
         if mode is FlightMode.RTL:
@@ -217,6 +229,11 @@ class Autopilot:
         non-finite estimate holds the previous command (never applies NaN).
         """
         out = self.out
+        vh_meas = -est.vz_m_s
+        if math.isfinite(vh_meas):  # measured vertical acceleration, 25 ms low-pass, in every mode
+            if self._prev_vh is not None:
+                self._a_up += dt / (dt + 0.025) * ((vh_meas - self._prev_vh) / dt - self._a_up)
+            self._prev_vh = vh_meas
         if (not armed or mode is FlightMode.OFFBOARD
                 or (landed and mode in (FlightMode.HOLD, FlightMode.LAND, FlightMode.RTL))):
             self._active = False
@@ -259,7 +276,14 @@ class Autopilot:
                     if math.hypot(est.x_m, est.y_m) < c.home_tol_m:
                         self._rtl_phase = "land"
         elif mode is FlightMode.LAND or mode is FlightMode.RTL:
-            vr = max(self._vh_ref - dv, -c.land_speed_m_s)
+            # jerk-limited towards the descent at land_speed: decelerate at vertical_accel_m_s2
+            # while above it, from whatever acceleration the trajectory started with
+            a_want = -c.vertical_accel_m_s2 if self._vh_ref > -c.land_speed_m_s else 0.0
+            dj = c.land_jerk_m_s3 * dt
+            a = self._ah_ref
+            a = a - dj if a_want < a - dj else (a + dj if a_want > a + dj else a_want)
+            self._ah_ref = a
+            vr = max(self._vh_ref + a * dt, -c.land_speed_m_s)
             self._vh_ref = vr
             self._h_ref = max(self._h_ref + vr * dt, h - c.land_lead_m)
             if ground_contact:

@@ -482,8 +482,12 @@ async def test_offboard_loss_lands_and_disarms_within_px4_timing():
         assert ev["Auto-disarmed after landing"] - ev["Landing detected"] == pytest.approx(2.0, abs=0.006)
         assert not server.vehicle.crashed and server.vehicle.on_ground and not server.commander.armed
         ms_fs = round(t_fs * 1000)
-        h_fs = -next(m.z for m in client.of("LOCAL_POSITION_NED") if m.time_boot_ms == ms_fs)
-        assert ev["Landing detected"] - t_fs < h_fs / 0.5 + 3.0  # MPC_LAND_SPEED 0.5 m/s + detector
+        lpos = client.of("LOCAL_POSITION_NED")
+        v_fs = -next(m.vz for m in lpos if m.time_boot_ms == ms_fs)
+        h_peak = max(-m.z for m in lpos if m.time_boot_ms >= ms_fs)
+        # LAND starts from the vehicle's upward velocity (PX4 FlightTaskAuto): it stops at 1 m/s^2
+        # (after at most 0.5 s of jerk-limited transition), then MPC_LAND_SPEED 0.5 m/s + detector
+        assert ev["Landing detected"] - t_fs < max(v_fs, 0.0) / 1.0 + 0.5 + h_peak / 0.5 + 3.0
         st = await client.wait_for("STATUSTEXT", lambda m: "Failsafe" in m.text)
         assert st.severity == mavlink.MAV_SEVERITY_CRITICAL
     finally:
