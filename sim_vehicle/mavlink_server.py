@@ -26,9 +26,13 @@ what reference/mavlink-notes.md ("Checklist for the emulator") asks of a vehicle
   set, e.g. MAVSDK's mask 7; attitude with body_yaw_rate when it is clear, our default mask 3;
   body rates when the attitude bit is set) and SET_ACTUATOR_CONTROL_TARGET group 0 (torques +
   thrust). Every valid setpoint is proof of life for OFFBOARD; it is applied only in OFFBOARD.
-  Non-finite or unusable setpoints are counted and never applied. A setpoint that ignores thrust
+  Non-finite or unusable setpoints are counted and never applied. One controller per vehicle:
+  in OFFBOARD/GUIDED, setpoints from a second (sysid, compid) are refused (STATUSTEXT once). A setpoint that ignores thrust
   (bit 64) is not a setpoint (PX4 PR #27627).
-- Time: real time paces control periods on absolute monotonic deadlines (period / speed);
+- Time: real time paces control periods on absolute monotonic deadlines (period / speed) and
+  never replays missed time in bursts: after a stall the owed periods run in one-period sub-steps
+  (physics follows real time on the last command) with telemetry for the newest only, counted as
+  overruns (one STATUSTEXT per run of late wake-ups, SYS_STATUS errors_count1; sim_vehicle/pacing.py);
   lockstep advances exactly one control period per received setpoint and then sends that
   period's telemetry, and free-runs in (paced) real time after ``lockstep_idle_s`` of wall time
   without setpoints, so failsafes and disarmed idling still progress.

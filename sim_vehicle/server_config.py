@@ -48,7 +48,8 @@ class SimServerConfig:
     offboard_loss_timeout_s, takeoff_alt_m, land_speed_m_s: starting COM_OF_LOSS_T,
     MIS_TAKEOFF_ALT, MPC_LAND_SPEED (ArduPilot: LAND_SPEED). offboard_loss_action: PX4's starting
     COM_OBL_RC_ACT: 4 Land (the emulator's default), 0 Position (PX4's default: RTL without RC),
-    3 RTL, 5 Hold.
+    3 RTL, 5 Hold. px4_mode_after_disarm: PX4's mode after a disarm (the user's last
+    arming-capable mode, e.g. OFFBOARD again, as PX4 SITL does) instead of HOLD (the default).
     personality: "px4" (default) or "ardupilot" (see the module docstring).
     arming_delay_s: ArduPilot only: sim time after boot until the EKF has a position estimate and
     arming is allowed (s, >= 0; ArduPilot SITL needs 35-45 s).
@@ -88,12 +89,13 @@ class SimServerConfig:
     strict_attitude: bool = False
     strict_streams: bool = False
     offboard_loss_action: int = 4
+    px4_mode_after_disarm: bool = False
 
     def __post_init__(self) -> None:
         if self.offboard_loss_action not in (0, 3, 4, 5) or isinstance(self.offboard_loss_action, bool):
             raise ValueError(f"offboard_loss_action must be 0, 3, 4 or 5 (COM_OBL_RC_ACT), "
                              f"got {self.offboard_loss_action!r}")
-        for name in ("strict_attitude", "strict_streams"):
+        for name in ("strict_attitude", "strict_streams", "px4_mode_after_disarm"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name} must be a bool, got {getattr(self, name)!r}")
         if self.personality not in PERSONALITIES:

@@ -140,10 +140,10 @@ def test_arming_denied_in_land_mode_and_in_offboard_without_stream():
     # Stream is stale (no update yet ran the failsafe): arming in OFFBOARD is denied.
     out = c.request_arm(1.5, True)
     assert out.result is CommandResult.DENIED and "offboard" in out.reason
-    # Stream stops: not armed, so no failsafe action (PX4's failsafe framework selects
-    # Action::None while disarmed): OFFBOARD stays, as on PX4.
+    # Stream stops: not armed, so the loss just falls back to HOLD (the emulator's default; PX4
+    # keeps OFFBOARD while disarmed: see the px4_mode_after_disarm test).
     c.update(2.0, 0.0, 0.0, 0.0, True, False)
-    assert c.mode is FlightMode.OFFBOARD and not c.failsafe
+    assert c.mode is FlightMode.HOLD and not c.failsafe
 
 
 def test_disarm_in_flight_denied_unless_forced():
@@ -288,12 +288,11 @@ def test_land_detector_stages_and_auto_disarm_after_landing():
     t_landed = t - DT
     assert 0.55 - 1e-9 <= t_landed - t_idle <= 0.55 + DT + 1e-9
     assert t_touch < t_idle
-    # Auto-disarm COM_DISARM_LAND = 2 s after landing; the mode goes back to the user's last
-    # mode that allows arming (PX4 UserModeIntention: OFFBOARD here; PX4 SITL showed the same).
+    # Auto-disarm COM_DISARM_LAND = 2 s after landing; mode back to HOLD for the next flight.
     t = run(c, t, t_landed + 1.99, ground)
     assert c.armed
     t = run(c, t, t_landed + 2.01, ground)
-    assert not c.armed and c.mode is FlightMode.OFFBOARD and not c.failsafe
+    assert not c.armed and c.mode is FlightMode.HOLD and not c.failsafe
     evs = texts(c)
     assert "Landing detected" in evs and "Auto-disarmed after landing" in evs
 
@@ -397,7 +396,7 @@ def test_reset_restores_boot_state():
 
 def test_offboard_loss_without_rc_returns_and_disarm_restores_the_users_mode():
     """COM_OBL_RC_ACT 0 (PX4's default, Position mode) has no RC: RTL, like PX4 SITL; 3 is RTL too.
-    A forced disarm in flight returns to the user's OFFBOARD, a disarm after RTL/LAND as well."""
+    A disarm leaves the failsafe mode (for HOLD by default)."""
     for action in (0, 3):
         c, t = _flying_offboard(offboard_loss_action=action)
         t_last = c.last_setpoint_t_s
@@ -405,8 +404,28 @@ def test_offboard_loss_without_rc_returns_and_disarm_restores_the_users_mode():
         assert c.mode is FlightMode.RTL and c.failsafe
         assert "Failsafe: offboard lost, returning" in texts(c)
         assert c.request_arm(t, False, force=True).accepted
-        assert not c.armed and c.mode is FlightMode.OFFBOARD
+        assert not c.armed and c.mode is FlightMode.HOLD  # the emulator's default: a disarm leaves RTL
     c = make()
     ground(c, 0.0)
     assert c.request_mode(0.0, FlightMode.RTL).accepted
     assert c.request_arm(0.0, True).result is CommandResult.DENIED  # RTL prevents arming
+
+
+def test_px4_mode_after_disarm_returns_to_the_users_mode_like_px4():
+    """PX4's UserModeIntention: a disarm returns to the last arming-capable mode the user chose
+    (OFFBOARD after an OFFBOARD flight, also after LAND/RTL; PX4 SITL showed 393216 disarmed), and
+    nothing acts on a lost stream while disarmed."""
+    c, t = _flying_offboard(px4_mode_after_disarm=True)
+    assert c.request_arm(t, False, force=True).accepted
+    assert not c.armed and c.mode is FlightMode.OFFBOARD
+    c.update(t + 2.0, 0.0, 0.0, 0.0, True, False)  # the stream is long gone: still OFFBOARD
+    assert c.mode is FlightMode.OFFBOARD and not c.failsafe
+    c, t = _flying_offboard(px4_mode_after_disarm=True, offboard_loss_action=0)
+    t = run(c, t, c.last_setpoint_t_s + 1.1, air)
+    assert c.mode is FlightMode.RTL
+    assert c.request_arm(t, False, force=True).accepted
+    assert c.mode is FlightMode.OFFBOARD
+    c = make(px4_mode_after_disarm=True)
+    ground(c, 0.0)
+    assert c.request_mode(0.0, FlightMode.TAKEOFF).accepted and c.request_arm(0.0, True).accepted
+    assert c.request_arm(0.0, False).accepted and c.mode is FlightMode.HOLD  # take-off is never restored

@@ -38,11 +38,12 @@ _AP_LAND = 9.0
 
 def ident_config(personality: str = "px4", vehicle: str = "px4-sih", **overrides) -> SimServerConfig:
     """The emulator as the SITL was run: the autopilot's strict attitude and streams, the SITL's
-    vehicle preset, PX4's offboard-loss action without RC (COM_OBL_RC_ACT 0) and a short
-    ArduPilot EKF start."""
+    vehicle preset, PX4's offboard-loss action without RC (COM_OBL_RC_ACT 0), PX4's mode after a
+    disarm and a short ArduPilot EKF start."""
     cfg = SimServerConfig(mavlink_url="udpout:127.0.0.1:9", personality=personality,
                           vehicle=VehicleParams.preset(vehicle), strict_attitude=True, strict_streams=True,
-                          arming_delay_s=1.0, offboard_loss_action=0)
+                          arming_delay_s=1.0, offboard_loss_action=0,
+                          px4_mode_after_disarm=True)
     return replace(cfg, **overrides)
 
 

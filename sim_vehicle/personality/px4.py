@@ -9,7 +9,9 @@
   bit is set; SET_ACTUATOR_CONTROL_TARGET group 0 (torques + thrust). Every valid setpoint is proof
   of life for OFFBOARD; it is flown only in OFFBOARD. A setpoint that ignores thrust (bit 64) is
   not a setpoint (PX4 PR #27627); a q that is not a rotation is unusable.
-- Parameters bytewise; COM_OF_LOSS_T, COM_OBL_RC_ACT, COM_DISARM_*, MIS_TAKEOFF_ALT, MPC_LAND_SPEED.
+- Parameters bytewise; COM_OF_LOSS_T, COM_OBL_RC_ACT, COM_DISARM_*, MIS_TAKEOFF_ALT, MPC_LAND_SPEED,
+  RTL_RETURN_ALT; with ``strict_attitude`` PX4's yaw tracking and yaw-rate loop and their MC_*
+  parameters (px4_attitude.py); with ``strict_streams`` PX4's stream rates per link (px4_streams.py).
 """
 
 from __future__ import annotations
@@ -75,7 +77,7 @@ class Px4Personality(Personality):
         super().__init__(config, vehicle)
         self.commander = Commander(CommanderConfig(
             offboard_loss_timeout_s=config.offboard_loss_timeout_s, takeoff_alt_m=config.takeoff_alt_m,
-            offboard_loss_action=config.offboard_loss_action,
+            offboard_loss_action=config.offboard_loss_action, px4_mode_after_disarm=config.px4_mode_after_disarm,
             hover_thrust_norm=self.hover_thrust_norm))
         self.setpoint = OffboardSetpoint()
         self._sp_applied = False

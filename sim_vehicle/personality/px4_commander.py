@@ -17,11 +17,13 @@ PX4 behaviour copied (reference/mavlink-notes.md, part 1 §2 and part 2 §3):
   ``COM_OBL_RC_ACT`` action, not deferred: 0 (PX4's default, Position mode) has no RC to fly
   with and falls back to RTL (failsafe.cpp checkModeFallback; PX4 SITL without RC measured
   AUTO.RTL), 3 RTL, 4 Land (the emulator's default), 5 Hold.
-- Disarming (also forced, also by a crash) returns to the last mode the user chose that does not
-  prevent arming (UserModeIntention ``_nav_state_after_disarming``: HOLD or OFFBOARD, never LAND,
-  RTL or TAKEOFF): a vehicle flown in OFFBOARD that lands and disarms reads OFFBOARD again, as
-  PX4 SITL showed (custom_mode 393216 disarmed after LAND). Armed state, not the mode, says
-  whether setpoints are flown.
+- Disarming (also forced, also by a crash): with ``px4_mode_after_disarm`` (PX4's behaviour)
+  the mode returns to the last mode the user chose that does not prevent arming
+  (UserModeIntention ``_nav_state_after_disarming``: HOLD or OFFBOARD, never LAND, RTL or
+  TAKEOFF), so a vehicle flown in OFFBOARD that lands and disarms reads OFFBOARD again, as PX4
+  SITL showed (custom_mode 393216 disarmed after LAND), and a disarmed OFFBOARD stays OFFBOARD
+  (no failsafe acts while disarmed); armed state, not the mode, says whether setpoints are
+  flown. Without it (the emulator's default) a disarm leaves OFFBOARD/LAND/RTL/TAKEOFF for HOLD.
 - Land detector (PX4 ``MulticopterLandDetector``): ground contact (no vertical movement
   |vz| < LNDMC_Z_VEL_MAX 0.25 m/s, near the ground, low thrust or commanded descent) held 350 ms,
   then maybe-landed (also minimal thrust, no rotation above LNDMC_ROT_MAX 20 deg/s) held 250 ms,
@@ -83,6 +85,8 @@ class CommanderConfig:
         without a contact signal.
     ground_contact_s, maybe_landed_s, landed_s: the three hysteresis times (0.35, 0.25, 0.3 s).
     hover_thrust_norm [MPC_THR_HOVER]: normalised hover thrust of the empty vehicle (0..1).
+    px4_mode_after_disarm: PX4's mode after a disarm (the user's last arming-capable mode) instead
+        of HOLD (module docstring).
     """
 
     offboard_loss_timeout_s: float = 1.0
@@ -101,6 +105,7 @@ class CommanderConfig:
     maybe_landed_s: float = 0.25
     landed_s: float = 0.30
     hover_thrust_norm: float = 0.5
+    px4_mode_after_disarm: bool = False
 
     def __post_init__(self) -> None:
         for name in (
@@ -244,8 +249,9 @@ class Commander(CommanderBase):
         self.failsafe = False
         self.has_flown = False
         self._event(t_s, severity, text)
-        if self.mode is not self._mode_after_disarm:
-            self._set_mode(t_s, self._mode_after_disarm)  # PX4's user intention after a disarm
+        after = self._mode_after_disarm if self.config.px4_mode_after_disarm else FlightMode.HOLD
+        if self.mode is not after:
+            self._set_mode(t_s, after)
         self._set_landed(t_s, True)
         self.ground_contact = self.maybe_landed = True
         self._gc_since = self._ml_since = self._ld_since = None
@@ -287,7 +293,9 @@ class Commander(CommanderBase):
                 mode = _OBL_MODE[c.offboard_loss_action]
                 self._set_mode(t_s, mode, failsafe=True)
                 self._event(t_s, Severity.CRITICAL, "Failsafe: offboard lost, " + _OBL_TEXT[mode])
-            # disarmed: no failsafe action (failsafe framework: Action::None when disarmed), OFFBOARD stays
+            elif not c.px4_mode_after_disarm:
+                self._set_mode(t_s, FlightMode.HOLD)
+            # else PX4: no failsafe action while disarmed (framework.cpp: Action::None), OFFBOARD stays
         if not self.armed:
             self._set_landed(t_s, True)
             self.landed_state = LandedState.ON_GROUND
