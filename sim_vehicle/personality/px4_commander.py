@@ -249,9 +249,8 @@ class Commander(CommanderBase):
         self.failsafe = False
         self.has_flown = False
         self._event(t_s, severity, text)
-        after = self._mode_after_disarm if self.config.px4_mode_after_disarm else FlightMode.HOLD
-        if self.mode is not after:
-            self._set_mode(t_s, after)
+        # silent, as before and as PX4 (it announces no mode change on a disarm)
+        self.mode = self._mode_after_disarm if self.config.px4_mode_after_disarm else FlightMode.HOLD
         self._set_landed(t_s, True)
         self.ground_contact = self.maybe_landed = True
         self._gc_since = self._ml_since = self._ld_since = None
