@@ -168,7 +168,7 @@ class SimServer:
         self.pacer = Pacer(self.dt_s / cfg.speed)
         self._overrunning = False
         self._controller: tuple[int, int] | None = None  # (sysid, compid) flying the offboard mode
-        self._warned_sources: set[tuple[int, int]] = set()
+        self._warned_second_source = False
 
     @property
     def _sp(self) -> Any:
@@ -492,12 +492,13 @@ class SimServer:
         """One controller per vehicle (issue 11): while the offboard mode (PX4 OFFBOARD, ArduPilot
         GUIDED) is active, the first (sysid, compid) whose setpoint arrives is in control; setpoints
         from any other source are rejected (not applied, no proof of life, no lockstep period;
-        setpoints get no COMMAND_ACK) with one STATUSTEXT per source. Outside that mode any
+        setpoints get no COMMAND_ACK), counted, with one STATUSTEXT (the first such source) per
+        controller session, so a flood of sources cannot flood the links. Outside that mode any
         source may stream (proof of life before the switch)."""
         src = (m.get_srcSystem(), m.get_srcComponent())
         if not self.personality.offboard_mode_active():
             self._controller = None
-            self._warned_sources.clear()
+            self._warned_second_source = False
             return True
         if self._controller is None:
             self._controller = src
@@ -505,8 +506,8 @@ class SimServer:
         if src == self._controller:
             return True
         self.counters["setpoints_second_source"] += 1
-        if src not in self._warned_sources:
-            self._warned_sources.add(src)
+        if not self._warned_second_source:
+            self._warned_second_source = True
             self._event(Severity.WARNING, f"Offboard: second setpoint source {src[0]}/{src[1]} ignored")
             self._flush_events()
         return False

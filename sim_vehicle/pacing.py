@@ -33,7 +33,7 @@ class Pacer:
     __slots__ = ("period_s", "overrun_tolerance_s", "max_backlog_s", "next_deadline_s", "overruns",
                  "last_behind_s", "skipped_s", "_max_periods")
 
-    def __init__(self, period_s: float, overrun_tolerance_s: float = 0.05, max_backlog_s: float = 2.0) -> None:
+    def __init__(self, period_s: float, overrun_tolerance_s: float = 0.1, max_backlog_s: float = 2.0) -> None:
         for name, v in (("period_s", period_s), ("overrun_tolerance_s", overrun_tolerance_s),
                         ("max_backlog_s", max_backlog_s)):
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):

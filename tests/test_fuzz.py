@@ -283,7 +283,9 @@ async def test_fuzz_both_ports_during_a_flight(monkeypatch):
     assert [t for t in texts if t.startswith("Mode changed")] == ["Mode changed to OFFBOARD", "Mode changed to LAND"]
     # Refusals of what the fuzz asked for are fine (a random SET_MODE, a NaN parameter); nothing else.
     expected = ("Armed by external command", "Mode changed to", "Takeoff detected", "Landing detected",
-                "Auto-disarmed after landing", "Mode change denied:", "SIM_PAYLOAD_G: ", "Param ")
+                "Auto-disarmed after landing", "Mode change denied:", "SIM_PAYLOAD_G: ", "Param ",
+                "Offboard: second setpoint source",  # fuzzed setpoints from other sources: refused
+                "Emulator overrun")  # the fuzz load may delay the emulator's clock: reported, not hidden
     assert [t for t in texts if not t.startswith(expected)] == []
     # The fuzz reached both parsers, which rejected it and kept their tables bounded.
     ep = session.endpoint
