@@ -26,9 +26,13 @@ what reference/mavlink-notes.md ("Checklist for the emulator") asks of a vehicle
   set, e.g. MAVSDK's mask 7; attitude with body_yaw_rate when it is clear, our default mask 3;
   body rates when the attitude bit is set) and SET_ACTUATOR_CONTROL_TARGET group 0 (torques +
   thrust). Every valid setpoint is proof of life for OFFBOARD; it is applied only in OFFBOARD.
-  Non-finite or unusable setpoints are counted and never applied. A setpoint that ignores thrust
+  Non-finite or unusable setpoints are counted and never applied. One controller per vehicle:
+  in OFFBOARD/GUIDED, setpoints from a second (sysid, compid) are refused (STATUSTEXT once). A setpoint that ignores thrust
   (bit 64) is not a setpoint (PX4 PR #27627).
-- Time: real time paces control periods on absolute monotonic deadlines (period / speed);
+- Time: real time paces control periods on absolute monotonic deadlines (period / speed) and
+  never replays missed time in bursts: after a stall the owed periods run in one-period sub-steps
+  (physics follows real time on the last command) with telemetry for the newest only, counted as
+  overruns (one STATUSTEXT per run of late wake-ups, SYS_STATUS errors_count1; sim_vehicle/pacing.py);
   lockstep advances exactly one control period per received setpoint and then sends that
   period's telemetry, and free-runs in (paced) real time after ``lockstep_idle_s`` of wall time
   without setpoints, so failsafes and disarmed idling still progress.
@@ -50,6 +54,8 @@ from typing import Any, Callable
 from link.transport import MavEndpoint, mavlink
 from sim_vehicle import streams
 from sim_vehicle.mavftp import ftp_reply
+from sim_vehicle.pacing import Pacer
+from sim_vehicle.px4_streams import PX4_NORMAL_RATES_HZ, PX4_ONBOARD_RATES_HZ, Px4StreamSchedule
 from sim_vehicle.param_bindings import build_parameter_table
 from sim_vehicle.personality.base import SetpointVerdict
 from sim_vehicle.personality.common import FORCE_MAGIC, CommandResult, Event, Severity, as_int
@@ -87,7 +93,6 @@ CMD_REQUEST_AUTOPILOT_CAPABILITIES = 520
 _STATE_COMMANDS = frozenset({CMD_COMPONENT_ARM_DISARM, CMD_DO_SET_MODE, CMD_NAV_TAKEOFF, CMD_NAV_LAND,
                              CMD_DO_FLIGHTTERMINATION})
 
-_MAX_CATCHUP_TICKS = 200  # real time: ticks run per wake-up at most before re-basing the clock
 _PARAMS_PER_BURST = 4  # PARAM_REQUEST_LIST pacing: this many per housekeeping period and link
 _HOUSEKEEPING_S = 0.01
 
@@ -103,12 +108,14 @@ def _param_id(raw) -> str:
 class _Link:
     """One endpoint plus its own stream intervals (in control periods; 0 = off) and param queue."""
 
-    __slots__ = ("name", "ep", "every", "param_queue", "n_peers", "listening")
+    __slots__ = ("name", "ep", "every", "param_queue", "n_peers", "listening", "px4")
 
-    def __init__(self, name: str, ep: MavEndpoint, every: dict[int, int]) -> None:
+    def __init__(self, name: str, ep: MavEndpoint, every: dict[int, int],
+                 px4: dict[int, Px4StreamSchedule] | None = None) -> None:
         self.name = name
         self.ep = ep
         self.every = every
+        self.px4 = px4  # strict PX4 streams: PX4's schedule per stream instead of ``every``
         self.param_queue: collections.deque[int] = collections.deque()
         self.n_peers = 0
         self.listening = ep.url.scheme in ("udpin", "tcpin")
@@ -128,7 +135,8 @@ class SimServer:
     """
 
     def __init__(self, config: SimServerConfig | None = None, *,
-                 on_event: Callable[[Event], None] | None = None) -> None:
+                 on_event: Callable[[Event], None] | None = None,
+                 monotonic: Callable[[], float] = time.monotonic) -> None:
         self.config = cfg = config if config is not None else SimServerConfig()
         if not isinstance(cfg, SimServerConfig):
             raise ValueError(f"config must be a SimServerConfig, got {type(cfg).__name__}")
@@ -156,6 +164,11 @@ class SimServer:
         self._next_hb_wall = 0.0
         self._statustext_id = 0
         self._load = streams.LoadMeter()
+        self._monotonic = monotonic  # the real-time clock (s); injectable for tests
+        self.pacer = Pacer(self.dt_s / cfg.speed)
+        self._overrunning = False
+        self._controller: tuple[int, int] | None = None  # (sysid, compid) flying the offboard mode
+        self._warned_second_source = False
 
     @property
     def _sp(self) -> Any:
@@ -184,12 +197,22 @@ class SimServer:
                 ep = MavEndpoint(url, source_system=cfg.system_id, source_component=cfg.component_id,
                                  signing=cfg.signing)
                 ep.open()
-                links.append(_Link(name, ep, self._default_every()))
+                links.append(_Link(name, ep, self._default_every(), self._px4_schedules(name)))
         except Exception:
             for link in links:
                 link.ep.close()
             raise
         self.links = links
+
+    def _px4_schedules(self, link_name: str) -> dict[int, Px4StreamSchedule] | None:
+        """Strict PX4 streams: the ONBOARD mode's rates on the offboard link, NORMAL on the GCS
+        link (px4_streams.py); None otherwise."""
+        if not (self.config.strict_streams and self.personality.name == "px4"):
+            return None
+        return {mid: Px4StreamSchedule(hz) for mid, hz in self._px4_default_rates(link_name).items()}
+
+    def _px4_default_rates(self, link_name: str) -> dict[int, float]:
+        return dict(PX4_NORMAL_RATES_HZ if link_name == "gcs" else PX4_ONBOARD_RATES_HZ)
 
     def _default_every(self) -> dict[int, int]:
         return {mid: self._periods(hz) for mid, hz in self._rates.items()}
@@ -261,30 +284,46 @@ class SimServer:
     # ---- the clock ------------------------------------------------------------------------
     async def _clock(self) -> None:
         cfg = self.config
-        period = self.dt_s / cfg.speed
-        next_t: float | None = None
         sleep = asyncio.sleep
-        mono = time.monotonic
+        mono = self._monotonic
+        pacer = self.pacer
         while not self._halted:
             now = mono()
             if cfg.lockstep:
                 idle = now - self._last_sp_wall
                 if idle < cfg.lockstep_idle_s:
-                    next_t = None  # setpoints drive the clock; re-check when they may have stopped
+                    pacer.restart()  # setpoints drive the clock; re-check when they may have stopped
                     await sleep(cfg.lockstep_idle_s - idle)
                     continue
-            if next_t is None:
-                next_t = now
-            n = 0
-            while now >= next_t and n < _MAX_CATCHUP_TICKS and not self._halted:
-                self.tick()
-                next_t += period
-                n += 1
-            if now - next_t > 0.25:
-                self.counters["overruns"] += 1
-                next_t = now  # overloaded: drop the backlog instead of bursting
-            delay = next_t - mono()
-            await sleep(delay if delay > 0 else 0)
+            self.wake(now)
+            await sleep(pacer.delay_s(mono()))
+
+    def wake(self, now_s: float) -> int:
+        """One wake-up of the real-time clock at monotonic time ``now_s`` (s): advance every control
+        period owed (:class:`~sim_vehicle.pacing.Pacer`) in sub-steps of one period. On time (a
+        few periods per wake-up at speed > 1) each sends its telemetry; a late wake-up sends
+        telemetry only for the newest period (no burst of stale samples). A late wake-up is an overrun (counted, STATUSTEXT once per run of
+        late wake-ups). Returns the periods advanced."""
+        pacer = self.pacer
+        skipped = pacer.skipped_s
+        n = pacer.wake(now_s)
+        if n == 0:
+            return 0
+        if pacer.overran:
+            self.counters["overruns"] += 1
+            if not self._overrunning:
+                self._overrunning = True
+                lost = pacer.skipped_s - skipped
+                self._event(Severity.WARNING, f"Emulator overrun: {pacer.last_behind_s * 1e3:.0f} ms late"
+                            + (f", {lost:.1f} s skipped" if lost > 0 else ""))
+        else:
+            self._overrunning = False
+        late = pacer.overran  # a catch-up: only its newest period is news to a client
+        for i in range(n):
+            if self._halted:
+                break
+            self.tick(telemetry=not late or i == n - 1)
+        return n
 
     async def _housekeeping(self) -> None:
         while True:
@@ -298,8 +337,9 @@ class SimServer:
             await asyncio.sleep(_HOUSEKEEPING_S)
 
     # ---- one control period ---------------------------------------------------------------
-    def tick(self) -> None:
-        """Advance one control period: physics, measurement, personality (commander, command), telemetry."""
+    def tick(self, telemetry: bool = True) -> None:
+        """Advance one control period: physics, measurement, personality (commander, command),
+        telemetry (unless ``telemetry`` is False: a silent catch-up sub-step of ``wake``)."""
         w0 = time.perf_counter()
         v = self.vehicle
         v.step(self.dt_s)
@@ -309,7 +349,7 @@ class SimServer:
         est = v.measure()
         self._est = est
         self.personality.step(est)
-        if self.links:
+        if telemetry and self.links:
             self._send_streams(t, est)
         self._flush_events()
         d = self.config.duration_s
@@ -361,9 +401,15 @@ class SimServer:
         for link in self.links:
             every = link.every
             ep = link.ep
+            px4 = link.px4
             for mid in STREAM_ORDER:
-                k = every.get(mid, 0)
-                if k and n % k == 0 and mid not in hidden:
+                if px4 is not None:
+                    sched = px4.get(mid)
+                    send = sched is not None and sched.due(t)
+                else:
+                    k = every.get(mid, 0)
+                    send = k and n % k == 0
+                if send and mid not in hidden:
                     msg = cache.get(mid)
                     if msg is None:
                         msg = cache[mid] = self._build(mid, ms, est)
@@ -390,7 +436,8 @@ class SimServer:
         raise KeyError(mid)
 
     def _sys_status(self) -> Any:
-        return streams.sys_status(self._load.permille(), self.links[0].ep.stats if self.links else None)
+        return streams.sys_status(self._load.permille(), self.links[0].ep.stats if self.links else None,
+                                  overruns=self.counters["overruns"])
 
     def _home_position(self) -> Any:
         return streams.home_position(self.config, self.vehicle.t_s)
@@ -426,7 +473,7 @@ class SimServer:
         if not self._for_us(m.target_system, m.target_component):
             self.counters["setpoints_not_for_us"] += 1
             return
-        if self._stale(m.time_boot_ms):
+        if not self._from_controller(m) or self._stale(m.time_boot_ms):
             return
         self._setpoint_verdict(self.personality.parse_attitude_target(m))
 
@@ -437,9 +484,33 @@ class SimServer:
         if not self.personality.flies_actuator_targets:
             self.counters["setpoints_unsupported"] += 1
             return
-        if m.group_mlx == 0 and self._stale(m.time_usec // 1000):
+        if not self._from_controller(m) or (m.group_mlx == 0 and self._stale(m.time_usec // 1000)):
             return
         self._setpoint_verdict(self.personality.parse_actuator_target(m))
+
+    def _from_controller(self, m) -> bool:
+        """One controller per vehicle (issue 11): while the offboard mode (PX4 OFFBOARD, ArduPilot
+        GUIDED) is active, the first (sysid, compid) whose setpoint arrives is in control; setpoints
+        from any other source are rejected (not applied, no proof of life, no lockstep period;
+        setpoints get no COMMAND_ACK), counted, with one STATUSTEXT (the first such source) per
+        controller session, so a flood of sources cannot flood the links. Outside that mode any
+        source may stream (proof of life before the switch)."""
+        src = (m.get_srcSystem(), m.get_srcComponent())
+        if not self.personality.offboard_mode_active():
+            self._controller = None
+            self._warned_second_source = False
+            return True
+        if self._controller is None:
+            self._controller = src
+            return True
+        if src == self._controller:
+            return True
+        self.counters["setpoints_second_source"] += 1
+        if not self._warned_second_source:
+            self._warned_second_source = True
+            self._event(Severity.WARNING, f"Offboard: second setpoint source {src[0]}/{src[1]} ignored")
+            self._flush_events()
+        return False
 
     def _setpoint_verdict(self, verdict: SetpointVerdict) -> None:
         if verdict is SetpointVerdict.ACCEPTED:
@@ -565,6 +636,17 @@ class SimServer:
         mid = as_int(mid_f)
         if mid is None or mid not in DEFAULT_STREAM_RATES_HZ or not math.isfinite(interval_us):
             return CommandResult.DENIED
+        if link.px4 is not None:
+            if interval_us == 0:
+                hz = self._px4_default_rates(link.name).get(mid, 0.0)
+            elif interval_us == -1:
+                hz = 0.0
+            elif interval_us > 0:
+                hz = 1e6 / interval_us
+            else:
+                return CommandResult.DENIED
+            link.px4.setdefault(mid, Px4StreamSchedule(0.0)).set_rate(hz)
+            return CommandResult.ACCEPTED
         if interval_us == 0:
             link.every[mid] = self._periods(self._rates[mid])
         elif interval_us == -1:

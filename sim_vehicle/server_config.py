@@ -46,10 +46,20 @@ class SimServerConfig:
     DEFAULT_STREAM_RATES_HZ (msg id -> Hz; inf = every period, 0 = off).
     home_*: the geodetic home the NED origin maps to (PX4 SITL's default).
     offboard_loss_timeout_s, takeoff_alt_m, land_speed_m_s: starting COM_OF_LOSS_T,
-    MIS_TAKEOFF_ALT, MPC_LAND_SPEED (ArduPilot: LAND_SPEED).
+    MIS_TAKEOFF_ALT, MPC_LAND_SPEED (ArduPilot: LAND_SPEED). offboard_loss_action: PX4's starting
+    COM_OBL_RC_ACT: 4 Land (the emulator's default), 0 Position (PX4's default: RTL without RC),
+    3 RTL, 5 Hold. px4_mode_after_disarm: PX4's mode after a disarm (the user's last
+    arming-capable mode, e.g. OFFBOARD again, as PX4 SITL does) instead of HOLD (the default).
     personality: "px4" (default) or "ardupilot" (see the module docstring).
     arming_delay_s: ArduPilot only: sim time after boot until the EKF has a position estimate and
     arming is allowed (s, >= 0; ArduPilot SITL needs 35-45 s).
+    strict_attitude: the personality flies its autopilot's attitude structure (PX4: Px4Yaw and
+    PX4's yaw-rate loop with MC_* parameters; ArduPilot: ArduPilotYaw and the spool-up while
+    landed) instead of the emulator's own convention (default False until the app's yaw carriage
+    per autopilot lands; issue 16).
+    strict_streams: PX4: the stream rates of PX4's mavlink module per link (ONBOARD mode on the
+    offboard link, NORMAL on the GCS link, SET_MESSAGE_INTERVAL quantised to PX4's loop) instead
+    of every stream at the control rate (default False until the app asks PX4 for its rates).
     """
 
     mavlink_url: str = "udpout:127.0.0.1:14540"
@@ -76,8 +86,18 @@ class SimServerConfig:
     land_speed_m_s: float = 0.5
     personality: str = "px4"
     arming_delay_s: float = 3.0
+    strict_attitude: bool = False
+    strict_streams: bool = False
+    offboard_loss_action: int = 4
+    px4_mode_after_disarm: bool = False
 
     def __post_init__(self) -> None:
+        if self.offboard_loss_action not in (0, 3, 4, 5) or isinstance(self.offboard_loss_action, bool):
+            raise ValueError(f"offboard_loss_action must be 0, 3, 4 or 5 (COM_OBL_RC_ACT), "
+                             f"got {self.offboard_loss_action!r}")
+        for name in ("strict_attitude", "strict_streams", "px4_mode_after_disarm"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"{name} must be a bool, got {getattr(self, name)!r}")
         if self.personality not in PERSONALITIES:
             raise ValueError(f"personality must be one of {', '.join(PERSONALITIES)}, got {self.personality!r}")
         a = self.arming_delay_s

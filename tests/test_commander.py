@@ -84,7 +84,7 @@ def test_config_validation():
     with pytest.raises(ValueError):
         CommanderConfig(offboard_loss_timeout_s=0.0)
     with pytest.raises(ValueError):
-        CommanderConfig(offboard_loss_action=0)
+        CommanderConfig(offboard_loss_action=1)
     with pytest.raises(ValueError):
         CommanderConfig(hover_thrust_norm=1.2)
     with pytest.raises(ValueError):
@@ -140,7 +140,8 @@ def test_arming_denied_in_land_mode_and_in_offboard_without_stream():
     # Stream is stale (no update yet ran the failsafe): arming in OFFBOARD is denied.
     out = c.request_arm(1.5, True)
     assert out.result is CommandResult.DENIED and "offboard" in out.reason
-    # Stream stops: not armed, so the loss just falls back to HOLD.
+    # Stream stops: not armed, so the loss just falls back to HOLD (the emulator's default; PX4
+    # keeps OFFBOARD while disarmed: see the px4_mode_after_disarm test).
     c.update(2.0, 0.0, 0.0, 0.0, True, False)
     assert c.mode is FlightMode.HOLD and not c.failsafe
 
@@ -391,3 +392,40 @@ def test_reset_restores_boot_state():
     c, _ = _flying_offboard()
     c.reset()
     assert not c.armed and c.mode is FlightMode.HOLD and c.landed and c.last_setpoint_t_s == -math.inf
+
+
+def test_offboard_loss_without_rc_returns_and_disarm_restores_the_users_mode():
+    """COM_OBL_RC_ACT 0 (PX4's default, Position mode) has no RC: RTL, like PX4 SITL; 3 is RTL too.
+    A disarm leaves the failsafe mode (for HOLD by default)."""
+    for action in (0, 3):
+        c, t = _flying_offboard(offboard_loss_action=action)
+        t_last = c.last_setpoint_t_s
+        t = run(c, t, t_last + 1.1, air)
+        assert c.mode is FlightMode.RTL and c.failsafe
+        assert "Failsafe: offboard lost, returning" in texts(c)
+        assert c.request_arm(t, False, force=True).accepted
+        assert not c.armed and c.mode is FlightMode.HOLD  # the emulator's default: a disarm leaves RTL
+    c = make()
+    ground(c, 0.0)
+    assert c.request_mode(0.0, FlightMode.RTL).accepted
+    assert c.request_arm(0.0, True).result is CommandResult.DENIED  # RTL prevents arming
+
+
+def test_px4_mode_after_disarm_returns_to_the_users_mode_like_px4():
+    """PX4's UserModeIntention: a disarm returns to the last arming-capable mode the user chose
+    (OFFBOARD after an OFFBOARD flight, also after LAND/RTL; PX4 SITL showed 393216 disarmed), and
+    nothing acts on a lost stream while disarmed."""
+    c, t = _flying_offboard(px4_mode_after_disarm=True)
+    assert c.request_arm(t, False, force=True).accepted
+    assert not c.armed and c.mode is FlightMode.OFFBOARD
+    c.update(t + 2.0, 0.0, 0.0, 0.0, True, False)  # the stream is long gone: still OFFBOARD
+    assert c.mode is FlightMode.OFFBOARD and not c.failsafe
+    c, t = _flying_offboard(px4_mode_after_disarm=True, offboard_loss_action=0)
+    t = run(c, t, c.last_setpoint_t_s + 1.1, air)
+    assert c.mode is FlightMode.RTL
+    assert c.request_arm(t, False, force=True).accepted
+    assert c.mode is FlightMode.OFFBOARD
+    c = make(px4_mode_after_disarm=True)
+    ground(c, 0.0)
+    assert c.request_mode(0.0, FlightMode.TAKEOFF).accepted and c.request_arm(0.0, True).accepted
+    assert c.request_arm(0.0, False).accepted and c.mode is FlightMode.HOLD  # take-off is never restored

@@ -482,8 +482,12 @@ async def test_offboard_loss_lands_and_disarms_within_px4_timing():
         assert ev["Auto-disarmed after landing"] - ev["Landing detected"] == pytest.approx(2.0, abs=0.006)
         assert not server.vehicle.crashed and server.vehicle.on_ground and not server.commander.armed
         ms_fs = round(t_fs * 1000)
-        h_fs = -next(m.z for m in client.of("LOCAL_POSITION_NED") if m.time_boot_ms == ms_fs)
-        assert ev["Landing detected"] - t_fs < h_fs / 0.5 + 3.0  # MPC_LAND_SPEED 0.5 m/s + detector
+        lpos = client.of("LOCAL_POSITION_NED")
+        v_fs = -next(m.vz for m in lpos if m.time_boot_ms == ms_fs)
+        h_peak = max(-m.z for m in lpos if m.time_boot_ms >= ms_fs)
+        # LAND starts from the vehicle's upward velocity (PX4 FlightTaskAuto): it stops at 1 m/s^2
+        # (after at most 0.5 s of jerk-limited transition), then MPC_LAND_SPEED 0.5 m/s + detector
+        assert ev["Landing detected"] - t_fs < max(v_fs, 0.0) / 1.0 + 0.5 + h_peak / 0.5 + 3.0
         st = await client.wait_for("STATUSTEXT", lambda m: "Failsafe" in m.text)
         assert st.severity == mavlink.MAV_SEVERITY_CRITICAL
     finally:
@@ -613,3 +617,45 @@ def test_subprocess_starts_and_stops_cleanly_on_sigterm():
             proc.wait()
     assert proc.returncode == 0, err
     assert "stopped at" in out
+
+
+async def test_a_second_setpoint_source_is_refused_while_offboard():
+    """One controller per vehicle (issue 11): in OFFBOARD the first source in control flies; another
+    (sysid, compid) is rejected with one STATUSTEXT, never applied, never proof of life."""
+    server, client = await make()
+    other = Client(server.local_addresses[0][1], sysid=246, compid=191)
+    other.send(other.mav.heartbeat_encode(6, 8, 0, 0, 0))
+    try:
+        await stream_and_tick(server, client, 20, 0.0)
+        await stream_and_tick(server, other, 5, 0.0)  # outside OFFBOARD any source is proof of life
+        assert (await client.command(400, 1.0)).result == R.MAV_RESULT_ACCEPTED
+        assert (await client.command(176, 1.0, 6.0, 0.0)).result == R.MAV_RESULT_ACCEPTED
+        await stream_and_tick(server, client, 10, 0.3)
+        assert server.personality.setpoint.thrust == pytest.approx(0.3)
+        for _ in range(5):
+            other.setpoint(0.9)
+        text = await client.wait_for("STATUSTEXT", lambda m: "second setpoint source" in m.text)
+        assert text.text == "Offboard: second setpoint source 246/191 ignored"
+        await asyncio.sleep(0.05)
+        assert server.counters["setpoints_second_source"] == 5
+        assert server.personality.setpoint.thrust == pytest.approx(0.3)  # never applied
+        assert not [a for a in other.of("COMMAND_ACK") if a.target_system == 246]  # setpoints get no ACK
+        assert sum("second setpoint source" in m.text for m in client.of("STATUSTEXT")) == 1  # once
+        await stream_and_tick(server, client, 3, 0.35)
+        assert server.personality.setpoint.thrust == pytest.approx(0.35)  # the controller still flies
+    finally:
+        other.close()
+        await teardown(server, client)
+
+
+def test_vehicle_preset_flag_selects_the_airframe():
+    parser = __import__("argparse").ArgumentParser()
+    add_sim_arguments(parser)
+    cfg = config_from_args(parser.parse_args(["--vehicle", "px4-sih"]))
+    assert cfg.vehicle.mass_kg == 1.0 and cfg.vehicle.rotor_max_thrust_n == 5.0
+    assert cfg.vehicle.angular_drag_nm_per_rad_s == 0.025
+    assert config_from_args(parser.parse_args([])).vehicle.mass_kg == pytest.approx(0.069)
+    with pytest.raises(SystemExit):
+        parser.parse_args(["--vehicle", "x500"])
+    with pytest.raises(ValueError, match="vehicle must be one of"):
+        __import__("sim_vehicle.params", fromlist=["VehicleParams"]).VehicleParams.preset("x500")

@@ -9,7 +9,9 @@
   bit is set; SET_ACTUATOR_CONTROL_TARGET group 0 (torques + thrust). Every valid setpoint is proof
   of life for OFFBOARD; it is flown only in OFFBOARD. A setpoint that ignores thrust (bit 64) is
   not a setpoint (PX4 PR #27627); a q that is not a rotation is unusable.
-- Parameters bytewise; COM_OF_LOSS_T, COM_OBL_RC_ACT, COM_DISARM_*, MIS_TAKEOFF_ALT, MPC_LAND_SPEED.
+- Parameters bytewise; COM_OF_LOSS_T, COM_OBL_RC_ACT, COM_DISARM_*, MIS_TAKEOFF_ALT, MPC_LAND_SPEED,
+  RTL_RETURN_ALT; with ``strict_attitude`` PX4's yaw tracking and yaw-rate loop and their MC_*
+  parameters (px4_attitude.py); with ``strict_streams`` PX4's stream rates per link (px4_streams.py).
 """
 
 from __future__ import annotations
@@ -20,7 +22,7 @@ from typing import TYPE_CHECKING, Any
 
 from link.transport import mavlink
 from link.wire.frames import euler_to_quaternion, quaternion_to_euler
-from sim_vehicle.param_table import BYTEWISE, ParameterTable
+from sim_vehicle.param_table import BYTEWISE, ParameterTable, ParamSpec, ParamType
 from sim_vehicle.personality.base import (
     BASE_CAPABILITIES,
     IDENTITY_Q,
@@ -34,6 +36,7 @@ from sim_vehicle.personality.base import (
     SetpointVerdict,
 )
 from sim_vehicle.personality.common import CommandResult, FlightMode, as_int, clamp01, finite
+from sim_vehicle.personality.px4_attitude import Px4Attitude
 from sim_vehicle.personality.px4_commander import Commander, CommanderConfig
 
 if TYPE_CHECKING:
@@ -74,12 +77,23 @@ class Px4Personality(Personality):
         super().__init__(config, vehicle)
         self.commander = Commander(CommanderConfig(
             offboard_loss_timeout_s=config.offboard_loss_timeout_s, takeoff_alt_m=config.takeoff_alt_m,
+            offboard_loss_action=config.offboard_loss_action, px4_mode_after_disarm=config.px4_mode_after_disarm,
             hover_thrust_norm=self.hover_thrust_norm))
         self.setpoint = OffboardSetpoint()
         self._sp_applied = False
+        # strict attitude: PX4's yaw tracking and yaw-rate loop (px4_attitude.py); else the
+        # emulator's own convention (body yaw rate tracked, yaw_tracking.BodyRateYaw)
+        self.attitude = Px4Attitude(vehicle) if config.strict_attitude else None
 
     # ---- parameters -----------------------------------------------------------------------
+    def parameter_specs(self, sim_specs: list[ParamSpec]) -> list[ParamSpec]:
+        rtl = ParamSpec("RTL_RETURN_ALT", ParamType.REAL32, self.autopilot.config.rtl_return_alt_m, 0.0, 150.0,
+                        "m", "RTL: return altitude above home (reduced near home by RTL_CONE_ANG)")
+        return sim_specs + [rtl] + (self.attitude.specs() if self.attitude is not None else [])
+
     def bind_parameters(self, table: ParameterTable) -> None:
+        if self.attitude is not None:
+            self.attitude.bind(table)
         setter = self.commander_setter
         table.bind("COM_OF_LOSS_T", setter(offboard_loss_timeout_s=float))
         table.bind("COM_OBL_RC_ACT", setter(offboard_loss_action=int))
@@ -87,6 +101,8 @@ class Px4Personality(Personality):
         table.bind("COM_DISARM_PRFLT", setter(disarm_preflight_s=float))
         table.bind("MIS_TAKEOFF_ALT", self._set_takeoff_alt)
         table.bind("MPC_LAND_SPEED", self.set_land_speed)
+        table.bind("RTL_RETURN_ALT", lambda v: self.autopilot.set_config(
+            replace(self.autopilot.config, rtl_return_alt_m=float(v))))
 
     def _set_takeoff_alt(self, alt_m: float) -> None:
         self.commander.set_config(replace(self.commander.config, takeoff_alt_m=alt_m))
@@ -110,6 +126,9 @@ class Px4Personality(Personality):
         if as_int(p[1]) is None:
             return CommandResult.DENIED
         return self.commander.request_mode(t_s, FlightMode.from_main_sub(p[1], p[2])).result
+
+    def offboard_mode_active(self) -> bool:
+        return self.commander.mode is FlightMode.OFFBOARD
 
     def takeoff_command(self, t_s: float) -> CommandResult:
         return self.commander.request_takeoff(t_s).result
