@@ -101,8 +101,9 @@ MAMBO_ARDUPILOT = VehicleTuning(
     "mambo-ardupilot",
     "the bundled emulator's Mambo behind its ArduPilot personality: q carries the integrated yaw-rate "
     "command (ArduPilot advances q by the feed-forward and shapes towards it), the law's yaw "
-    "acceleration kept under ATC_ACCEL_Y_MAX (4.7 rad/s^2) with margin",
-    yaw_q=YawQ.INTEGRATED, yaw_rate_loop_kp_per_s=15.0, yaw_accel_limit_rad_s2=3.5)
+    "acceleration kept under ATC_ACCEL_Y_MAX (4.7 rad/s^2) with margin, the yaw law 1.2x slower "
+    "(raw 0.5 rad yaw step: 10.6 % overshoot, 15.6 % at 1.0x)",
+    yaw_q=YawQ.INTEGRATED, yaw_rate_loop_kp_per_s=15.0, yaw_accel_limit_rad_s2=3.5, yaw_time_scale=1.2)
 ARDUCOPTER_SITL = VehicleTuning(
     "arducopter-sitl",
     "ArduCopter 4.7 SITL quad, gcs/ident steps: a 0.5 rad q-yaw step rises in 0.41 s after 0.31 s (12 % "

@@ -206,8 +206,9 @@ class SimServer:
 
     def _px4_schedules(self, link_name: str) -> dict[int, Px4StreamSchedule] | None:
         """Strict PX4 streams: the ONBOARD mode's rates on the offboard link, NORMAL on the GCS
-        link (px4_streams.py); None otherwise."""
-        if not (self.config.strict_streams and self.personality.name == "px4"):
+        link (px4_streams.py); None otherwise. Not in lockstep: there the clock advances one control
+        period per setpoint, and every period carries its sample (a lockstep vehicle has no rates)."""
+        if not (self.config.strict_streams and self.personality.name == "px4") or self.config.lockstep:
             return None
         return {mid: Px4StreamSchedule(hz) for mid, hz in self._px4_default_rates(link_name).items()}
 

@@ -86,8 +86,8 @@ class SimServerConfig:
     land_speed_m_s: float = 0.5
     personality: str = "px4"
     arming_delay_s: float = 3.0
-    strict_attitude: bool = False
-    strict_streams: bool = False
+    strict_attitude: bool = True
+    strict_streams: bool = True
     offboard_loss_action: int = 4
     px4_mode_after_disarm: bool = False
 
