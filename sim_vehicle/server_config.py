@@ -55,11 +55,12 @@ class SimServerConfig:
     arming is allowed (s, >= 0; ArduPilot SITL needs 35-45 s).
     strict_attitude: the personality flies its autopilot's attitude structure (PX4: Px4Yaw and
     PX4's yaw-rate loop with MC_* parameters; ArduPilot: ArduPilotYaw and the spool-up while
-    landed) instead of the emulator's own convention (default False until the app's yaw carriage
-    per autopilot lands; issue 16).
+    landed) instead of the emulator's own convention (default True: a controller that only works
+    on the lenient model must fail here as it fails on the real autopilots, issue 16).
     strict_streams: PX4: the stream rates of PX4's mavlink module per link (ONBOARD mode on the
     offboard link, NORMAL on the GCS link, SET_MESSAGE_INTERVAL quantised to PX4's loop) instead
-    of every stream at the control rate (default False until the app asks PX4 for its rates).
+    of every stream at the control rate (default True; never in lockstep, whose clock is the
+    setpoints: every period carries its sample).
     """
 
     mavlink_url: str = "udpout:127.0.0.1:14540"

@@ -86,6 +86,11 @@ async def make(lockstep=True, **cfg):
     cfg.setdefault("mavlink_url", "udpin:127.0.0.1:0")
     cfg.setdefault("personality", "ardupilot")
     cfg.setdefault("arming_delay_s", 0.0)
+    # protocol mechanics on the lenient model (streams at the control rate, the emulator's own yaw
+    # convention); the autopilots' strict structure has its own tests (test_px4_attitude,
+    # test_px4_streams, test_sitl_fixtures) and is the default everywhere else
+    cfg.setdefault("strict_attitude", False)
+    cfg.setdefault("strict_streams", False)
     server = SimServer(SimServerConfig(lockstep=lockstep, **cfg))
     await server.start(clock=False)
     client = Client(server.local_addresses[0][1])

@@ -12,10 +12,11 @@ from sim_vehicle.vehicle import SimVehicle
 from sim_vehicle.yaw_tracking import BodyRateYaw, Px4Yaw
 
 
-def test_strict_attitude_is_off_by_default_and_selects_px4s_models_when_on():
-    plain = SimServer(SimServerConfig())
+def test_strict_attitude_is_the_default_and_selects_px4s_models():
+    plain = SimServer(SimServerConfig(strict_attitude=False))
     assert isinstance(plain.vehicle.yaw_tracking, BodyRateYaw) and plain.vehicle.yaw_rate_loop is None
     assert plain.params.index("MC_YAW_P") is None
+    assert isinstance(SimServer(SimServerConfig()).vehicle.yaw_tracking, Px4Yaw)  # strict unless asked
     server = SimServer(SimServerConfig(strict_attitude=True, vehicle=VehicleParams.px4_sih()))
     v = server.vehicle
     assert isinstance(v.yaw_tracking, Px4Yaw) and isinstance(v.yaw_rate_loop, Px4YawRateLoop)

@@ -24,6 +24,7 @@ class _Capture:
 
 
 def _server(**cfg):
+    cfg.setdefault("strict_streams", False)  # the lenient model unless a test asks for PX4's
     server = SimServer(SimServerConfig(**cfg))
     links = []
     for name in ("mavlink", "gcs"):

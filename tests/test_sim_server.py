@@ -71,6 +71,11 @@ class Client:
 async def make(clock=False, **cfg):
     """A started server on an ephemeral udpin port plus a client that has said hello."""
     cfg.setdefault("mavlink_url", "udpin:127.0.0.1:0")
+    # protocol mechanics on the lenient model (streams at the control rate, the emulator's own yaw
+    # convention); the autopilots' strict structure has its own tests (test_px4_attitude,
+    # test_px4_streams, test_sitl_fixtures) and is the default everywhere else
+    cfg.setdefault("strict_attitude", False)
+    cfg.setdefault("strict_streams", False)
     server = SimServer(SimServerConfig(**cfg), on_event=None)
     events = []
     server.on_event = events.append
@@ -516,7 +521,8 @@ async def test_takeoff_hold_land_commands_fly_the_onboard_autopilot():
 
 
 async def test_two_links_have_their_own_streams_and_share_events():
-    server = SimServer(SimServerConfig(mavlink_url="udpin:127.0.0.1:0", gcs_url="udpin:127.0.0.1:0"))
+    server = SimServer(SimServerConfig(mavlink_url="udpin:127.0.0.1:0", gcs_url="udpin:127.0.0.1:0",
+                                       strict_streams=False))
     await server.start(clock=False)
     a = Client(server.local_addresses[0][1])
     b = Client(server.local_addresses[1][1], sysid=255, compid=230)

@@ -297,28 +297,40 @@ class FlightCore(FlightActions):
         ph = self.phase
         if ph is Phase.IDLE:
             return True
-        session = self.session
-        sample = session.latest_sample
-        if ph is Phase.LANDING:
-            # The vehicle lands itself and ignores offboard setpoints outside OFFBOARD; in lockstep
-            # these level zero-thrust ones only keep its clock running at lockstep speed.
-            if self.lockstep:
-                send_idle(session, self.mode, sample.yaw if sample is not None else 0.0, profile=self.profile)
+        sample = self.session.latest_sample
+        if ph not in CONTROLLED or sample is None:
+            self._uncontrolled_period(ph, t, sample)
             return True
+        if not self._vehicle_still_ours(sample):
+            return True
+        if sample is self._last_sample:
+            # No new information: re-send what answered the last sample, do not integrate again.
+            if self._last_sp is not None:
+                self.held_periods += 1
+                send_setpoint(self.session, self.mode, self._last_sp, profile=self.profile)
+            return True
+        self._control_period(t, sample)
+        return True
+
+    def _uncontrolled_period(self, ph: Phase, t: float, sample) -> None:
+        """PRESTREAM: level zero-thrust proof of life. SPOOL: the thrust ramp. LANDING: the vehicle
+        lands itself and ignores offboard setpoints outside OFFBOARD; in lockstep level zero-thrust
+        ones only keep its clock running at lockstep speed."""
+        yaw = sample.yaw if sample is not None else 0.0
         if ph is Phase.SPOOL:
             self._spool_period(t, sample)
-            return True
-        if ph is Phase.PRESTREAM or sample is None:
-            if ph is Phase.PRESTREAM:
-                send_idle(session, self.mode, sample.yaw if sample is not None else 0.0, profile=self.profile)
-            return True
-        if session.state.armed:
+        elif ph is Phase.PRESTREAM or (ph is Phase.LANDING and self.lockstep):
+            send_idle(self.session, self.mode, yaw, profile=self.profile)
+
+    def _vehicle_still_ours(self, sample) -> bool:
+        """False (and control stopped) when the vehicle disarmed without us or its telemetry is stale."""
+        if self.session.state.armed:
             self._seen_armed = True
         elif self._seen_armed and self.offboard_confirmed:
             # armed, then not: a disarm we did not command (a kill switch, another GCS, a crash).
             # (Not before the first armed HEARTBEAT: PX4 sends it at 1 Hz, after the arm ACK.)
             self._hand_over("the vehicle disarmed (not by us): stopped sending setpoints")
-            return True
+            return False
         if not self.lockstep:
             now = time.monotonic()
             clock = self._sample_clock
@@ -327,16 +339,14 @@ class FlightCore(FlightActions):
             # age by the vehicle's clock: samples buffered during a stall of ours are old, not fresh
             if max(clock.age(sample.time_boot_ms * 1e-3, now), now - sample.rx_monotonic) > STALE_SAMPLE_S:
                 self._fail_control(f"no fresh telemetry for {STALE_SAMPLE_S:g} s: stopped sending setpoints")
-                return True
-        if sample is self._last_sample:
-            # No new information: re-send what answered the last sample, do not integrate again.
-            if self._last_sp is not None:
-                self.held_periods += 1
-                send_setpoint(session, self.mode, self._last_sp, profile=self.profile)
-            return True
+                return False
+        return True
+
+    def _control_period(self, t: float, sample) -> None:
+        """A new sample under control: the reference of the phase, the cascade, the setpoint out."""
         st = fill_state(self._st, sample)
         dt = self._sample_dt(sample)
-        cascade = self.cascade
+        ph = self.phase
         if ph is Phase.TAKEOFF or ph is Phase.TRANSITION:
             if self._seg_t0 is None:
                 self._seg_t0 = t  # a segment's time starts at its first period
@@ -365,18 +375,18 @@ class FlightCore(FlightActions):
                 sp = run.period.tick(ts, st, dt)  # the control period every path flies
                 if run.period.diverged:
                     self._fail_control("altitude error beyond 3 m: diverged")
-                    return True
+                    return
                 ref = run.period.last_ref
         if ph is Phase.HOVER:
             ref = self._hold
         elif ph not in CONTROLLED:
-            return True  # a transition above left control (e.g. failed)
+            return  # a transition above left control (e.g. failed)
         if ph is not Phase.SCENARIO:
-            sp = cascade.step(st, ref, dt)
+            sp = self.cascade.step(st, ref, dt)
         self._ref = ref
         self._last_sample = sample
         self._last_sp = sp
-        send_setpoint(session, self.mode, sp, profile=self.profile)
+        send_setpoint(self.session, self.mode, sp, profile=self.profile)
         if self._switch_probe is not None:
             self._report_switch(sp)
         rec = self._rec_log
@@ -384,7 +394,6 @@ class FlightCore(FlightActions):
             rec.append(t, ref, st, sp, self.board.payload_g)
         run = self.run
         self.board.publish(t, ref, st, sp, None if run is None or run.t0 is None else t - run.t0 + run.offset_s)
-        return True
 
     SPOOL_FROM, SPOOL_RAMP_S = 0.8, 4.0  # x the nominal hover thrust, and the ramp to the ceiling (s)
 

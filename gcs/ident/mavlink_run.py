@@ -129,10 +129,8 @@ def _px4_mode(main: int, sub: int) -> int:
     return (main << 16) | (sub << 24)
 
 
-def run(url: str, autopilot: str, out: str, hover: float | None) -> int:
-    ap = autopilot == "ardupilot"
-    rec = Recorder(out)
-    link = Link(url, rec)
+def _connect(link: Link, ap: bool, hover: float | None) -> float:
+    """Wait for the vehicle, ask for the streams, read the hover thrust; returns it."""
     print("waiting for a heartbeat...", file=sys.stderr)
     link.m.wait_heartbeat(timeout=60)
     for mid in (30, 32):  # ATTITUDE, LOCAL_POSITION_NED
@@ -153,12 +151,11 @@ def run(url: str, autopilot: str, out: str, hover: float | None) -> int:
     while not (link.have_att and link.have_pos) and time.monotonic() < t_wait:
         link.pump(0.2)
         link.interval(32, 200.0)
-    if not (link.have_att and link.have_pos):
-        print("no ATTITUDE/LOCAL_POSITION_NED", file=sys.stderr)
-        return 1
-    x0, y0, yaw0 = link.st.x_m, link.st.y_m, link.st.yaw_rad
-    ground_z = link.st.z_m
-    # arm and take control
+    return hover
+
+
+def _take_control(link: Link, ap: bool, yaw0: float) -> bool:
+    """ArduPilot: GUIDED, then arm (retried while its EKF settles). PX4: stream 1.5 s, arm, OFFBOARD."""
     if ap:
         _set_mode(link, True, AP_GUIDED)
         deadline = time.monotonic() + 120
@@ -177,56 +174,77 @@ def run(url: str, autopilot: str, out: str, hover: float | None) -> int:
         _set_mode(link, False, PX4_OFFBOARD)
     if not link.armed:
         link.pump(1.0)
-    if not link.armed:
-        print("arming failed", file=sys.stderr)
-        return 1
-    rec.row("event", "", "armed")
-    # climb under the script's PD, the reference ramping from the ground to HOVER_H_M in 4 s
+    return link.armed
+
+
+def _climb(link: Link, script: IdentScript, ap: bool, yaw0: float, h_ground: float) -> None:
+    """Climb under the script's PD, the reference ramping from the ground to HOVER_H_M in 4 s."""
     dt = 1.0 / RATE_HZ
-    h_ground = -ground_z
-    t_start = time.monotonic()
-    next_t = t_start
-    script = IdentScript(hover, x0, y0, yaw0, h_ground + HOVER_H_M)
-    while True:
-        now = time.monotonic()
-        tc = now - t_start
-        if tc >= 7.0:
-            break
-        script.h0 = h_ground + min(HOVER_H_M, HOVER_H_M * tc / 4.0)
+    t_start = next_t = time.monotonic()
+    while time.monotonic() - t_start < 7.0:
+        script.h0 = h_ground + min(HOVER_H_M, HOVER_H_M * (time.monotonic() - t_start) / 4.0)
         cmd = script.command(0.0, link.st)
         link.attitude(cmd.roll_rad, cmd.pitch_rad, yaw0, None, cmd.thrust_norm, ap)
         next_t += dt
         link.pump(max(0.0, next_t - time.monotonic()))
     script.h0 = h_ground + HOVER_H_M
-    rec.t0 = time.monotonic()  # the script's t = 0
-    rec.row("event", "", "script start", h_ground)
-    next_t = rec.t0
-    while True:
-        t = time.monotonic() - rec.t0
-        if t >= SCRIPT_END_S:
-            break
-        cmd = script.command(t, link.st)
+
+
+def _fly_script(link: Link, script: IdentScript, ap: bool) -> None:
+    """The script's phases at RATE_HZ, from the script's t = 0 (the recorder's time base)."""
+    rec = link.rec
+    rec.t0 = next_t = time.monotonic()
+    rec.row("event", "", "script start", script.h0 - HOVER_H_M)
+    dt = 1.0 / RATE_HZ
+    while time.monotonic() - rec.t0 < SCRIPT_END_S:
+        cmd = script.command(time.monotonic() - rec.t0, link.st)
         if cmd.send:
             link.attitude(cmd.roll_rad, cmd.pitch_rad, cmd.yaw_rad, cmd.yaw_rate_rad_s, cmd.thrust_norm, ap)
         next_t += dt
         link.pump(max(0.0, next_t - time.monotonic()))
-    # retake control after the loss (PX4 may be in a failsafe mode now): hover 3 s, then LAND
-    if not ap:
-        for _ in range(150):
-            cmd = script.command(SCRIPT_END_S, link.st)
-            link.attitude(cmd.roll_rad, cmd.pitch_rad, cmd.yaw_rad, None, cmd.thrust_norm, ap)
-            link.pump(0.01)
-        _set_mode(link, False, PX4_OFFBOARD)
-    t_hold = time.monotonic() + 4.0
-    while time.monotonic() < t_hold:
+
+
+def _hold_then_land(link: Link, script: IdentScript, ap: bool) -> None:
+    """Retake control after the loss (PX4 may be in a failsafe mode now), hover 4 s, LAND, wait for
+    the disarm (recorded: the hand-over)."""
+    def hold() -> None:
         cmd = script.command(SCRIPT_END_S, link.st)
         link.attitude(cmd.roll_rad, cmd.pitch_rad, cmd.yaw_rad, None, cmd.thrust_norm, ap)
         link.pump(0.01)
-    rec.row("event", "", "land")
+
+    if not ap:
+        for _ in range(150):
+            hold()
+        _set_mode(link, False, PX4_OFFBOARD)
+    t_hold = time.monotonic() + 4.0
+    while time.monotonic() < t_hold:
+        hold()
+    link.rec.row("event", "", "land")
     _set_mode(link, ap, AP_LAND if ap else PX4_LAND)
     t_end = time.monotonic() + 40
     while link.armed and time.monotonic() < t_end:
         link.pump(0.5)
+
+
+def run(url: str, autopilot: str, out: str, hover: float | None) -> int:
+    """The whole identification flight (module docstring); 0 when it ended disarmed."""
+    ap = autopilot == "ardupilot"
+    rec = Recorder(out)
+    link = Link(url, rec)
+    hover = _connect(link, ap, hover)
+    if not (link.have_att and link.have_pos):
+        print("no ATTITUDE/LOCAL_POSITION_NED", file=sys.stderr)
+        return 1
+    x0, y0, yaw0 = link.st.x_m, link.st.y_m, link.st.yaw_rad
+    h_ground = -link.st.z_m
+    if not _take_control(link, ap, yaw0):
+        print("arming failed", file=sys.stderr)
+        return 1
+    rec.row("event", "", "armed")
+    script = IdentScript(hover, x0, y0, yaw0, h_ground + HOVER_H_M)
+    _climb(link, script, ap, yaw0, h_ground)
+    _fly_script(link, script, ap)
+    _hold_then_land(link, script, ap)
     rec.row("event", "", "disarmed" if not link.armed else "still armed")
     rec.close()
     print("done", "(disarmed)" if not link.armed else "(STILL ARMED)", file=sys.stderr)
