@@ -103,11 +103,13 @@ async def _hover_loop(duration_s: float, *, naive: bool) -> dict:
     proc = _start_sim(session.endpoint.local_address[1], lockstep=False)
     try:
         await session.wait_vehicle(15.0)
+        await session.request_telemetry(200.0)  # as fxt fly does (PX4's default rates are ~30 Hz)
         scenario = replace(load_scenario("hover"), duration_s=1e6)
         ctl = ControlPeriod.with_cascade(scenario)
         st = StateEstimate()
         latencies: list[float] = []
         times: list[float] = []
+        last = [None]
 
         def produce(t: float) -> bool:
             now = time.monotonic()
@@ -115,7 +117,9 @@ async def _hover_loop(duration_s: float, *, naive: bool) -> dict:
             s = session.latest_sample
             if s is None:
                 return session.send_attitude_target(0.0, 0.0, 0.0, 0.0, 0.0) or True
-            latencies.append((now - s.rx_monotonic) * 1e3)
+            if s is not last[0]:  # the latency of the setpoint that answers a new sample
+                latencies.append((now - s.rx_monotonic) * 1e3)
+                last[0] = s
             st.x_m, st.y_m, st.z_m, st.vx_m_s, st.vy_m_s, st.vz_m_s = s.x, s.y, s.z, s.vx, s.vy, s.vz
             st.roll_rad, st.pitch_rad, st.yaw_rad, st.p_rad_s, st.q_rad_s, st.r_rad_s = (
                 s.roll, s.pitch, s.yaw, s.p, s.q, s.r)
