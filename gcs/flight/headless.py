@@ -127,7 +127,7 @@ async def _fly_prepared(session: VehicleSession, scenario: Scenario, opts: Fligh
 
     def announce() -> None:
         _say(opts, f"{profile.offboard_mode}: flying {scenario.name} for {scenario.duration_s:g} s "
-                   f"({opts.controller}, {opts.setpoint} setpoints, {'lockstep' if opts.lockstep else 'real time'})")
+                   f"({opts.controller.value}, {opts.setpoint.value} setpoints, {'lockstep' if opts.lockstep else 'real time'})")
 
     try:
         await core.fly_from_ground(scenario, announce=announce)
