@@ -70,6 +70,50 @@ def _wrap(a: np.ndarray) -> np.ndarray:
     return np.arctan2(np.sin(a), np.cos(a))
 
 
+def _altitude_metrics(t: np.ndarray, w: np.ndarray, t0: float, col, scenario: Scenario) -> dict:
+    e_h, h, tw = col("e_h_m"), col("h_m"), t[w]
+    alt: dict = {
+        "rms_m": _f(M.rms(e_h[w])),
+        "max_abs_m": _f(M.max_abs(e_h[w])),
+        "iae": _f(M.iae(tw, e_h[w])),
+        "ise": _f(M.ise(tw, e_h[w])),
+        "itae": _f(M.itae(tw, e_h[w], t0)),
+        "settle_s": None,
+        "overshoot_pct": None,
+        "sse_m": _f(M.steady_state_error(t, e_h, SSE_WINDOW_S)),
+        "sag_m": None,
+        "recovery_s": None,
+    }
+    ev = scenario.step_event("h")
+    if ev is not None and h is not None:
+        band = SETTLE_BAND_FRAC * abs(ev.to_value - ev.from_value)
+        alt["settle_s"] = _f(M.settling_time(t, h, ev.to_value, band, ev.t_s, ev.until_s))
+        alt["overshoot_pct"] = _f(M.overshoot_pct(t, h, ev.from_value, ev.to_value, ev.t_s, ev.until_s))
+    if scenario.payload_event_t_s is not None:
+        sag, rec = M.sag_and_recovery(t, e_h, scenario.payload_event_t_s, RECOVERY_BAND_M)
+        alt["sag_m"], alt["recovery_s"] = _f(sag), _f(rec)
+    return alt
+
+
+def _yaw_metrics(t: np.ndarray, w: np.ndarray, e_yaw: np.ndarray | None, col, scenario: Scenario) -> dict:
+    """``e_yaw``: the wrapped yaw error (rad), or None."""
+    out: dict = dict.fromkeys(("rms_deg", "max_abs_deg", "iae", "settle_s", "overshoot_pct", "sse_deg"))
+    if e_yaw is not None:
+        deg = 180.0 / math.pi
+        out["rms_deg"] = _f(M.rms(e_yaw[w]) * deg)
+        out["max_abs_deg"] = _f(M.max_abs(e_yaw[w]) * deg)
+        out["iae"] = _f(M.iae(t[w], e_yaw[w]))
+        out["sse_deg"] = _f(M.steady_state_error(t, e_yaw, SSE_WINDOW_S) * deg)
+    yaw = col("yaw_rad")
+    ev = scenario.step_event("yaw")
+    if ev is not None and yaw is not None:
+        y_eq = ev.to_value + _wrap(yaw - ev.to_value)
+        band = SETTLE_BAND_FRAC * abs(ev.to_value - ev.from_value)
+        out["settle_s"] = _f(M.settling_time(t, y_eq, ev.to_value, band, ev.t_s, ev.until_s))
+        out["overshoot_pct"] = _f(M.overshoot_pct(t, y_eq, ev.from_value, ev.to_value, ev.t_s, ev.until_s))
+    return out
+
+
 def compute_flight_metrics(
     columns: Mapping[str, np.ndarray], scenario: Scenario, eps_s_h: float = DEFAULT_EPS_S_H
 ) -> dict:
@@ -91,46 +135,9 @@ def compute_flight_metrics(
     t0 = float(scenario.metrics_from_s)
     w = t >= t0
     tw = t[w]
-
-    e_h = col("e_h_m")
-    h = col("h_m")
-    alt: dict = {
-        "rms_m": _f(M.rms(e_h[w])),
-        "max_abs_m": _f(M.max_abs(e_h[w])),
-        "iae": _f(M.iae(tw, e_h[w])),
-        "ise": _f(M.ise(tw, e_h[w])),
-        "itae": _f(M.itae(tw, e_h[w], t0)),
-        "settle_s": None,
-        "overshoot_pct": None,
-        "sse_m": _f(M.steady_state_error(t, e_h, SSE_WINDOW_S)),
-        "sag_m": None,
-        "recovery_s": None,
-    }
-    ev = scenario.step_event("h")
-    if ev is not None and h is not None:
-        band = SETTLE_BAND_FRAC * abs(ev.to_value - ev.from_value)
-        alt["settle_s"] = _f(M.settling_time(t, h, ev.to_value, band, ev.t_s, ev.until_s))
-        alt["overshoot_pct"] = _f(M.overshoot_pct(t, h, ev.from_value, ev.to_value, ev.t_s, ev.until_s))
-    if scenario.payload_event_t_s is not None:
-        sag, rec = M.sag_and_recovery(t, e_h, scenario.payload_event_t_s, RECOVERY_BAND_M)
-        alt["sag_m"], alt["recovery_s"] = _f(sag), _f(rec)
-
-    yaw_out: dict = dict.fromkeys(("rms_deg", "max_abs_deg", "iae", "settle_s", "overshoot_pct", "sse_deg"))
     e_yaw = col("e_yaw_rad")
     if e_yaw is not None:
         e_yaw = _wrap(e_yaw)
-        deg = 180.0 / math.pi
-        yaw_out["rms_deg"] = _f(M.rms(e_yaw[w]) * deg)
-        yaw_out["max_abs_deg"] = _f(M.max_abs(e_yaw[w]) * deg)
-        yaw_out["iae"] = _f(M.iae(tw, e_yaw[w]))
-        yaw_out["sse_deg"] = _f(M.steady_state_error(t, e_yaw, SSE_WINDOW_S) * deg)
-    yaw = col("yaw_rad")
-    ev = scenario.step_event("yaw")
-    if ev is not None and yaw is not None:
-        y_eq = ev.to_value + _wrap(yaw - ev.to_value)
-        band = SETTLE_BAND_FRAC * abs(ev.to_value - ev.from_value)
-        yaw_out["settle_s"] = _f(M.settling_time(t, y_eq, ev.to_value, band, ev.t_s, ev.until_s))
-        yaw_out["overshoot_pct"] = _f(M.overshoot_pct(t, y_eq, ev.from_value, ev.to_value, ev.t_s, ev.until_s))
 
     pos = {"xy_rms_m": None, "xy_max_m": None}
     e_x, e_y = col("e_x_m"), col("e_y_m")
@@ -147,8 +154,8 @@ def compute_flight_metrics(
     ev_h = scenario.step_event("h")
     t_reach0 = ev_h.t_s if ev_h is not None and ev_h.t_s >= t0 else t0
     return {
-        "altitude": alt,
-        "yaw": yaw_out,
+        "altitude": _altitude_metrics(t, w, t0, col, scenario),
+        "yaw": _yaw_metrics(t, w, e_yaw, col, scenario),
         "position": pos,
         "thrust_tv_n_per_s": _f(M.total_variation_per_s(tw, thrust[w])) if thrust is not None else None,
         "torque_yaw_tv_nm_per_s": _f(M.total_variation_per_s(tw, torque[w])) if torque is not None else None,

@@ -220,33 +220,11 @@ class Autopilot:
             alt = max(alt, 2.0 * c.nav_acc_rad_m)
         return min(max(alt, h_m), max(top, h_m))
 
-    def update(self, mode: FlightMode, est: StateEstimate, dt: float, *, armed: bool, landed: bool,
-               ground_contact: bool, mass_kg: float) -> AutopilotOutput:
-        """One period: the command for ``mode`` from the measured state ``est``.
-
-        armed/landed/ground_contact come from the commander; mass_kg is the hover-thrust mass
-        estimate (kg). OFFBOARD (not flown here) returns idle and forgets the capture. A
-        non-finite estimate holds the previous command (never applies NaN).
-        """
-        out = self.out
-        vh_meas = -est.vz_m_s
-        if math.isfinite(vh_meas):  # measured vertical acceleration, 25 ms low-pass, in every mode
-            if self._prev_vh is not None:
-                self._a_up += dt / (dt + 0.025) * ((vh_meas - self._prev_vh) / dt - self._a_up)
-            self._prev_vh = vh_meas
-        if (not armed or mode is FlightMode.OFFBOARD
-                or (landed and mode in (FlightMode.HOLD, FlightMode.LAND, FlightMode.RTL))):
-            self._active = False
-            out.idle = True
-            out.thrust_norm = 0.0
-            return out
-        if not est.is_finite():
-            return out
-        if not self._active or mode is not self._mode:
-            self._capture(mode, est)
+    def _advance_reference(self, mode: FlightMode, est: StateEstimate, dt: float, ground_contact: bool) -> None:
+        """Move the mode's references one period: TAKEOFF's climb, RTL's climb / return / descent,
+        LAND's jerk-limited descent (and the thrust ramp-down after ground contact), HOLD holds."""
         c = self.config
         h = -est.z_m
-        vh = -est.vz_m_s
         dv = c.vertical_accel_m_s2 * dt
         if mode is FlightMode.TAKEOFF:
             target = c.takeoff_alt_m
@@ -290,6 +268,35 @@ class Autopilot:
                 self._ramp = max(0.0, self._ramp - dt / c.land_ramp_s)
         else:
             self._vh_ref = 0.0
+
+    def update(self, mode: FlightMode, est: StateEstimate, dt: float, *, armed: bool, landed: bool,
+               ground_contact: bool, mass_kg: float) -> AutopilotOutput:
+        """One period: the command for ``mode`` from the measured state ``est``.
+
+        armed/landed/ground_contact come from the commander; mass_kg is the hover-thrust mass
+        estimate (kg). OFFBOARD (not flown here) returns idle and forgets the capture. A
+        non-finite estimate holds the previous command (never applies NaN).
+        """
+        out = self.out
+        vh_meas = -est.vz_m_s
+        if math.isfinite(vh_meas):  # measured vertical acceleration, 25 ms low-pass, in every mode
+            if self._prev_vh is not None:
+                self._a_up += dt / (dt + 0.025) * ((vh_meas - self._prev_vh) / dt - self._a_up)
+            self._prev_vh = vh_meas
+        if (not armed or mode is FlightMode.OFFBOARD
+                or (landed and mode in (FlightMode.HOLD, FlightMode.LAND, FlightMode.RTL))):
+            self._active = False
+            out.idle = True
+            out.thrust_norm = 0.0
+            return out
+        if not est.is_finite():
+            return out
+        if not self._active or mode is not self._mode:
+            self._capture(mode, est)
+        c = self.config
+        h = -est.z_m
+        vh = -est.vz_m_s
+        self._advance_reference(mode, est, dt, ground_contact)
         g = self.gravity
         v_up = self._pz.update(h - self._h_ref, vh - self._vh_ref, 0.0, dt, -g, math.inf)
         ax = self._px.update(est.x_m - self._x_ref, est.vx_m_s, 0.0, dt)

@@ -411,97 +411,107 @@ def _evidence_section(rows: list[dict], lines: list[str]) -> None:
         return
     lines += ["## Fixed-time evidence", ""]
     if comp:
-        tstar = next((r["t_star_s"] for r in comp if r.get("t_star_s") is not None), None)
-        eq13 = next((r["eq13_s"] for r in comp if r.get("eq13_s") is not None), None)
-        allow = next((r["allowance_s"] for r in comp if r.get("allowance_s") is not None), None)
-        lines += ["Comparison system s' = rho u + d_sup sgn(s0) with the law's command sampled at 200 Hz and lagged "
-                  "by 20 ms, rho = rho_min and d_sup of the 30 g payload (the worst case of Theorem 1). "
-                  f"T* = {fmt(tstar, 3)} s, eq. 13 = {fmt(eq13, 2)} s, sampling + lag allowance Ts + tau_m = "
-                  f"{fmt(allow, 3)} s. Measured reaching time in s (ideal continuous, unlagged in parentheses); "
-                  "'*' = lag-limited: the first arrival came by overshoot and s left the layer again, so that run "
-                  "is outside the range where the continuous analysis applies.", ""]
-        s0s = sorted({r["s0"] for r in comp})
-        combos = [(sw, law) for sw in ("sgn", "sat") for law in ("fxt", "linear", "finite")
-                  if any(r["switching"] == sw and r["law"] == law for r in comp)]
-        by = {(r["switching"], r["law"], r["s0"]): r for r in comp}
-        body = []
-        for s0 in s0s:
-            cells = [f"{s0:.3g}"]
-            for sw, law in combos:
-                r = by.get((sw, law, s0))
-                if r is None:
-                    cells.append(DASH)
-                elif r.get("inside_at_start"):
-                    cells.append("inside")
-                else:
-                    cells.append(f"{fmt(r.get('reach_s'), 3)} ({fmt(r.get('reach_ideal_s'), 3)})"
-                                 + ("*" if r.get("lag_limited") else ""))
-            body.append(cells)
-        lines += _table("evidence-comparison", ["s0 (m/s)"] + [f"{sw} {law}" for sw, law in combos], body)
-        for sw in ("sgn", "sat"):
-            ok = [r for r in comp if r["switching"] == sw and r["law"] == "fxt" and not r.get("lag_limited")
-                  and not r.get("inside_at_start") and r.get("reach_s") is not None]
-            if not ok or tstar is None:
-                continue
-            worst = max(ok, key=lambda r: r["reach_s"])
-            span = (min(r["s0"] for r in ok), max(r["s0"] for r in ok))
-            decades = math.log10(span[1] / span[0]) if span[0] > 0 else 0.0
-            within = all(r["reach_s"] <= tstar + (allow or 0.0) for r in ok)
-            lagged = [r["s0"] for r in comp if r["switching"] == sw and r["law"] == "fxt" and r.get("lag_limited")]
-            lin = [r for r in comp if r["switching"] == sw and r["law"] == "linear" and r.get("reach_s") is not None
-                   and not r.get("inside_at_start")]
-            fin = [r for r in comp if r["switching"] == sw and r["law"] == "finite" and r.get("reach_s") is not None
-                   and not r.get("inside_at_start")]
-            text = (f"- {sw}: over |s0| = {span[0]:.3g}–{span[1]:.3g} m/s ({decades:.1f} decades, lag-stable runs) the "
-                    f"FxT law's measured reaching time never exceeded {fmt(worst['reach_s'], 3)} s (at s0 = "
-                    f"{worst['s0']:.3g}), {'within' if within else 'NOT within'} T* + Ts + tau_m = "
-                    f"{fmt(tstar + (allow or 0.0), 3)} s.")
-            if lagged:
-                text += f" From s0 = {min(lagged):.3g} m/s up the sampled, lagged loop is lag-limited."
-            if lin and fin:
-                lmax = max(lin, key=lambda r: r["s0"])
-                fmax = max(fin, key=lambda r: r["s0"])
-                text += (f" Controls at s0 = {lmax['s0']:.3g}: linear-only {fmt(lmax['reach_s'], 3)} s, "
-                         f"finite-time-only {fmt(fmax['reach_s'], 3)} s (they keep growing with s0).")
-            lines.append(text)
-        lines.append("")
+        _evidence_comparison(comp, lines)
     if plant:
-        lines += ["Full plant (in-process simulation, 30 g on board, raw altitude steps from a 2 m hover): |s0| is the "
-                  "measured sliding variable right after the step; reaching is to |s| ≤ eps for the sat laws and the "
-                  "first zero crossing for the literal sgn. 'saturated' = thrust hit its limit before arrival (share of "
-                  "the reaching phase in brackets): then arrival is set by gravity or the thrust limit, not by the FxT "
-                  "terms, and Theorem 1 does not apply. The error settling time (|e| ≤ 2 cm for good) is reported "
-                  "separately from the reaching time.", ""]
-        body = []
-        for r in sorted(plant, key=lambda r: (r["controller"], r.get("step_m") or 0.0)):
-            sat = r.get("reach_saturated")
-            s0 = abs(r["reach_s0"]) if r.get("reach_s0") is not None else None
-            reach = "inside layer" if r.get("reach_s") == 0.0 else fmt(r.get("reach_s"), 3)
-            body.append([_label(r["controller"]), fmt(r.get("step_m"), 3), fmt(s0, 3), reach,
-                         (DASH if sat is None else ("yes" if sat else "no")) + (f" ({fmt(r.get('reach_sat_duty'), 2)})"
-                                                                                 if sat else ""),
-                         fmt(r.get("reach_err_settle_s"), 2), fmt(r.get("yaw_max_abs_deg"), 2), r.get("outcome") or DASH,
-                         fmt(r.get("t_star_s"), 3)])
-        lines += _table("evidence-plant", ["controller", "step (m)", "\\|s0\\| (m/s)", "reaching (s)", "saturated",
-                                           "error settle 2 cm (s)", "yaw max err (deg)", "outcome", "T* (s)"], body)
-        unsat = [r for r in plant if r.get("controller") == "fxt" and r.get("reach_saturated") is False
-                 and r.get("reach_s") is not None and r["reach_s"] > 0]
-        sat = [r for r in plant if r.get("controller") == "fxt" and r.get("reach_saturated")]
-        if unsat:
-            w = max(unsat, key=lambda r: r["reach_s"])
-            lines.append(f"- FxT-sat, unsaturated steps: longest reaching {fmt(w['reach_s'], 3)} s (|s0| = "
-                         f"{fmt(abs(w['reach_s0']), 3)} m/s) against T* = {fmt(w.get('t_star_s'), 3)} s.")
-        if sat:
-            lines.append(f"- FxT-sat: {len(sat)} of {len([r for r in plant if r.get('controller') == 'fxt'])} steps "
-                         "saturated the thrust before arrival; those are marked hollow in the figure and are no "
-                         "evidence for or against the fixed-time claim.")
-        yaw = [r for r in plant if r.get("yaw_max_abs_deg") is not None]
-        if yaw:
-            w = max(yaw, key=lambda r: r["yaw_max_abs_deg"])
-            lines.append(f"- Coupling: the large steps also move yaw, up to {fmt(w['yaw_max_abs_deg'], 2)} deg "
-                         f"({_label(w['controller'])}, step {fmt(w.get('step_m'), 3)} m), although the yaw reference is "
-                         "constant: while thrust saturates, yaw loses authority (see also 'raw step yaw max err').")
-        lines.append("")
+        _evidence_plant(plant, lines)
+
+
+def _evidence_comparison(comp: list[dict], lines: list[str]) -> None:
+    """The comparison-system runs: reaching time against |s0|, with T* and eq. 13."""
+    tstar = next((r["t_star_s"] for r in comp if r.get("t_star_s") is not None), None)
+    eq13 = next((r["eq13_s"] for r in comp if r.get("eq13_s") is not None), None)
+    allow = next((r["allowance_s"] for r in comp if r.get("allowance_s") is not None), None)
+    lines += ["Comparison system s' = rho u + d_sup sgn(s0) with the law's command sampled at 200 Hz and lagged "
+              "by 20 ms, rho = rho_min and d_sup of the 30 g payload (the worst case of Theorem 1). "
+              f"T* = {fmt(tstar, 3)} s, eq. 13 = {fmt(eq13, 2)} s, sampling + lag allowance Ts + tau_m = "
+              f"{fmt(allow, 3)} s. Measured reaching time in s (ideal continuous, unlagged in parentheses); "
+              "'*' = lag-limited: the first arrival came by overshoot and s left the layer again, so that run "
+              "is outside the range where the continuous analysis applies.", ""]
+    s0s = sorted({r["s0"] for r in comp})
+    combos = [(sw, law) for sw in ("sgn", "sat") for law in ("fxt", "linear", "finite")
+              if any(r["switching"] == sw and r["law"] == law for r in comp)]
+    by = {(r["switching"], r["law"], r["s0"]): r for r in comp}
+    body = []
+    for s0 in s0s:
+        cells = [f"{s0:.3g}"]
+        for sw, law in combos:
+            r = by.get((sw, law, s0))
+            if r is None:
+                cells.append(DASH)
+            elif r.get("inside_at_start"):
+                cells.append("inside")
+            else:
+                cells.append(f"{fmt(r.get('reach_s'), 3)} ({fmt(r.get('reach_ideal_s'), 3)})"
+                             + ("*" if r.get("lag_limited") else ""))
+        body.append(cells)
+    lines += _table("evidence-comparison", ["s0 (m/s)"] + [f"{sw} {law}" for sw, law in combos], body)
+    for sw in ("sgn", "sat"):
+        ok = [r for r in comp if r["switching"] == sw and r["law"] == "fxt" and not r.get("lag_limited")
+              and not r.get("inside_at_start") and r.get("reach_s") is not None]
+        if not ok or tstar is None:
+            continue
+        worst = max(ok, key=lambda r: r["reach_s"])
+        span = (min(r["s0"] for r in ok), max(r["s0"] for r in ok))
+        decades = math.log10(span[1] / span[0]) if span[0] > 0 else 0.0
+        within = all(r["reach_s"] <= tstar + (allow or 0.0) for r in ok)
+        lagged = [r["s0"] for r in comp if r["switching"] == sw and r["law"] == "fxt" and r.get("lag_limited")]
+        lin = [r for r in comp if r["switching"] == sw and r["law"] == "linear" and r.get("reach_s") is not None
+               and not r.get("inside_at_start")]
+        fin = [r for r in comp if r["switching"] == sw and r["law"] == "finite" and r.get("reach_s") is not None
+               and not r.get("inside_at_start")]
+        text = (f"- {sw}: over |s0| = {span[0]:.3g}–{span[1]:.3g} m/s ({decades:.1f} decades, lag-stable runs) the "
+                f"FxT law's measured reaching time never exceeded {fmt(worst['reach_s'], 3)} s (at s0 = "
+                f"{worst['s0']:.3g}), {'within' if within else 'NOT within'} T* + Ts + tau_m = "
+                f"{fmt(tstar + (allow or 0.0), 3)} s.")
+        if lagged:
+            text += f" From s0 = {min(lagged):.3g} m/s up the sampled, lagged loop is lag-limited."
+        if lin and fin:
+            lmax = max(lin, key=lambda r: r["s0"])
+            fmax = max(fin, key=lambda r: r["s0"])
+            text += (f" Controls at s0 = {lmax['s0']:.3g}: linear-only {fmt(lmax['reach_s'], 3)} s, "
+                     f"finite-time-only {fmt(fmax['reach_s'], 3)} s (they keep growing with s0).")
+        lines.append(text)
+    lines.append("")
+
+
+def _evidence_plant(plant: list[dict], lines: list[str]) -> None:
+    """The full-plant raw steps: |s0|, reaching, saturation, settling, yaw coupling."""
+    lines += ["Full plant (in-process simulation, 30 g on board, raw altitude steps from a 2 m hover): |s0| is the "
+              "measured sliding variable right after the step; reaching is to |s| ≤ eps for the sat laws and the "
+              "first zero crossing for the literal sgn. 'saturated' = thrust hit its limit before arrival (share of "
+              "the reaching phase in brackets): then arrival is set by gravity or the thrust limit, not by the FxT "
+              "terms, and Theorem 1 does not apply. The error settling time (|e| ≤ 2 cm for good) is reported "
+              "separately from the reaching time.", ""]
+    body = []
+    for r in sorted(plant, key=lambda r: (r["controller"], r.get("step_m") or 0.0)):
+        sat = r.get("reach_saturated")
+        s0 = abs(r["reach_s0"]) if r.get("reach_s0") is not None else None
+        reach = "inside layer" if r.get("reach_s") == 0.0 else fmt(r.get("reach_s"), 3)
+        body.append([_label(r["controller"]), fmt(r.get("step_m"), 3), fmt(s0, 3), reach,
+                     (DASH if sat is None else ("yes" if sat else "no")) + (f" ({fmt(r.get('reach_sat_duty'), 2)})"
+                                                                             if sat else ""),
+                     fmt(r.get("reach_err_settle_s"), 2), fmt(r.get("yaw_max_abs_deg"), 2), r.get("outcome") or DASH,
+                     fmt(r.get("t_star_s"), 3)])
+    lines += _table("evidence-plant", ["controller", "step (m)", "\\|s0\\| (m/s)", "reaching (s)", "saturated",
+                                       "error settle 2 cm (s)", "yaw max err (deg)", "outcome", "T* (s)"], body)
+    unsat = [r for r in plant if r.get("controller") == "fxt" and r.get("reach_saturated") is False
+             and r.get("reach_s") is not None and r["reach_s"] > 0]
+    sat = [r for r in plant if r.get("controller") == "fxt" and r.get("reach_saturated")]
+    if unsat:
+        w = max(unsat, key=lambda r: r["reach_s"])
+        lines.append(f"- FxT-sat, unsaturated steps: longest reaching {fmt(w['reach_s'], 3)} s (|s0| = "
+                     f"{fmt(abs(w['reach_s0']), 3)} m/s) against T* = {fmt(w.get('t_star_s'), 3)} s.")
+    if sat:
+        lines.append(f"- FxT-sat: {len(sat)} of {len([r for r in plant if r.get('controller') == 'fxt'])} steps "
+                     "saturated the thrust before arrival; those are marked hollow in the figure and are no "
+                     "evidence for or against the fixed-time claim.")
+    yaw = [r for r in plant if r.get("yaw_max_abs_deg") is not None]
+    if yaw:
+        w = max(yaw, key=lambda r: r["yaw_max_abs_deg"])
+        lines.append(f"- Coupling: the large steps also move yaw, up to {fmt(w['yaw_max_abs_deg'], 2)} deg "
+                     f"({_label(w['controller'])}, step {fmt(w.get('step_m'), 3)} m), although the yaw reference is "
+                     "constant: while thrust saturates, yaw loses authority (see also 'raw step yaw max err').")
+    lines.append("")
 
 
 def _tuning_section(rows: list[dict], lines: list[str]) -> list[dict]:

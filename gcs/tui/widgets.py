@@ -132,17 +132,10 @@ def _finite(v: float) -> bool:
     return v == v and v not in (math.inf, -math.inf)
 
 
-def render_plot(t: list[float], meas: list[float], ref: list[float] | None, guides: tuple[float, ...],
-                width: int, height: int, window_s: float, scale: float = 1.0, spec: str = ".2f",
-                min_span: float = 0.1) -> str:
-    """The plot as Textual markup: ``height`` lines of a ``TracePlot.LABEL_W``-wide value label
-    and ``width`` braille cells (pure function: testable without a terminal)."""
-    label_w = TracePlot.LABEL_W
-    if not t:
-        return "\n".join([" " * label_w + "[$text-muted]no data yet[/]"] + [""] * (height - 1))
-    dw, dh = 2 * width, 4 * height
-    t_end = t[-1]
-    t_start = t_end - window_s
+def _bin_columns(t, meas, ref, guides, dw: int, window_s: float, scale: float):
+    """Per braille dot column: the (min, max) of the measurement and the last reference inside the
+    window, the scaled guides, and the value range they span (lo, hi)."""
+    t_start = t[-1] - window_s
     cols_meas: list[tuple[float, float] | None] = [None] * dw
     cols_ref: list[float | None] = [None] * dw
     lo, hi = math.inf, -math.inf
@@ -165,6 +158,45 @@ def render_plot(t: list[float], meas: list[float], ref: list[float] | None, guid
     gvals = [g * scale for g in guides if _finite(g)]
     for g in gvals:
         lo, hi = min(lo, g), max(hi, g)
+    return cols_meas, cols_ref, gvals, lo, hi
+
+
+def _markup_rows(layers, width: int, height: int, labels: dict, spec: str, label_w: int) -> list[str]:
+    """The plot's text lines: a value label, then runs of braille cells styled by their top layer
+    (measurement over reference over guide)."""
+    styles = ("$text-accent", "$text-primary", "$text-muted")
+    lines = []
+    for r in range(height):
+        lab = labels.get(r)
+        text = [f"[$text-muted]{format(lab, spec):>{label_w - 1}}[/] " if lab is not None else " " * label_w]
+        run_style, run = None, []
+        base = r * width
+        for c in range(width):
+            m, f, g = layers[0][base + c], layers[1][base + c], layers[2][base + c]
+            bits = m | f | g
+            style = styles[0] if m else styles[1] if f else styles[2] if g else None
+            ch = chr(0x2800 + bits) if bits else " "
+            if style != run_style:
+                if run:
+                    text.append(f"[{run_style}]{''.join(run)}[/]" if run_style else "".join(run))
+                run_style, run = style, []
+            run.append(ch)
+        if run:
+            text.append(f"[{run_style}]{''.join(run)}[/]" if run_style else "".join(run))
+        lines.append("".join(text))
+    return lines
+
+
+def render_plot(t: list[float], meas: list[float], ref: list[float] | None, guides: tuple[float, ...],
+                width: int, height: int, window_s: float, scale: float = 1.0, spec: str = ".2f",
+                min_span: float = 0.1) -> str:
+    """The plot as Textual markup: ``height`` lines of a ``TracePlot.LABEL_W``-wide value label
+    and ``width`` braille cells (pure function: testable without a terminal)."""
+    label_w = TracePlot.LABEL_W
+    if not t:
+        return "\n".join([" " * label_w + "[$text-muted]no data yet[/]"] + [""] * (height - 1))
+    dw, dh = 2 * width, 4 * height
+    cols_meas, cols_ref, gvals, lo, hi = _bin_columns(t, meas, ref, guides, dw, window_s, scale)
     if not _finite(lo) or not _finite(hi):
         return "\n".join([" " * label_w + "[$text-muted]no data[/]"] + [""] * (height - 1))
     span = hi - lo
@@ -204,29 +236,10 @@ def render_plot(t: list[float], meas: list[float], ref: list[float] | None, guid
             dot(layers[2], x, y)
     trace(layers[1], [None if r is None else (r, r) for r in cols_ref])
     trace(layers[0], cols_meas)
-    styles = ("$text-accent", "$text-primary", "$text-muted")
-    lines = []
     labels = {0: hi - pad, height - 1: lo + pad}
     if height >= 5:
         labels[height // 2] = 0.5 * (hi + lo)
-    for r in range(height):
-        lab = labels.get(r)
-        text = [f"[$text-muted]{format(lab, spec):>{label_w - 1}}[/] " if lab is not None else " " * label_w]
-        run_style, run = None, []
-        base = r * width
-        for c in range(width):
-            m, f, g = layers[0][base + c], layers[1][base + c], layers[2][base + c]
-            bits = m | f | g
-            style = styles[0] if m else styles[1] if f else styles[2] if g else None
-            ch = chr(0x2800 + bits) if bits else " "
-            if style != run_style:
-                if run:
-                    text.append(f"[{run_style}]{''.join(run)}[/]" if run_style else "".join(run))
-                run_style, run = style, []
-            run.append(ch)
-        if run:
-            text.append(f"[{run_style}]{''.join(run)}[/]" if run_style else "".join(run))
-        lines.append("".join(text))
+    lines = _markup_rows(layers, width, height, labels, spec, label_w)
     return "\n".join(lines)
 
 
