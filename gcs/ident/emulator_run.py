@@ -14,14 +14,13 @@ Times in s from the script's t = 0 (sim time from time_boot_ms); angles rad; h u
 
 from __future__ import annotations
 
-import math
 from dataclasses import replace
 
 import numpy as np
 
 from controllers.types import StateEstimate
 from gcs.ident.analysis import Recording
-from gcs.ident.script import HOVER_H_M, SCRIPT_END_S, IdentScript
+from gcs.ident.script import HOVER_H_M, SCRIPT_END_S, IdentScript, fill_from_telemetry
 from link.transport import mavlink
 from link.wire.frames import euler_to_quaternion
 from sim_vehicle.mavlink_server import SimServer, SimServerConfig, _Link
@@ -124,13 +123,12 @@ class _Runner:
         kind = m.get_type()
         st = self.st
         if kind == "ATTITUDE":
-            st.roll_rad, st.pitch_rad, st.yaw_rad = m.roll, m.pitch, m.yaw
-            st.p_rad_s, st.q_rad_s, st.r_rad_s = m.rollspeed, m.pitchspeed, m.yawspeed
+            fill_from_telemetry(st, m)
             self.have_att = True
             if self.recording:
                 self.att.append((m.time_boot_ms * 1e-3 - self.t0_s, m.roll, m.yaw, m.yawspeed))
         elif kind == "LOCAL_POSITION_NED":
-            st.x_m, st.y_m, st.z_m, st.vx_m_s, st.vy_m_s, st.vz_m_s = m.x, m.y, m.z, m.vx, m.vy, m.vz
+            fill_from_telemetry(st, m)
             self.have_pos = True
             if self.recording:
                 self.pos.append((m.time_boot_ms * 1e-3 - self.t0_s, -m.z))

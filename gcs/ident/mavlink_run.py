@@ -15,14 +15,14 @@ fields; commands are logged as kind "cmd".
 from __future__ import annotations
 
 import csv
-import math
 import sys
 import time
 
 from pymavlink import mavutil
 
 from controllers.types import StateEstimate
-from gcs.ident.script import SCRIPT_END_S, HOVER_H_M, IdentScript
+from gcs.ident.script import HOVER_H_M, SCRIPT_END_S, IdentScript, fill_from_telemetry
+from link.wire.frames import euler_to_quaternion
 
 PX4_OFFBOARD = (6, 0)
 PX4_LAND = (4, 6)
@@ -72,12 +72,11 @@ class Link:
         t = msg.get_type()
         st = self.st
         if t == "ATTITUDE":
-            st.roll_rad, st.pitch_rad, st.yaw_rad = msg.roll, msg.pitch, msg.yaw
-            st.p_rad_s, st.q_rad_s, st.r_rad_s = msg.rollspeed, msg.pitchspeed, msg.yawspeed
+            fill_from_telemetry(st, msg)
             self.have_att = True
             self.rec.row("att", msg.time_boot_ms, msg.roll, msg.pitch, msg.yaw, msg.rollspeed, msg.pitchspeed, msg.yawspeed)
         elif t == "LOCAL_POSITION_NED":
-            st.x_m, st.y_m, st.z_m, st.vx_m_s, st.vy_m_s, st.vz_m_s = msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz
+            fill_from_telemetry(st, msg)
             self.have_pos = True
             self.rec.row("pos", msg.time_boot_ms, msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz)
         elif t == "HEARTBEAT" and msg.get_srcComponent() == 1:
@@ -103,10 +102,7 @@ class Link:
         self.command(mavutil.mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / hz)
 
     def attitude(self, roll: float, pitch: float, yaw: float, rate: float | None, thrust: float, ap: bool) -> None:
-        cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
-        cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
-        cr, sr = math.cos(roll / 2), math.sin(roll / 2)
-        q = [cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy]
+        q = list(euler_to_quaternion(roll, pitch, yaw))
         if ap:
             mask, rates = 0, (0.0, 0.0, rate if rate is not None else 0.0)
         elif rate is None:

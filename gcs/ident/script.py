@@ -42,6 +42,15 @@ PHASES: tuple[tuple[str, float, float], ...] = (
 SCRIPT_END_S = PHASES[-1][2]
 
 
+def fill_from_telemetry(st: StateEstimate, m) -> None:
+    """Copy an ATTITUDE or LOCAL_POSITION_NED message into ``st`` (both runners read the vehicle so)."""
+    if m.get_type() == "ATTITUDE":
+        st.roll_rad, st.pitch_rad, st.yaw_rad = m.roll, m.pitch, m.yaw
+        st.p_rad_s, st.q_rad_s, st.r_rad_s = m.rollspeed, m.pitchspeed, m.yawspeed
+    else:
+        st.x_m, st.y_m, st.z_m, st.vx_m_s, st.vy_m_s, st.vz_m_s = m.x, m.y, m.z, m.vx, m.vy, m.vz
+
+
 def phase_at(t: float) -> str:
     for name, t0, t1 in PHASES:
         if t0 <= t < t1:

@@ -12,6 +12,7 @@ normalised collective thrust it commanded last (the land detector's "low thrust"
 
 from __future__ import annotations
 
+import abc
 import enum
 import math
 from dataclasses import replace
@@ -61,7 +62,7 @@ class SetpointVerdict(enum.Enum):
         return self.value
 
 
-class Personality:
+class Personality(abc.ABC):
     """The base of every personality: the shared parts (the Autopilot, thrust bookkeeping, event
     raising, parameter binding helpers); the subclass answers the rest.
 
@@ -129,9 +130,9 @@ class Personality:
     def bind_parameters(self, table: ParameterTable) -> None:
         """Bind this autopilot's parameters (the server binds the ``SIM_*`` ones)."""
 
+    @abc.abstractmethod
     def heartbeat(self) -> Any:
         """This period's HEARTBEAT message."""
-        raise NotImplementedError
 
     def hidden_streams(self) -> frozenset[int]:
         """Message ids not sent now (ArduPilot: no position before the EKF origin)."""
@@ -141,17 +142,17 @@ class Personality:
         """Whether HOME_POSITION can be answered now."""
         return True
 
+    @abc.abstractmethod
     def set_mode_command(self, p: tuple, t_s: float) -> CommandResult:
         """MAV_CMD_DO_SET_MODE with params ``p`` (param1..7)."""
-        raise NotImplementedError
 
     def takeoff_command(self, t_s: float) -> CommandResult:
         """MAV_CMD_NAV_TAKEOFF."""
         return CommandResult.UNSUPPORTED
 
+    @abc.abstractmethod
     def set_mode_message(self, base_mode: int, custom_mode: int, t_s: float) -> None:
         """Legacy SET_MODE."""
-        raise NotImplementedError
 
     def offboard_mode_active(self) -> bool:
         """Whether the mode that flies external setpoints is on (PX4 OFFBOARD, ArduPilot GUIDED)."""
@@ -164,22 +165,22 @@ class Personality:
         """Legacy REQUEST_DATA_STREAM: the message ids of that group (None: not answered)."""
         return None
 
+    @abc.abstractmethod
     def parse_attitude_target(self, m: Any) -> SetpointVerdict:
         """Read one SET_ATTITUDE_TARGET (addressed to us, not stale)."""
-        raise NotImplementedError
 
     def parse_actuator_target(self, m: Any) -> SetpointVerdict:
         """Read one SET_ACTUATOR_CONTROL_TARGET (addressed to us, not stale)."""
         return SetpointVerdict.UNSUPPORTED
 
+    @abc.abstractmethod
     def accept_setpoint(self, est: "StateEstimate") -> bool:
         """Take the setpoint just parsed as ACCEPTED: proof of life, and fly it if the mode does.
         False if the current mode ignores it (counted as ``setpoints_ignored``)."""
-        raise NotImplementedError
 
+    @abc.abstractmethod
     def command_vehicle(self, est: "StateEstimate") -> None:
         """Drive the vehicle's onboard loops for this period."""
-        raise NotImplementedError
 
     def sync_armed(self) -> None:
         """Arm or disarm the vehicle at once after a command (not a period later)."""

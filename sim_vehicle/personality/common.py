@@ -5,6 +5,7 @@ hysteresis. Pure: no MAVLink, no sockets, no clocks."""
 
 from __future__ import annotations
 
+import abc
 import enum
 import math
 from typing import Any, NamedTuple
@@ -177,7 +178,7 @@ def clamp01(x: float) -> float:
     return 0.0 if x < 0.0 else (1.0 if x > 1.0 else x)
 
 
-class CommanderBase:
+class CommanderBase(abc.ABC):
     """What both commanders share: a validated, swappable ``config`` (of ``config_type``) and
     ``events``, the STATUSTEXT-worthy events raised since the last ``pop_events()``. The subclass
     defines ``reset()`` (called at construction: back to boot)."""
@@ -277,9 +278,10 @@ class CommanderBase:
     def _before_request(self, t_s: float) -> None:
         """Bring time-driven state up to ``t_s`` before a request is judged."""
 
+    @abc.abstractmethod
     def _prearm_failure(self, t_s: float, payload_kg: float, max_payload_kg: float) -> str:
         """Why arming is refused now ("" = it is not)."""
-        raise NotImplementedError
 
+    @abc.abstractmethod
     def _disarm(self, t_s: float, text: str, severity: Severity = Severity.INFO) -> None:
-        raise NotImplementedError
+        """Disarm with an event ``text`` (the commander's own rules: modes, landed state)."""
