@@ -92,6 +92,23 @@ class VehicleState:
     invalid_samples: int = 0  # telemetry samples discarded: NaN/Inf or out of TelemetryLimits
     last_flag_text: str = ""  # last anomaly the session flagged (invalid sample, param rejected, ...)
     last_flag_monotonic: float = 0.0
+    # ATTITUDE_TARGET: the setpoint the autopilot is following (PX4 echoes the thrust it was sent)
+    attitude_target_thrust: float = math.nan
+    attitude_target_count: int = 0
+    # Other controllers on this link: (sysid, compid) -> monotonic time last seen. Setpoints
+    # (SET_ATTITUDE_TARGET, SET_POSITION_TARGET_*, SET_ACTUATOR_CONTROL_TARGET) addressed to our vehicle
+    # from a source that is not us, and HEARTBEATs of other ground stations (MAV_TYPE_GCS).
+    foreign_setpoint_sources: dict = field(default_factory=dict)
+    other_gcs: dict = field(default_factory=dict)
+
+    def foreign_setpoints_since(self, t_monotonic: float) -> tuple[int, int] | None:
+        """The (sysid, compid) of another source that sent our vehicle setpoints at or after
+        ``t_monotonic`` (the most recent one), or None."""
+        best = None
+        for src, t in self.foreign_setpoint_sources.items():
+            if t >= t_monotonic and (best is None or t > best[1]):
+                best = (src, t)
+        return None if best is None else best[0]
 
     def heartbeat_age_s(self, now: float) -> float:
         """Seconds since the last HEARTBEAT at monotonic time ``now``; inf if none was ever seen."""
@@ -108,5 +125,7 @@ class VehicleState:
         """An independent snapshot (params and statustext copied too)."""
         new = _copy.copy(self)
         new.params = dict(self.params)
+        new.foreign_setpoint_sources = dict(self.foreign_setpoint_sources)
+        new.other_gcs = dict(self.other_gcs)
         new.statustext = collections.deque(self.statustext, maxlen=self.statustext.maxlen)
         return new

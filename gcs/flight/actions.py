@@ -36,6 +36,7 @@ if TYPE_CHECKING:
     from gcs.flight.control_params import FlightParamsGuard
 
 
+FOREIGN_SETPOINT_RECENT_S = 2.0  # another source's setpoints this recent block a flight from starting
 OFFBOARD_WAIT_S = 3.0  # HEARTBEAT is 1 Hz: the mode change shows within about a second
 LAND_TIMEOUT_S = 60.0
 
@@ -142,6 +143,7 @@ class FlightActions:
                     if not res.accepted:
                         why = session.state.last_flag_text or (self.statustexts[-1] if self.statustexts else "")
                         raise FlightError(f"arm refused ({res.result_name}){': ' + why if why else ''}")
+                    self._armed_by_us = True
                     self._say("armed")
                 await self._switch_to_offboard(epoch)
         except BaseException:
@@ -178,6 +180,7 @@ class FlightActions:
             await self.session.arm_with_retry(policy, on_reason=show)
         except ArmingRefused as exc:
             raise FlightError(str(exc)) from None
+        self._armed_by_us = True
         self._check_epoch(epoch)
         self._say("armed")
 
@@ -190,8 +193,25 @@ class FlightActions:
             return "landing: wait until the vehicle is on the ground"
         if self.phase is Phase.PRESTREAM:
             return "already preparing a flight"
+        other = self._another_controller()
+        if other is not None:
+            return other
         if st.armed and st.landed_state in IN_AIR_STATES:
             return f"the vehicle is airborne under its own control (mode {st.mode_name}): land it first"
+        return None
+
+    def _another_controller(self) -> str | None:
+        """Why another controller seems to fly the vehicle (None: no sign of one). One controller per
+        vehicle: its setpoints seen on our link lately, or the vehicle armed in the offboard mode
+        by someone else (PX4 leaves OFFBOARD within a second once setpoints stop)."""
+        st = self.session.state
+        src = st.foreign_setpoints_since(time.monotonic() - FOREIGN_SETPOINT_RECENT_S)
+        if src is not None:
+            return (f"another controller (system {src[0]}, component {src[1]}) is sending this vehicle "
+                    f"setpoints: stop it first (two controllers would fight)")
+        if st.armed and st.mode_name == self.profile.offboard_mode and not self._armed_by_us:
+            return (f"the vehicle is armed in {st.mode_name} already: another controller is flying it "
+                    f"(stop it, or disarm the vehicle, first)")
         return None
 
     def _current_pose_ref(self, h: float | None = None) -> Reference:
@@ -212,6 +232,7 @@ class FlightActions:
             return ActionResult(False, str(exc))
         res = await self.session.arm()
         if res.accepted:
+            self._armed_by_us = True
             return ActionResult(True, "armed (take off within 10 s or the vehicle disarms)")
         await self._control_not_taken()
         why = st.last_flag_text or (self.statustexts[-1] if self.statustexts else "")

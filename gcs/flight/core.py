@@ -50,6 +50,11 @@ from link.streamer import LockstepDriver, SetpointStreamer
 
 STALE_SAMPLE_S = 0.5  # no fresh telemetry for this long while flying -> stop sending, fail
 HOUSEKEEPING_HZ = 10.0
+# ATTITUDE_TARGET echo (another controller): its thrust matches one of the last ECHO_WINDOW we sent
+# (a float32 round trip is ~1e-7), once ECHO_LEARN housekeeping ticks have shown that the autopilot
+# echoes ours; ECHO_MISSES of the last ECHO_MISS_WINDOW ticks (1 s) with a thrust we never sent are
+# someone else's.
+ECHO_WINDOW, ECHO_TOLERANCE, ECHO_LEARN, ECHO_MISS_WINDOW, ECHO_MISSES = 64, 1e-4, 5, 10, 4
 # A stall of our own loop longer than this share of the vehicle's setpoint timeout (PX4
 # COM_OF_LOSS_T 1 s, ArduPilot GUID_TIMEOUT 3 s) stops the flight; shorter ones are survived,
 # counted and reported (loop.stalls), and the next period acts on a fresh sample.
@@ -164,6 +169,14 @@ class FlightCore(FlightActions):
         self._last_boot_ms: int | None = None
         self.held_periods = 0  # periods that re-sent the last setpoint for want of a new sample
         self._seen_armed = False  # a HEARTBEAT said armed since control began
+        self._armed_by_us = False  # our arm was accepted (and no disarm seen since)
+        # Another controller (issue 11): the thrusts we sent lately, against the autopilot's
+        # ATTITUDE_TARGET echo of the thrust it follows (PX4 and the emulator echo it exactly).
+        self._recent_thrusts: collections.deque[float] = collections.deque(maxlen=ECHO_WINDOW)
+        self._echo_seen = 0
+        self._echo_matched = 0
+        self._echo_misses: collections.deque[bool] = collections.deque(maxlen=ECHO_MISS_WINDOW)
+        self._controlled_since: float | None = None  # monotonic time control began (housekeeping)
         self._spool_t0: float | None = None
         self.handed_over = False  # the vehicle left our control (disarmed, a pilot took over): never LAND over it
         self.lockstep = opts.lockstep
@@ -387,6 +400,7 @@ class FlightCore(FlightActions):
         self._last_sample = sample
         self._last_sp = sp
         send_setpoint(self.session, self.mode, sp, profile=self.profile)
+        self._recent_thrusts.append(sp.thrust_norm)
         if self._switch_probe is not None:
             self._report_switch(sp)
         rec = self._rec_log
@@ -410,6 +424,7 @@ class FlightCore(FlightActions):
         yaw = sample.yaw if sample is not None else 0.0
         send_setpoint(self.session, self.mode, Setpoint(self.mode, thrust * self.model.max_thrust_n, thrust,
                                                         0.0, 0.0, yaw, 0.0), profile=self.profile)
+        self._recent_thrusts.append(thrust)
 
     def _sample_dt(self, sample) -> float:
         """Time the laws integrate over: the vehicle-clock interval since the last sample used, within
@@ -591,6 +606,11 @@ class FlightCore(FlightActions):
         self.statustexts.append(text)
         if "crash" in text.lower():
             self.crashed = True
+        own = f"second setpoint source {self.session.source_system}/{self.session.source_component} ignored"
+        if own in text and self.phase in CONTROLLED:
+            # the bundled emulator keeps the first source in control and refuses ours
+            self._hand_over("the vehicle ignores our setpoints: another controller is in control of it; "
+                            "stopped sending ours")
         sev = getattr(msg, "severity", 6)
         self._event("error" if sev <= 3 else "warning" if sev == 4 else "info", f"vehicle: {text}")
 
@@ -614,6 +634,8 @@ class FlightCore(FlightActions):
                         else f"link lost: no HEARTBEAT for {session.link_timeout_s:g} s")
         if prev["armed"] is not None and st.armed != prev["armed"]:
             self._event("info", "armed" if st.armed else "disarmed")
+        if not st.armed and prev["armed"]:
+            self._armed_by_us = False
         if prev["mode"] is not None and st.mode_name != prev["mode"]:
             self._event("info", f"mode {st.mode_name}")
         if prev["landed"] is not None and st.landed_state != prev["landed"]:
@@ -627,11 +649,43 @@ class FlightCore(FlightActions):
                   and not self._landing_requested):
                 self._hand_over(f"vehicle left {self.profile.offboard_mode} (now {st.mode_name}): "
                                 f"it is someone else's now, nothing more sent or commanded")
+            else:
+                self._check_other_controller(now)
+        else:
+            self._controlled_since = None
+            self._echo_matched = 0
+            self._echo_misses.clear()
         if self.phase is Phase.LANDING and not st.armed:
             self._set_phase(Phase.IDLE)
         if self.live_bounds:
             self._refresh_bounds()
         self._publish_vehicle_state(now)
+
+    def _check_other_controller(self, now: float) -> None:
+        """Under control: hand the vehicle over (stop, command nothing) when another controller
+        shows, rather than fight it: its setpoints seen on our link, or the autopilot's
+        ATTITUDE_TARGET echo no longer one of our recent thrusts after it had been echoing ours."""
+        st = self.session.state
+        if self._controlled_since is None:
+            self._controlled_since = now
+            self._echo_seen = st.attitude_target_count
+        src = st.foreign_setpoints_since(self._controlled_since)
+        if src is not None:
+            self._hand_over(f"another controller (system {src[0]}, component {src[1]}) is sending the "
+                            f"vehicle setpoints: stopped sending ours (two controllers would fight)")
+            return
+        if st.attitude_target_count == self._echo_seen or not self._recent_thrusts:
+            return
+        self._echo_seen = st.attitude_target_count
+        echo = st.attitude_target_thrust
+        ours = any(abs(echo - x) <= ECHO_TOLERANCE for x in self._recent_thrusts)
+        self._echo_misses.append(not ours)
+        if ours:
+            self._echo_matched += 1
+        elif self._echo_matched >= ECHO_LEARN and sum(self._echo_misses) >= ECHO_MISSES:
+            # (a window, not a streak: two streams interleaved make the echo alternate)
+            self._hand_over(f"the vehicle follows thrust {echo:.3f}, none of ours (last {self._recent_thrusts[-1]:.3f}): "
+                            f"another controller is flying it; stopped sending ours")
 
     def _publish_vehicle_state(self, now: float) -> None:
         """Vehicle, link and loop fields (10 Hz; rates over about 1 s)."""

@@ -128,6 +128,9 @@ async def prepare_vehicle(session: VehicleSession, opts: FlightOptions,
         slow = "  (slower than the control loop: periods without a new sample hold the last setpoint)" \
             if rate < 0.95 * opts.rate_hz else ""
         say(f"telemetry: {rate:.0f} state samples/s (control rate {opts.rate_hz:g} Hz){slow}")
+    for src in sorted(session.state.other_gcs):
+        say(f"note: another ground station is on this link (system {src[0]}, component {src[1]}): "
+            f"it can command the vehicle too; the flight stops if it sends setpoints or takes over")
     say(f"if setpoints stop: {profile.failsafe}")
     return VehicleSetup(profile, reason, model, scale, is_emulator, tuning, rate)
 

@@ -26,6 +26,9 @@ if TYPE_CHECKING:
 
 log = logging.getLogger("link.session")
 
+MAV_TYPE_GCS = 6
+MAX_OTHER_SOURCES = 16  # other controllers / ground stations remembered (a flood of ids cannot grow it)
+
 __all__ = ["Telemetry", "publish_sample"]
 
 
@@ -133,6 +136,10 @@ class Telemetry:
                             "its commands and setpoints will most likely be rejected", src, self._s.url)
             self._s._send_heartbeat()  # let a udpin/tcpin peer see us at once, not up to 1 s later
         elif src != self._s._target or comp != self._s._target_comp:
+            if msg.type == MAV_TYPE_GCS and (src, comp) != (self._s.source_system, self._s.source_component):
+                others = self._s.state.other_gcs
+                if (src, comp) in others or len(others) < MAX_OTHER_SOURCES:
+                    others[(src, comp)] = now
             return
         st = self._s.state
         st.last_heartbeat_monotonic = now
@@ -239,6 +246,31 @@ class Telemetry:
 
     def _on_extended_sys_state(self, msg, now: float) -> None:
         self._s.state.landed_state = landed_state_name(msg.landed_state)
+
+    def _on_attitude_target(self, msg, now: float) -> None:
+        thrust = msg.thrust
+        if abs(thrust) <= 1.0:  # also False for NaN
+            st = self._s.state
+            st.attitude_target_thrust = thrust
+            st.attitude_target_count += 1
+
+    def _on_foreign_setpoint(self, msg, now: float) -> None:
+        """A setpoint on our link from a source that is not the vehicle: ours echoed by a router are
+        skipped; another source's, addressed to our vehicle (or to all), is another controller."""
+        src = (msg.get_srcSystem(), msg.get_srcComponent())
+        s = self._s
+        if src == (s.source_system, s.source_component):
+            return
+        target = s._target
+        tsys = getattr(msg, "target_system", 0)
+        if target is not None and tsys not in (0, target):
+            return
+        others = s.state.foreign_setpoint_sources
+        if src in others or len(others) < MAX_OTHER_SOURCES:
+            if src not in others:
+                log.warning("setpoints from another source %d/%d on %s: another controller of the vehicle",
+                            src[0], src[1], s.url)
+            others[src] = now
 
     def _on_statustext(self, msg, now: float) -> None:
         text = msg.text

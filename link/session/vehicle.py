@@ -59,6 +59,13 @@ log = logging.getLogger("link.session")
 __all__ = ["VehicleSession"]
 
 
+# Setpoint messages: seen from a source that is not us, they mean another controller (issue 11).
+FOREIGN_SETPOINT_TYPES = frozenset((
+    "SET_ATTITUDE_TARGET", "SET_POSITION_TARGET_LOCAL_NED", "SET_POSITION_TARGET_GLOBAL_INT",
+    "SET_ACTUATOR_CONTROL_TARGET",
+))
+
+
 class VehicleSession:
     """One vehicle over one MAVLink endpoint. Use ``async with VehicleSession(url) as s:``.
 
@@ -136,6 +143,7 @@ class VehicleSession:
             "COMMAND_ACK": c._on_command_ack,
             "PARAM_VALUE": p._on_param_value,
             "STATUSTEXT": t._on_statustext,
+            "ATTITUDE_TARGET": t._on_attitude_target,
         }
 
     @property
@@ -279,6 +287,8 @@ class VehicleSession:
                 except Exception:  # noqa: BLE001 - a malformed message must not kill the reader
                     log.exception("handling %s failed", mtype)
                 target = self._target
+            elif mtype in FOREIGN_SETPOINT_TYPES:
+                self.telemetry._on_foreign_setpoint(msg, now)
             if subs:
                 for key in (mtype, None):
                     cbs = subs.get(key)

@@ -1,0 +1,155 @@
+"""One controller per vehicle (issue 11), seen from the app: it refuses to start when another
+controller is flying the vehicle, and during a flight it hands the vehicle over (stops, commands
+nothing) rather than fight another controller: one whose setpoints it sees on its link, or one
+that the autopilot follows instead of us (its ATTITUDE_TARGET echo stops being our thrust).
+
+Flights are real time against the emulator on udpin (several clients, as PX4's MAVLink ports);
+what is asserted is who flies and what each app says, never wall time."""
+
+from __future__ import annotations
+
+import asyncio
+import time
+
+import pytest
+
+from gcs.flight.headless import fly_async
+from gcs.flight.options import FlightOptions
+from gcs.scenarios import scenario_from_dict
+from link.session import VehicleSession
+from link.transport import MavEndpoint
+from sim_vehicle.mavlink_server import SimServer, SimServerConfig
+
+HOVER = scenario_from_dict({
+    "name": "hover-from-ground", "duration_s": 8.0, "start": "ground", "metrics_from_s": 3.0,
+    "references": {"x": 0.0, "y": 0.0, "yaw": 0.0,
+                   "h": {"initial": 0.0, "segments": [{"type": "quintic", "t0": 0.0, "t1": 2.0, "to": 1.0}]}},
+})
+
+
+async def _when(predicate, timeout_s: float = 30.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not predicate():
+        if time.monotonic() > deadline:
+            raise AssertionError("condition not reached")
+        await asyncio.sleep(0.01)
+
+
+def _airborne_in_offboard(server: SimServer) -> bool:
+    c = server.commander
+    return c.armed and c.mode.name == "OFFBOARD" and server.vehicle.body.position_ned_m[2] < -0.8
+
+
+async def _emulator() -> tuple[SimServer, str]:
+    server = SimServer(SimServerConfig(mavlink_url="udpin:127.0.0.1:0"))
+    server.events = []
+    server.on_event = lambda e: server.events.append(e.text)
+    await server.start()
+    return server, f"udpout:127.0.0.1:{server.local_addresses[0][1]}"
+
+
+def _opts(url: str) -> FlightOptions:
+    return FlightOptions(connect_url=url, verbose=False, accept_degraded=True)
+
+
+# ---- the session sees other controllers -------------------------------------------------------------
+
+
+async def test_the_session_records_another_sources_setpoints_to_its_vehicle_and_other_ground_stations():
+    """Via a router (MAVProxy, mavlink-router) every GCS sees the others' traffic: setpoints from
+    another source to our vehicle (or to all) are another controller; ours echoed back, and setpoints
+    for another vehicle, are not. Another GCS's HEARTBEAT is noted."""
+    vehicle = MavEndpoint("udpin:127.0.0.1:0", source_system=1, source_component=1)
+    vehicle.open()
+    got: list = []
+    vehicle.attach(asyncio.get_running_loop(), got.extend)
+    port = vehicle.local_address[1]
+    async with VehicleSession(f"udpout:127.0.0.1:{port}") as s:
+        await _when(lambda: got, 5.0)  # the session's heartbeat taught the vehicle its address
+        vehicle.send(vehicle.mav.heartbeat_encode(2, 12, 1, 0, 3))
+        await s.wait_vehicle(5.0)
+        app_port = s._ep.local_address[1]
+        router = {sysid: MavEndpoint(f"udpout:127.0.0.1:{app_port}", source_system=sysid, source_component=comp)
+                  for sysid, comp in ((77, 190), (246, 191), (88, 190))}
+        for ep in router.values():
+            ep.open()
+        sp = dict(time_boot_ms=0, type_mask=7, q=[1, 0, 0, 0], body_roll_rate=0, body_pitch_rate=0,
+                  body_yaw_rate=0, thrust=0.5)
+        router[246].send(router[246].mav.set_attitude_target_encode(target_system=1, target_component=1, **sp))  # ours
+        router[88].send(router[88].mav.set_attitude_target_encode(target_system=2, target_component=1, **sp))  # not our vehicle
+        router[77].send(router[77].mav.heartbeat_encode(6, 8, 0, 0, 0))  # another ground station
+        await asyncio.sleep(0.2)
+        assert s.state.foreign_setpoint_sources == {}
+        assert list(s.state.other_gcs) == [(77, 190)]
+        t0 = time.monotonic()
+        router[77].send(router[77].mav.set_attitude_target_encode(target_system=1, target_component=1, **sp))
+        await _when(lambda: s.state.foreign_setpoints_since(t0) is not None, 5.0)
+        assert s.state.foreign_setpoints_since(t0) == (77, 190)
+        assert s.state.foreign_setpoints_since(time.monotonic() + 1.0) is None
+        for ep in router.values():
+            ep.close()
+    vehicle.close()
+
+
+# ---- flights -------------------------------------------------------------------------------------------
+
+
+@pytest.mark.realtime
+@pytest.mark.timeout(90)
+async def test_a_second_fxt_fly_on_a_flying_vehicle_refuses_to_start_and_the_first_flies_on():
+    """Two `fxt fly` on one emulator, same default ids: the second sees the vehicle armed in
+    OFFBOARD by someone else and refuses (exit 1, nothing armed, nothing switched); the first's
+    flight completes."""
+    server, url = await _emulator()
+    try:
+        first = asyncio.create_task(fly_async(HOVER, _opts(url)))
+        await _when(lambda: _airborne_in_offboard(server))
+        second = await fly_async(HOVER, _opts(url))
+        assert second.exit_code == 1
+        assert "another controller is flying it" in second.reason, second.reason
+        out = await first
+        assert out.exit_code == 0, out.reason
+        assert out.result.outcome in ("ok", "degraded")
+        assert not server.vehicle.crashed
+    finally:
+        await server.stop()
+
+
+@pytest.mark.realtime
+@pytest.mark.timeout(90)
+async def test_a_controller_under_our_own_ids_is_caught_by_the_attitude_target_echo_and_we_hand_over():
+    """A rogue source using our system/component ids (the emulator cannot tell it from us, PX4
+    neither) streams its own thrust: the autopilot's ATTITUDE_TARGET echo is no longer one of ours,
+    and the app stops streaming and commands nothing (no LAND over the other controller)."""
+    server, url = await _emulator()
+    rogue = None
+    try:
+        flight = asyncio.create_task(fly_async(HOVER, _opts(url)))
+        await _when(lambda: _airborne_in_offboard(server))
+        await asyncio.sleep(1.0)  # the app has learnt that the vehicle echoes its thrust
+        rogue = MavEndpoint(f"udpout:127.0.0.1:{server.local_addresses[0][1]}", source_system=246,
+                            source_component=191)
+        rogue.open()
+
+        async def stream():  # 3 s of the rogue's thrust, then it stops (and the vehicle's failsafe lands it)
+            for _ in range(600):
+                rogue.send(rogue.mav.set_attitude_target_encode(
+                    time_boot_ms=0, target_system=1, target_component=1, type_mask=7, q=[1, 0, 0, 0],
+                    body_roll_rate=0, body_pitch_rate=0, body_yaw_rate=0, thrust=0.52))
+                await asyncio.sleep(0.005)
+
+        streamer = asyncio.create_task(stream())
+        out = await asyncio.wait_for(flight, 60.0)
+        events = list(server.events)
+        streamer.cancel()
+        assert out.exit_code == 1
+        assert "another controller is flying it" in out.reason, out.reason
+        # we commanded no LAND over it: the vehicle left OFFBOARD only by its own failsafe, once the
+        # rogue had stopped too
+        landing = [e for e in events if "LAND" in e.upper() or e.startswith("Mode changed")]
+        assert landing[0] == "Mode changed to OFFBOARD" and landing[1].startswith("Failsafe: offboard lost"), events
+    finally:
+        if rogue is not None:
+            rogue.close()
+        await server.stop()
+
