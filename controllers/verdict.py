@@ -64,6 +64,8 @@ class QualityLimits:
                                        >= YAW_CYCLE_MIN_HZ (deg): a yaw limit cycle (PX4 SITL: ~60 at
                                        0.28 Hz; the emulator's yaw step transient: 0.8).
     require_settled                    a scenario step event must settle (2 % band) in its window.
+    land_climb_m                       climb after LAND was requested (m; ``landing.climb_m``): PX4
+                                       starts its descent from the measured acceleration.
     """
 
     altitude_rms_m: float | None = 0.010
@@ -76,6 +78,7 @@ class QualityLimits:
     thrust_cycle_norm: float | None = 0.05
     yaw_cycle_deg: float | None = 2.0
     require_settled: bool = True
+    land_climb_m: float | None = 0.10
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
@@ -150,6 +153,7 @@ _CHECKS: tuple[tuple[tuple[str, ...], str, str, float], ...] = (
     (("thrust_saturation_duty",), "thrust_saturation_duty", "% of the time", 100.0),
     (("oscillation", "thrust_amplitude_norm"), "thrust_cycle_norm", "% thrust", 100.0),
     (("oscillation", "yaw_amplitude_deg"), "yaw_cycle_deg", "deg", 1.0),
+    (("landing", "climb_m"), "land_climb_m", "m", 1.0),
 )
 
 _NAMES = {
@@ -157,7 +161,7 @@ _NAMES = {
     "altitude_overshoot_pct": "altitude overshoot", "yaw_rms_deg": "yaw rms",
     "yaw_max_deg": "yaw max |e|", "yaw_overshoot_pct": "yaw overshoot",
     "thrust_saturation_duty": "thrust saturated", "thrust_cycle_norm": "thrust limit cycle",
-    "yaw_cycle_deg": "yaw limit cycle",
+    "yaw_cycle_deg": "yaw limit cycle", "land_climb_m": "climb after LAND",
 }
 
 

@@ -318,29 +318,50 @@ class FlightActions:
         self._say(f"lift-off {time.monotonic() - t0:.2f} s after the spool-up began: the altitude law starts now")
 
     SETTLE_MAX_S, SETTLE_HOLD_S = 2.0, 0.3
+    # The descent LAND is handed over in (m/s, s, m): the middle of a quintic descent, where the
+    # climb rate is HANDOVER_DESCENT_M_S down and the commanded acceleration zero; below
+    # HANDOVER_MIN_H_M it is handed over from the hover.
+    HANDOVER_DESCENT_M_S, HANDOVER_DESCENT_S, HANDOVER_MIN_H_M = 0.4, 1.5, 0.5
 
     async def _settle_before_land(self) -> None:
         """Hover until the vehicle is steady (|climb rate| < 0.1 m/s and the law asks < 1 m/s^2 for
-        0.3 s; at most 2 s): LAND then starts from a vehicle that is not accelerating. PX4's LAND
-        starts its descent from the measured acceleration: handed over in an upward half-cycle it
-        climbed up to 7 m first (issue 16)."""
-        session = self.session
+        0.3 s; at most 2 s), then descend and hand LAND over in the descent (see
+        :meth:`_descend_for_land`). PX4's LAND starts its jerk-limited descent from the measured
+        acceleration: handed over in an upward half-cycle it climbed up to 7 m first (issue 16)."""
         since: list[float] = []
+        await wait_for(lambda: self.phase is not Phase.HOVER or self._steady(since), self.SETTLE_MAX_S, poll_s=0.01)
+        if self.phase is Phase.HOVER and self._hold.h.pos >= self.HANDOVER_MIN_H_M:
+            await self._descend_for_land()
 
-        def steady() -> bool:
-            s = session.latest_sample
-            sp = self.cascade.last_setpoint
-            if s is None or sp is None or self.phase is not Phase.HOVER:
-                return self.phase is not Phase.HOVER
-            now = time.monotonic()
-            if abs(s.vz) < 0.1 and abs(sp.v_h_m_s2) < 1.0:
-                if not since:
-                    since.append(now)
-                return now - since[0] >= self.SETTLE_HOLD_S
-            since.clear()
+    def _steady(self, since: list[float]) -> bool:
+        """Climb rate and the law's acceleration small for SETTLE_HOLD_S (``since``: when it began)."""
+        s = self.session.latest_sample
+        sp = self.cascade.last_setpoint
+        if s is None or sp is None:
             return False
+        now = time.monotonic()
+        if abs(s.vz) < 0.1 and abs(sp.v_h_m_s2) < 1.0:
+            if not since:
+                since.append(now)
+            return now - since[0] >= self.SETTLE_HOLD_S
+        since.clear()
+        return False
 
-        await wait_for(steady, self.SETTLE_MAX_S, poll_s=0.01)
+    async def _descend_for_land(self) -> None:
+        """Fly a quintic descent and return at its middle (descending at HANDOVER_DESCENT_M_S, no
+        commanded acceleration), the setpoints still streaming: LAND is sent from there. PX4 SIH's
+        acceleration estimate scatters by ~0.9 m/s^2 (1 sigma) even at a steady thrust, and its LAND
+        starts from it: from a hover that climbed 0.15-1.1 m (ULog), from a 0.4 m/s descent the
+        initial velocity absorbs up to ~2.5 sigma of it."""
+        t_total = self.HANDOVER_DESCENT_S
+        drop = self.HANDOVER_DESCENT_M_S * t_total / 1.875  # the quintic's peak speed is 1.875 drop / T
+        start = self._hold
+        target = Reference(AxisRef(start.x.pos), AxisRef(start.y.pos), AxisRef(start.h.pos - drop),
+                           AxisRef(start.yaw.pos))
+        self._start_segment(move_references(start, target, t_total), t_total, Phase.TRANSITION, None)
+        half = 0.5 * t_total
+        await wait_for(lambda: self.phase is not Phase.TRANSITION
+                       or (self._seg_t0 is not None and self.t - self._seg_t0 >= half), t_total + 2.0, poll_s=0.002)
 
     @command
     async def start_scenario(self, scenario: Scenario | str) -> ActionResult:
@@ -429,6 +450,9 @@ class FlightActions:
         if self.phase is Phase.HOVER and not self.lockstep:
             await self._settle_before_land()
         self._landing_requested = True
+        s = self.session.latest_sample
+        if s is not None:
+            self._land_h0, self.land_climb_m = -s.z, 0.0
         res = await self.session.land()
         if not res.accepted:
             self._landing_requested = False

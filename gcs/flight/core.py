@@ -169,6 +169,9 @@ class FlightCore(FlightActions):
         self._last_boot_ms: int | None = None
         self.held_periods = 0  # periods that re-sent the last setpoint for want of a new sample
         self._seen_armed = False  # a HEARTBEAT said armed since control began
+        # Climb after LAND was requested (m; None: no LAND yet): the altitude then, and the most above it.
+        self._land_h0: float | None = None
+        self.land_climb_m: float | None = None
         self._armed_by_us = False  # our arm was accepted (and no disarm seen since)
         # Another controller (issue 11): the thrusts we sent lately, against the autopilot's
         # ATTITUDE_TARGET echo of the thrust it follows (PX4 and the emulator echo it exactly).
@@ -330,6 +333,11 @@ class FlightCore(FlightActions):
         lands itself and ignores offboard setpoints outside OFFBOARD; in lockstep level zero-thrust
         ones only keep its clock running at lockstep speed."""
         yaw = sample.yaw if sample is not None else 0.0
+        h0 = self._land_h0
+        if ph is Phase.LANDING and sample is not None and h0 is not None:
+            climb = -sample.z - h0
+            if climb > self.land_climb_m:
+                self.land_climb_m = climb
         if ph is Phase.SPOOL:
             self._spool_period(t, sample)
         elif ph is Phase.PRESTREAM or (ph is Phase.LANDING and self.lockstep):
