@@ -20,9 +20,13 @@ corrected eqs. 4-5, E4/E5); the result drives ``SimVehicle.set_attitude_target``
   measured vertical velocity and acceleration as PX4's FlightTaskAuto does (jerk-limited by
   ``land_jerk_m_s3``, MPC_JERK_AUTO): entering LAND while accelerating upward climbs first; once the land detector reports ground contact,
   the thrust ramps to zero over ``land_ramp_s`` so maybe-landed / landed can follow.
-- RTL (PX4 RTL.cpp computeReturnAltitude, cone 45 deg): climb to the return altitude (never
-  down: ``rtl_return_alt_m`` far from home, less inside the RTL_MIN_DIST cone, twice the distance
-  within NAV_ACC_RAD), fly home at ``rtl_speed_m_s``, then descend and land as LAND does.
+- RTL (PX4 RTL::calculate_return_alt_from_cone_half_angle, cone 45 deg): climb to the return
+  altitude (never down: ``rtl_return_alt_m`` far from home, less inside the RTL_MIN_DIST cone,
+  twice the distance within NAV_ACC_RAD), fly home at ``rtl_speed_m_s``, descend at
+  ``rtl_descend_speed_m_s`` to ``rtl_descend_alt_m`` if above it (RTL_DESCEND_ALT), hover
+  ``rtl_land_delay_s`` (RTL_LAND_DELAY; < 0 hovers for ever), then land as LAND does. A
+  personality with another rule for the return altitude (ArduPilot's RTL_ALT and cone slope) sets
+  ``Autopilot.return_altitude_rule``.
 - Idle (rotors at the armed idle) when disarmed, or landed in HOLD/LAND/RTL.
 
 Capture happens whenever the controller becomes active or the mode changes, so every mode starts
@@ -33,6 +37,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Callable
 
 from controllers.model import require_positive
 from controllers.outer_loop import tilt_from_acceleration
@@ -40,7 +45,10 @@ from controllers.pid import PidAxis, PidGains
 from controllers.types import StateEstimate
 from sim_vehicle.personality.common import FlightMode
 
-__all__ = ["AutopilotConfig", "AutopilotOutput", "Autopilot"]
+__all__ = ["AutopilotConfig", "AutopilotOutput", "Autopilot", "ardupilot_return_altitude", "NO_DESCEND_ALT_M"]
+
+# rtl_descend_alt_m for an autopilot without PX4's descend stage (ArduPilot lands from the return altitude)
+NO_DESCEND_ALT_M = 1.0e6
 
 
 def _altitude_gains() -> PidGains:
@@ -65,6 +73,8 @@ class AutopilotConfig:
     rtl_return_alt_m [RTL_RETURN_ALT] (m above home), rtl_min_dist_m [RTL_MIN_DIST] (m),
     rtl_cone_deg [RTL_CONE_ANG] (deg), nav_acc_rad_m [NAV_ACC_RAD] (m): PX4's return altitude;
     rtl_speed_m_s: ground speed of the return leg (m/s); home_tol_m: "at home" radius (m).
+    rtl_descend_alt_m [RTL_DESCEND_ALT] (m above home), rtl_descend_speed_m_s [MPC_Z_V_AUTO_DN]
+    (m/s), rtl_land_delay_s [RTL_LAND_DELAY] (s; < 0: hover above home, never land).
     land_jerk_m_s3 [MPC_JERK_AUTO]: jerk limit of LAND's vertical trajectory (m/s^3).
     """
 
@@ -85,12 +95,19 @@ class AutopilotConfig:
     nav_acc_rad_m: float = 10.0
     rtl_speed_m_s: float = 1.0
     home_tol_m: float = 0.2
+    rtl_descend_alt_m: float = 30.0
+    rtl_descend_speed_m_s: float = 1.5
+    rtl_land_delay_s: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("takeoff_alt_m", "climb_speed_m_s", "land_speed_m_s", "land_lead_m", "land_ramp_s",
                      "vertical_accel_m_s2", "rtl_return_alt_m", "rtl_min_dist_m", "rtl_cone_deg",
-                     "nav_acc_rad_m", "rtl_speed_m_s", "home_tol_m", "land_jerk_m_s3"):
+                     "nav_acc_rad_m", "rtl_speed_m_s", "home_tol_m", "land_jerk_m_s3", "rtl_descend_alt_m",
+                     "rtl_descend_speed_m_s"):
             require_positive(name, getattr(self, name))
+        d = self.rtl_land_delay_s
+        if not (isinstance(d, (int, float)) and not isinstance(d, bool) and math.isfinite(d)):
+            raise ValueError(f"rtl_land_delay_s must be a finite number (s, < 0 = never land), got {d!r}")
         for name in ("max_tilt_rad", "tilt_floor_rad"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and 0.0 < v < math.pi / 2):
@@ -98,6 +115,19 @@ class AutopilotConfig:
         for name in ("xy_gains", "z_gains"):
             if not isinstance(getattr(self, name), PidGains):
                 raise ValueError(f"{name} must be PidGains, got {type(getattr(self, name)).__name__}")
+
+
+def ardupilot_return_altitude(dist_m: float, h_m: float, rtl_alt_m: float, climb_min_m: float = 0.0,
+                              cone_slope: float = 3.0) -> float:
+    """ArduCopter's RTL return altitude (mode_rtl.cpp compute_return_target, home as target), m
+    above home: at least RTL_ALT (never under RTL_ALT_MIN 2 m) and the current altitude plus
+    RTL_CLIMB_MIN; a cone slope >= RTL_MIN_CONE_SLOPE (0.5) lowers it near home to
+    max(dist * slope, h + RTL_ABS_MIN_CLIMB 2.5 m), but never under the current altitude.
+    dist_m: horizontal distance to home (m), h_m: altitude (m)."""
+    target = max(h_m + max(0.0, climb_min_m), max(rtl_alt_m, 2.0))
+    if cone_slope >= 0.5:
+        target = max(h_m, min(target, max(dist_m * cone_slope, h_m + 2.5)))
+    return target
 
 
 class AutopilotOutput:
@@ -126,7 +156,8 @@ class Autopilot:
     __slots__ = (
         "config", "gravity", "max_thrust_n", "out", "_px", "_py", "_pz", "_mode", "_active",
         "_x_ref", "_y_ref", "_h_ref", "_yaw_ref", "_vh_ref", "_ramp", "_from_takeoff",
-        "_cos_floor", "_rtl_phase", "_rtl_alt", "_ah_ref", "_a_up", "_prev_vh",
+        "_cos_floor", "_rtl_phase", "_rtl_alt", "_ah_ref", "_a_up", "_prev_vh", "_rtl_t",
+        "return_altitude_rule",
     )
 
     def __init__(self, max_thrust_n: float, gravity_m_s2: float = 9.81,
@@ -143,6 +174,8 @@ class Autopilot:
         self._py = PidAxis(self.config.xy_gains)
         self._pz = PidAxis(self.config.z_gains)
         self._cos_floor = math.cos(self.config.tilt_floor_rad)
+        # (x_m, y_m, h_m) -> return altitude (m above home); None = PX4's (return_altitude)
+        self.return_altitude_rule: Callable[[float, float, float], float] | None = None
         self.reset()
 
     def reset(self) -> None:
@@ -156,6 +189,7 @@ class Autopilot:
         self._from_takeoff = False
         self._rtl_phase = "climb"
         self._rtl_alt = 0.0
+        self._rtl_t = 0.0  # time hovered above home before landing (s)
         self._ah_ref = 0.0  # LAND's reference vertical acceleration (m/s^2, up)
         self._a_up = 0.0  # measured vertical acceleration, low-passed (m/s^2, up)
         self._prev_vh: float | None = None
@@ -174,6 +208,11 @@ class Autopilot:
         if config.z_gains != old.z_gains:
             self._pz = PidAxis(config.z_gains)
         self._cos_floor = math.cos(config.tilt_floor_rad)
+
+    @property
+    def rtl_phase(self) -> str:
+        """RTL's phase: "climb", "return", "descend", "delay" or "land" (the last RTL flown)."""
+        return self._rtl_phase
 
     @property
     def reference(self) -> tuple[float, float, float, float]:
@@ -203,7 +242,10 @@ class Autopilot:
         self._active = True
         if mode is FlightMode.RTL:
             self._rtl_phase = "climb"
-            self._rtl_alt = self.return_altitude(est.x_m, est.y_m, h)
+            self._rtl_t = 0.0
+            rule = self.return_altitude_rule or self.return_altitude
+            alt = rule(est.x_m, est.y_m, h)
+            self._rtl_alt = alt if math.isfinite(alt) and alt >= h else h  # never descends to return
 
     def return_altitude(self, x_m: float, y_m: float, h_m: float) -> float:
         """PX4's RTL return altitude above home (m) from (x, y) (m, NED, home at 0, 0) at altitude
@@ -235,7 +277,21 @@ class Autopilot:
             self._vh_ref = vr
             self._h_ref = min(target, self._h_ref + vr * dt)
         elif mode is FlightMode.RTL and self._rtl_phase != "land":
-            if self._rtl_phase == "climb":
+            if self._rtl_phase == "descend":
+                # down to RTL_DESCEND_ALT at the auto descent speed (ramped), then the delay
+                to_go = self._h_ref - c.rtl_descend_alt_m
+                v_max = min(c.rtl_descend_speed_m_s, math.sqrt(2.0 * c.vertical_accel_m_s2 * to_go)) \
+                    if to_go > 0 else 0.0
+                self._vh_ref = max(self._vh_ref - dv, -v_max)
+                self._h_ref = max(c.rtl_descend_alt_m, self._h_ref + self._vh_ref * dt)
+                if self._h_ref <= c.rtl_descend_alt_m + 1e-6:
+                    self._rtl_phase = "delay"
+            elif self._rtl_phase == "delay":
+                self._vh_ref = 0.0
+                self._rtl_t += dt
+                if c.rtl_land_delay_s >= 0.0 and self._rtl_t >= c.rtl_land_delay_s - 1e-9:
+                    self._rtl_phase = "land"
+            elif self._rtl_phase == "climb":
                 to_go = self._rtl_alt - self._h_ref
                 v_max = min(c.climb_speed_m_s, math.sqrt(2.0 * c.vertical_accel_m_s2 * to_go)) if to_go > 0 else 0.0
                 self._vh_ref = min(self._vh_ref + dv, v_max)
@@ -252,7 +308,7 @@ class Autopilot:
                 else:
                     self._x_ref = self._y_ref = 0.0
                     if math.hypot(est.x_m, est.y_m) < c.home_tol_m:
-                        self._rtl_phase = "land"
+                        self._rtl_phase = "descend" if self._h_ref > c.rtl_descend_alt_m else "delay"
         elif mode is FlightMode.LAND or mode is FlightMode.RTL:
             # jerk-limited towards the descent at land_speed: decelerate at vertical_accel_m_s2
             # while above it, from whatever acceleration the trajectory started with

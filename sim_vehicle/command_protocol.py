@@ -14,6 +14,7 @@ from sim_vehicle.server_config import DEFAULT_STREAM_RATES_HZ
 
 _ID_HB = mavlink.MAVLINK_MSG_ID_HEARTBEAT  # 0
 _ID_VERSION = mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION  # 148
+CMD_NAV_RETURN_TO_LAUNCH = 20
 CMD_NAV_LAND = 21
 CMD_NAV_TAKEOFF = 22
 CMD_DO_SET_MODE = 176
@@ -26,6 +27,7 @@ CMD_REQUEST_MESSAGE = 512
 CMD_REQUEST_AUTOPILOT_CAPABILITIES = 520
 # Commands whose accepted result changes armed state or mode: a HEARTBEAT follows the ACK at once.
 _STATE_COMMANDS = frozenset({CMD_COMPONENT_ARM_DISARM, CMD_DO_SET_MODE, CMD_NAV_TAKEOFF, CMD_NAV_LAND,
+                             CMD_NAV_RETURN_TO_LAUNCH,
                              CMD_DO_FLIGHTTERMINATION})
 
 
@@ -78,6 +80,8 @@ class CommandProtocol:
             return persona.takeoff_command(t), None
         if command == CMD_NAV_LAND:
             return c.request_land(t).result, None
+        if command == CMD_NAV_RETURN_TO_LAUNCH:
+            return persona.rtl_command(t), None
         if command == CMD_DO_FLIGHTTERMINATION:
             return self._terminate(p[0]), None
         if command == CMD_SET_MESSAGE_INTERVAL:

@@ -261,7 +261,7 @@ def sim_parameter_specs(
     wind_ned_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0),
     gust_std_m_s: float = 0.0,
     offboard_loss_timeout_s: float = 1.0,
-    offboard_loss_action: int = 4,
+    offboard_loss_action: int = 0,
     disarm_land_s: float = 2.0,
     disarm_preflight_s: float = 10.0,
     takeoff_alt_m: float = 1.0,

@@ -47,8 +47,8 @@ class SimServerConfig:
     home_*: the geodetic home the NED origin maps to (PX4 SITL's default).
     offboard_loss_timeout_s, takeoff_alt_m, land_speed_m_s: starting COM_OF_LOSS_T,
     MIS_TAKEOFF_ALT, MPC_LAND_SPEED (ArduPilot: LAND_SPEED). offboard_loss_action: PX4's starting
-    COM_OBL_RC_ACT: 4 Land (the emulator's default), 0 Position (PX4's default: RTL without RC),
-    3 RTL, 5 Hold. px4_mode_after_disarm: PX4's mode after a disarm (the user's last
+    COM_OBL_RC_ACT: 0 Position (PX4's default; without RC it ends in RTL, as PX4 SITL does), 3 RTL,
+    4 Land, 5 Hold. px4_mode_after_disarm: PX4's mode after a disarm (the user's last
     arming-capable mode, e.g. OFFBOARD again, as PX4 SITL does) instead of HOLD (the default).
     personality: "px4" (default) or "ardupilot" (see the module docstring).
     arming_delay_s: ArduPilot only: sim time after boot until the EKF has a position estimate and
@@ -89,7 +89,7 @@ class SimServerConfig:
     arming_delay_s: float = 3.0
     strict_attitude: bool = True
     strict_streams: bool = True
-    offboard_loss_action: int = 4
+    offboard_loss_action: int = 0
     px4_mode_after_disarm: bool = False
 
     def __post_init__(self) -> None:

@@ -216,8 +216,10 @@ def _flying_offboard(**cfg):
     return c, t
 
 
-def test_offboard_loss_switches_to_land_within_timeout_plus_one_period():
-    c, t = _flying_offboard()
+@pytest.mark.parametrize("action, mode", [(None, FlightMode.RTL), (4, FlightMode.LAND)])
+def test_offboard_loss_switches_within_timeout_plus_one_period(action, mode):
+    """The default (COM_OBL_RC_ACT 0, PX4's, no RC) ends in RTL; 4 lands."""
+    c, t = _flying_offboard(**({} if action is None else {"offboard_loss_action": action}))
     last = c.last_setpoint_t_s
     while c.mode is FlightMode.OFFBOARD:
         air(c, t)
@@ -225,7 +227,7 @@ def test_offboard_loss_switches_to_land_within_timeout_plus_one_period():
         assert t < last + 5.0
     t_switch = t - DT
     assert 1.0 <= t_switch - last <= 1.0 + DT + 1e-9
-    assert c.mode is FlightMode.LAND and c.failsafe and c.mav_state is MavState.CRITICAL
+    assert c.mode is mode and c.failsafe and c.mav_state is MavState.CRITICAL
     assert any("Failsafe: offboard lost" in e.text and e.severity == Severity.CRITICAL for e in c.pop_events())
 
 
@@ -258,7 +260,7 @@ def test_user_mode_change_clears_failsafe():
 # ---- land detector and auto-disarm -------------------------------------------------------------
 
 def test_land_detector_stages_and_auto_disarm_after_landing():
-    c, t = _flying_offboard()
+    c, t = _flying_offboard(offboard_loss_action=4)  # LAND (the default, Position, ends in RTL)
     run(c, t, t + 1.1, air)  # failsafe -> LAND
     t += 1.1
     assert c.mode is FlightMode.LAND and c.landed_state is LandedState.LANDING

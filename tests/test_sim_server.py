@@ -457,7 +457,9 @@ async def test_setpoints_are_not_applied_outside_offboard():
 
 @pytest.mark.realtime
 async def test_offboard_loss_lands_and_disarms_within_px4_timing():
-    server, client = await make(clock=True, lockstep=True, speed=20.0)
+    # COM_OBL_RC_ACT 4 (Land): this pins LAND's trajectory; the default (0, RTL without RC) is
+    # flown in test_rtl.py
+    server, client = await make(clock=True, lockstep=True, speed=20.0, offboard_loss_action=4)
     try:
         hover = server.hover_thrust_norm
         await asyncio.sleep(0.05)  # free-running until the first setpoint

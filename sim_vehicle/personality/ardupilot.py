@@ -3,7 +3,7 @@ observed on its SITL (mavlink-notes part 3), so the app's ArduPilot profile is t
 without ArduPilot.
 
 - HEARTBEAT autopilot 3 (ARDUPILOTMEGA), base_mode 0x59 (+0x80 armed), custom_mode the plain mode
-  number (0 STABILIZE at boot, 4 GUIDED, 5 LOITER, 6 RTL (lands in place), 9 LAND); DO_SET_MODE
+  number (0 STABILIZE at boot, 4 GUIDED, 5 LOITER, 6 RTL, 9 LAND); DO_SET_MODE
   param1 = 1 (custom mode), param2 = the number; unknown modes FAILED (:class:`CopterCommander`).
 - Arming refused (FAILED) with "PreArm: Need Position Estimate" until ``arming_delay_s`` of sim time
   after boot (the EKF; ArduPilot SITL needs 35-45 s); auto-disarm DISARM_DELAY (10 s) after arming
@@ -20,6 +20,9 @@ without ArduPilot.
 - GUID_TIMEOUT (3 s) without a target: level, keep yaw, zero climb rate (hold altitude), stay
   GUIDED and armed (a NOTICE STATUSTEXT says so; ArduPilot itself is silent). No GCS-loss failsafe
   (FS_GCS_ENABLE = 0). The roll/pitch body-rate feed-forward is not modelled (only yaw's).
+- RTL (mode 6, or MAV_CMD_NAV_RETURN_TO_LAUNCH): climb to ArduCopter's return altitude (RTL_ALT,
+  RTL_CLIMB_MIN, lowered near home by RTL_CONE_SLOPE: :func:`~sim_vehicle.autopilot.
+  ardupilot_return_altitude`), fly home, loiter RTL_LOIT_TIME, land (RTL_ALT_FINAL 0), disarm.
 - Parameters C-cast (GUID_OPTIONS INT32, DISARM_DELAY / ATC_ANGLE_BOOST INT8, LAND_SPEED INT16, ...);
   SET_ACTUATOR_CONTROL_TARGET is not flown (ArduCopter does not accept it); NAV_TAKEOFF UNSUPPORTED.
 """
@@ -35,7 +38,7 @@ from controllers.pid import PidAxis
 from link.transport import mavlink
 from link.wire.frames import euler_to_quaternion, quaternion_to_euler
 from link.wire.modes import CopterMode
-from sim_vehicle.autopilot import AutopilotConfig
+from sim_vehicle.autopilot import NO_DESCEND_ALT_M, AutopilotConfig, ardupilot_return_altitude
 from sim_vehicle.param_table import C_CAST, ParameterTable, ParamSpec, ParamType, ardupilot_parameter_specs
 from sim_vehicle.vehicle import CommandMode
 from sim_vehicle.yaw_tracking import ArduPilotYaw, ArduPilotYawParams
@@ -176,6 +179,15 @@ class ArduPilotPersonality(Personality):
         self._spool = 0.0  # 0 shut down .. 1 ground idle .. 2 throttle unlimited (ramps over spool_time_s each)
         if self.strict:
             vehicle.yaw_tracking = ArduPilotYaw(self.yaw_params)
+        # RTL: ArduCopter's return altitude, no descend stage, RTL_LOIT_TIME above home
+        self.rtl_alt_m, self.rtl_climb_min_m, self.rtl_cone_slope = 15.0, 0.0, 3.0
+        self.autopilot.return_altitude_rule = self._return_altitude
+        self.autopilot.set_config(replace(self.autopilot.config, rtl_descend_alt_m=NO_DESCEND_ALT_M,
+                                          rtl_land_delay_s=5.0))
+
+    def _return_altitude(self, x_m: float, y_m: float, h_m: float) -> float:
+        return ardupilot_return_altitude(math.hypot(x_m, y_m), h_m, self.rtl_alt_m, self.rtl_climb_min_m,
+                                         self.rtl_cone_slope)
 
     # ---- parameters -----------------------------------------------------------------------
     def parameter_specs(self, sim_specs: list[ParamSpec]) -> list[ParamSpec]:
@@ -183,9 +195,15 @@ class ArduPilotPersonality(Personality):
         specs = ardupilot_parameter_specs(
             sim_specs=sim_specs, hover_thrust_norm=self.hover_thrust_norm, arming_delay_s=float(cfg.arming_delay_s),
             land_speed_cm_s=int(round(cfg.land_speed_m_s * 100.0)), system_id=cfg.system_id)
+        y, R = self.yaw_params, ParamType.REAL32
+        specs = specs + [  # ArduCopter's RTL parameters (AP_Int32 / AP_Float / AP_Int16 / AP_Int32)
+            ParamSpec("RTL_ALT", ParamType.INT32, 1500, 200, 300000, "cm", "RTL: return altitude above home"),
+            ParamSpec("RTL_CONE_SLOPE", R, 3.0, 0.0, 10.0, "", "RTL: cone slope near home (< 0.5: no cone)"),
+            ParamSpec("RTL_CLIMB_MIN", ParamType.INT16, 0, 0, 3000, "cm", "RTL: minimum climb before returning"),
+            ParamSpec("RTL_LOIT_TIME", ParamType.INT32, 5000, 0, 60000, "ms", "RTL: loiter above home before landing"),
+        ]
         if not self.strict:
             return specs
-        y, R = self.yaw_params, ParamType.REAL32
         return specs + [
             ParamSpec("ATC_INPUT_TC", R, y.input_tc, 0.0, 1.0, "s", "Attitude control input time constant"),
             ParamSpec("ATC_ACCEL_Y_MAX", R, round(math.degrees(y.accel_max_rad_s2) * 100.0, 3), 0.0, 72000.0,
@@ -217,6 +235,11 @@ class ArduPilotPersonality(Personality):
         table.bind("WPNAV_SPEED_UP", speed("speed_up_m_s"))
         table.bind("WPNAV_SPEED_DN", speed("speed_dn_m_s"))
         table.bind("LAND_SPEED", lambda v: self.set_land_speed(v * 0.01))
+        table.bind("RTL_ALT", lambda v: setattr(self, "rtl_alt_m", v * 0.01))
+        table.bind("RTL_CONE_SLOPE", lambda v: setattr(self, "rtl_cone_slope", float(v)))
+        table.bind("RTL_CLIMB_MIN", lambda v: setattr(self, "rtl_climb_min_m", v * 0.01))
+        table.bind("RTL_LOIT_TIME", lambda v: self.autopilot.set_config(
+            replace(self.autopilot.config, rtl_land_delay_s=v * 1e-3)))
         if self.strict:
             table.bind("ATC_INPUT_TC", lambda v: self._set_yaw_param(input_tc=max(float(v), 0.01)))
             table.bind("ATC_ACCEL_Y_MAX", lambda v: self._set_yaw_param(accel_max_rad_s2=math.radians(v * 0.01)))
@@ -247,6 +270,10 @@ class ArduPilotPersonality(Personality):
         if as_int(p[1]) is None or base is None or not base & 1:
             return CommandResult.DENIED
         return self.commander.request_mode(t_s, p[1]).result
+
+    def rtl_command(self, t_s: float) -> CommandResult:
+        """MAV_CMD_NAV_RETURN_TO_LAUNCH: mode RTL."""
+        return self.commander.request_mode(t_s, CopterMode.RTL).result
 
     def set_mode_message(self, base_mode: int, custom_mode: int, t_s: float) -> None:
         c = self.commander
@@ -346,8 +373,10 @@ class ArduPilotPersonality(Personality):
         if armed:
             if mode is CopterMode.LOITER:
                 ap_mode = FlightMode.HOLD
-            elif mode is CopterMode.LAND or mode is CopterMode.RTL:
+            elif mode is CopterMode.LAND:
                 ap_mode = FlightMode.LAND
+            elif mode is CopterMode.RTL:
+                ap_mode = FlightMode.RTL
             elif mode is CopterMode.GUIDED:
                 if g.state == _G_ANGLE and c.guided_target_stale(v.t_s):
                     g.state = _G_TIMEOUT  # level, keep yaw, zero climb rate: hold altitude from here

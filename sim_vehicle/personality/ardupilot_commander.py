@@ -39,7 +39,7 @@ from sim_vehicle.personality.common import (
 __all__ = ["CopterMode", "CopterConfig", "CopterCommander", "PREARM_NEED_POSITION"]
 
 
-# The modes the emulator flies. RTL lands in place (home is under the vehicle in these scenarios).
+# The modes the emulator flies.
 _COPTER_FLOWN = frozenset({CopterMode.STABILIZE, CopterMode.GUIDED, CopterMode.LOITER, CopterMode.RTL,
                            CopterMode.LAND})
 _COPTER_NEEDS_POSITION = frozenset({CopterMode.GUIDED, CopterMode.LOITER, CopterMode.RTL})

@@ -150,6 +150,10 @@ class Personality(abc.ABC):
         """MAV_CMD_NAV_TAKEOFF."""
         return CommandResult.UNSUPPORTED
 
+    def rtl_command(self, t_s: float) -> CommandResult:
+        """MAV_CMD_NAV_RETURN_TO_LAUNCH."""
+        return CommandResult.UNSUPPORTED
+
     @abc.abstractmethod
     def set_mode_message(self, base_mode: int, custom_mode: int, t_s: float) -> None:
         """Legacy SET_MODE."""

@@ -10,7 +10,8 @@
   of life for OFFBOARD; it is flown only in OFFBOARD. A setpoint that ignores thrust (bit 64) is
   not a setpoint (PX4 PR #27627); a q that is not a rotation is unusable.
 - Parameters bytewise; COM_OF_LOSS_T, COM_OBL_RC_ACT, COM_DISARM_*, MIS_TAKEOFF_ALT, MPC_LAND_SPEED,
-  RTL_RETURN_ALT; with ``strict_attitude`` PX4's yaw tracking and yaw-rate loop and their MC_*
+  RTL_RETURN_ALT / RTL_DESCEND_ALT / RTL_LAND_DELAY / RTL_MIN_DIST / RTL_CONE_ANG (AUTO.RTL, also by
+  MAV_CMD_NAV_RETURN_TO_LAUNCH); with ``strict_attitude`` PX4's yaw tracking and yaw-rate loop and their MC_*
   parameters (px4_attitude.py); with ``strict_streams`` PX4's stream rates per link (px4_streams.py).
 """
 
@@ -87,9 +88,21 @@ class Px4Personality(Personality):
 
     # ---- parameters -----------------------------------------------------------------------
     def parameter_specs(self, sim_specs: list[ParamSpec]) -> list[ParamSpec]:
-        rtl = ParamSpec("RTL_RETURN_ALT", ParamType.REAL32, self.autopilot.config.rtl_return_alt_m, 0.0, 150.0,
-                        "m", "RTL: return altitude above home (reduced near home by RTL_CONE_ANG)")
-        return sim_specs + [rtl] + (self.attitude.specs() if self.attitude is not None else [])
+        a, R, I = self.autopilot.config, ParamType.REAL32, ParamType.INT32
+        rtl = [  # PX4's RTL parameters, ranges and defaults (rtl_params.c, v1.15)
+            ParamSpec("RTL_RETURN_ALT", R, a.rtl_return_alt_m, 0.0, 150.0,
+                      "m", "RTL: return altitude above home (reduced near home by RTL_CONE_ANG)"),
+            ParamSpec("RTL_DESCEND_ALT", R, a.rtl_descend_alt_m, 2.0, 100.0, "m",
+                      "RTL: descend to this altitude above home, then RTL_LAND_DELAY, then land"),
+            ParamSpec("RTL_LAND_DELAY", R, a.rtl_land_delay_s, -1.0, 300.0, "s",
+                      "RTL: hover this long at RTL_DESCEND_ALT before landing (-1: never land)"),
+            ParamSpec("RTL_MIN_DIST", R, a.rtl_min_dist_m, 0.5, 100.0, "m",
+                      "RTL: within this distance of home the return altitude follows the cone"),
+            ParamSpec("RTL_CONE_ANG", I, int(a.rtl_cone_deg), 0, 90, "deg",
+                      "RTL: half angle of the return-altitude cone above home (0: no cone)",
+                      choices=(0, 25, 45, 65, 80, 90)),
+        ]
+        return sim_specs + rtl + (self.attitude.specs() if self.attitude is not None else [])
 
     def bind_parameters(self, table: ParameterTable) -> None:
         if self.attitude is not None:
@@ -101,8 +114,14 @@ class Px4Personality(Personality):
         table.bind("COM_DISARM_PRFLT", setter(disarm_preflight_s=float))
         table.bind("MIS_TAKEOFF_ALT", self._set_takeoff_alt)
         table.bind("MPC_LAND_SPEED", self.set_land_speed)
-        table.bind("RTL_RETURN_ALT", lambda v: self.autopilot.set_config(
-            replace(self.autopilot.config, rtl_return_alt_m=float(v))))
+        for name, fld in (("RTL_RETURN_ALT", "rtl_return_alt_m"), ("RTL_DESCEND_ALT", "rtl_descend_alt_m"),
+                          ("RTL_LAND_DELAY", "rtl_land_delay_s"), ("RTL_MIN_DIST", "rtl_min_dist_m")):
+            table.bind(name, lambda v, fld=fld: self.autopilot.set_config(
+                replace(self.autopilot.config, **{fld: float(v)})))
+        # PX4 constrains the half angle to [1, 89] deg: 0 acts as 1 deg, a cone so narrow that the
+        # vehicle climbs to (almost) the full return altitude anywhere past NAV_ACC_RAD
+        table.bind("RTL_CONE_ANG", lambda v: self.autopilot.set_config(
+            replace(self.autopilot.config, rtl_cone_deg=max(float(v), 1.0))))
 
     def _set_takeoff_alt(self, alt_m: float) -> None:
         self.commander.set_config(replace(self.commander.config, takeoff_alt_m=alt_m))
@@ -132,6 +151,10 @@ class Px4Personality(Personality):
 
     def takeoff_command(self, t_s: float) -> CommandResult:
         return self.commander.request_takeoff(t_s).result
+
+    def rtl_command(self, t_s: float) -> CommandResult:
+        """MAV_CMD_NAV_RETURN_TO_LAUNCH: AUTO.RTL."""
+        return self.commander.request_mode(t_s, FlightMode.RTL).result
 
     def set_mode_message(self, base_mode: int, custom_mode: int, t_s: float) -> None:
         mode = FlightMode.from_custom_mode(custom_mode) if base_mode & 1 else None

@@ -16,7 +16,7 @@ PX4 behaviour copied (reference/mavlink-notes.md, part 1 §2 and part 2 §3):
 - Offboard loss: no setpoint for ``COM_OF_LOSS_T`` (1.0 s) while in OFFBOARD -> the
   ``COM_OBL_RC_ACT`` action, not deferred: 0 (PX4's default, Position mode) has no RC to fly
   with and falls back to RTL (failsafe.cpp checkModeFallback; PX4 SITL without RC measured
-  AUTO.RTL), 3 RTL, 4 Land (the emulator's default), 5 Hold.
+  AUTO.RTL; the emulator's default as PX4's), 3 RTL, 4 Land, 5 Hold.
 - Disarming (also forced, also by a crash): with ``px4_mode_after_disarm`` (PX4's behaviour)
   the mode returns to the last mode the user chose that does not prevent arming
   (UserModeIntention ``_nav_state_after_disarming``: HOLD or OFFBOARD, never LAND, RTL or
@@ -90,7 +90,7 @@ class CommanderConfig:
     """
 
     offboard_loss_timeout_s: float = 1.0
-    offboard_loss_action: int = OBL_ACTION_LAND
+    offboard_loss_action: int = OBL_ACTION_POSITION
     proof_of_life_s: float = 1.0
     min_stream_rate_hz: float = 2.0
     disarm_land_s: float = 2.0
