@@ -109,6 +109,18 @@ def parse_noise(text: str) -> tuple[float, float, float, float]:
     raise argparse.ArgumentTypeError(f"expected a scale or 'pos,vel,att,rate' standard deviations, got {text!r}")
 
 
+def parse_home(text: str) -> tuple[float, float, float]:
+    """'LAT,LON[,ALT]' home (deg, deg, m AMSL; ALT default 488 m, PX4 SITL's)."""
+    parts = [p.strip() for p in str(text).split(",")]
+    if len(parts) not in (2, 3):
+        raise argparse.ArgumentTypeError(f"expected 'LAT,LON' or 'LAT,LON,ALT' (deg, deg, m), got {text!r}")
+    lat, lon = finite_float(parts[0]), finite_float(parts[1])
+    alt = finite_float(parts[2]) if len(parts) == 3 else 488.0
+    if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0 and -500.0 <= alt <= 9000.0):
+        raise argparse.ArgumentTypeError(f"home must be lat -90..90, lon -180..180, alt -500..9000 m, got {text!r}")
+    return lat, lon, alt
+
+
 def add_sim_arguments(parser: argparse.ArgumentParser) -> None:
     """The flags of ``fxt sim``."""
     g = parser.add_argument_group("links")
@@ -146,6 +158,9 @@ def add_sim_arguments(parser: argparse.ArgumentParser) -> None:
     v.add_argument("--noise", type=parse_noise, default=(0.0, 0.0, 0.0, 0.0), metavar="SCALE|P,V,A,R",
                    help="sensor noise: a scale (1.0 = 3 mm, 0.03 m/s, 0.2 deg, 0.5 deg/s std) or four stds "
                         "in m, m/s, rad, rad/s (default 0)")
+    v.add_argument("--home", type=parse_home, default=None, metavar="LAT,LON[,ALT]",
+                   help="geodetic home of the NED origin (GPS, GLOBAL_POSITION_INT, HOME_POSITION; "
+                        "default PX4 SITL's 47.397742,8.545594,488)")
     t = parser.add_argument_group("time")
     t.add_argument("--speed", type=positive_float, default=1.0,
                    help="real-time factor of the paced clock (default 1.0)")
@@ -199,7 +214,14 @@ def config_from_args(args: argparse.Namespace):
         speed=float(getattr(args, "speed", 1.0)), lockstep=bool(getattr(args, "lockstep", False)),
         duration_s=getattr(args, "duration", None), signing=signing, personality=personality,
         arming_delay_s=3.0 if arming_delay is None else float(arming_delay),
+        **_home_fields(getattr(args, "home", None)),
     )
+
+
+def _home_fields(home: tuple[float, float, float] | None) -> dict[str, float]:
+    if home is None:
+        return {}
+    return {"home_lat_deg": home[0], "home_lon_deg": home[1], "home_alt_m": home[2]}
 
 
 def _print_event(event) -> None:

@@ -78,6 +78,10 @@ _ID_SYS = mavlink.MAVLINK_MSG_ID_SYS_STATUS  # 1
 _ID_HOME = mavlink.MAVLINK_MSG_ID_HOME_POSITION  # 242
 _ID_HB = mavlink.MAVLINK_MSG_ID_HEARTBEAT  # 0
 _ID_VERSION = mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION  # 148
+_ID_GPS = mavlink.MAVLINK_MSG_ID_GPS_RAW_INT  # 24
+_ID_VFR = mavlink.MAVLINK_MSG_ID_VFR_HUD  # 74
+_ID_ALT = mavlink.MAVLINK_MSG_ID_ALTITUDE  # 141
+_ID_BAT = mavlink.MAVLINK_MSG_ID_BATTERY_STATUS  # 147
 
 # MAV_CMD values handled.
 _PARAMS_PER_BURST = 4  # PARAM_REQUEST_LIST pacing: this many per housekeeping period and link
@@ -421,11 +425,22 @@ class SimServer(CommandProtocol):
             return self._sys_status()
         if mid == _ID_HOME:
             return self._home_position()
+        if mid == _ID_GPS:
+            return streams.gps_raw_int(self.vehicle.t_s, est, self.config, self.config.gps)
+        if mid == _ID_VFR:
+            return streams.vfr_hud(est, self.config, self.personality.thrust_cmd)
+        if mid == _ID_ALT:
+            return streams.altitude(self.vehicle.t_s, est, self.config)
+        if mid == _ID_BAT:
+            p = self.personality
+            return streams.battery_status(p.battery, p.battery_level)
         raise KeyError(mid)
 
     def _sys_status(self) -> Any:
+        p = self.personality
         return streams.sys_status(self._load.permille(), self.links[0].ep.stats if self.links else None,
-                                  overruns=self.counters["overruns"])
+                                  overruns=self.counters["overruns"], battery=p.battery,
+                                  battery_level=p.battery_level)
 
     def _home_position(self) -> Any:
         return streams.home_position(self.config, self.vehicle.t_s)

@@ -82,6 +82,7 @@ def build_parameter_table(config: "SimServerConfig", vehicle: "SimVehicle",
         gust_std_m_s=sc.wind.gust_std_m_s, offboard_loss_timeout_s=config.offboard_loss_timeout_s,
         offboard_loss_action=config.offboard_loss_action,
         takeoff_alt_m=config.takeoff_alt_m, land_speed_m_s=config.land_speed_m_s, seed=seed,
+        battery_pct=round(config.battery_params.start_remaining * 100.0, 6),
         control_rate_hz=sc.control_rate_hz, physics_rate_hz=sc.physics_rate_hz, system_id=config.system_id,
     )
     table = ParameterTable(personality.parameter_specs(specs), encoding=personality.param_encoding)
@@ -91,6 +92,12 @@ def build_parameter_table(config: "SimServerConfig", vehicle: "SimVehicle",
         personality.event(Severity.NOTICE, f"Payload set to {g:g} g")
 
     table.bind("SIM_PAYLOAD_G", payload)
+
+    def battery(pct: float) -> None:
+        personality.set_battery_remaining(pct)
+        personality.event(Severity.NOTICE, f"Battery set to {pct:g} %")
+
+    table.bind("SIM_BAT_PCT", battery)
     personality.bind_parameters(table)
     knobs = EnvironmentKnobs(vehicle, sc.noise, sc.wind)
     for name, fld in (("SIM_NOISE_POS", "pos_std_m"), ("SIM_NOISE_VEL", "vel_std_m_s"),

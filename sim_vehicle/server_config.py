@@ -8,6 +8,8 @@ from dataclasses import dataclass, field
 from typing import Mapping
 
 from link.transport import SigningConfig, mavlink
+from sim_vehicle.battery import BatteryParams
+from sim_vehicle.gps import GpsParams
 from sim_vehicle.params import SimConfig, VehicleParams
 from sim_vehicle.personality.registry import PERSONALITY_CLASSES
 
@@ -27,6 +29,11 @@ DEFAULT_STREAM_RATES_HZ: Mapping[int, float] = {
     mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 5.0,
     mavlink.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
     mavlink.MAVLINK_MSG_ID_HOME_POSITION: 0.2,
+    # sensors at their own low rates (PX4's ONBOARD-mode rates; GPS_RAW_INT at the fix rate)
+    mavlink.MAVLINK_MSG_ID_GPS_RAW_INT: 10.0,
+    mavlink.MAVLINK_MSG_ID_VFR_HUD: 10.0,
+    mavlink.MAVLINK_MSG_ID_ALTITUDE: 10.0,
+    mavlink.MAVLINK_MSG_ID_BATTERY_STATUS: 0.5,
 }
 STREAM_ORDER = tuple(DEFAULT_STREAM_RATES_HZ)  # the send order within one control period
 
@@ -44,7 +51,9 @@ class SimServerConfig:
     system_id/component_id: our MAVLink address. signing: MAVLink 2 signing on every link.
     heartbeat_period_s: HEARTBEAT period (wall time, s). stream_rates_hz: overrides of
     DEFAULT_STREAM_RATES_HZ (msg id -> Hz; inf = every period, 0 = off).
-    home_*: the geodetic home the NED origin maps to (PX4 SITL's default).
+    home_*: the geodetic home the NED origin maps to (PX4 SITL's default, Zurich; deg, deg, m AMSL):
+    GPS_RAW_INT, GLOBAL_POSITION_INT and HOME_POSITION share it. gps: the receiver (GpsParams).
+    battery: the pack (BatteryParams; None = BatteryParams.for_mass of the vehicle).
     offboard_loss_timeout_s, takeoff_alt_m, land_speed_m_s: starting COM_OF_LOSS_T,
     MIS_TAKEOFF_ALT, MPC_LAND_SPEED (ArduPilot: LAND_SPEED). offboard_loss_action: PX4's starting
     COM_OBL_RC_ACT: 0 Position (PX4's default; without RC it ends in RTL, as PX4 SITL does), 3 RTL,
@@ -91,8 +100,19 @@ class SimServerConfig:
     strict_streams: bool = True
     offboard_loss_action: int = 0
     px4_mode_after_disarm: bool = False
+    gps: GpsParams = field(default_factory=GpsParams)
+    battery: BatteryParams | None = None
+
+    @property
+    def battery_params(self) -> BatteryParams:
+        """The pack flown: ``battery`` or the vehicle's default."""
+        return self.battery if self.battery is not None else BatteryParams.for_mass(self.vehicle.mass_kg)
 
     def __post_init__(self) -> None:
+        if not isinstance(self.gps, GpsParams):
+            raise ValueError(f"gps must be GpsParams, got {type(self.gps).__name__}")
+        if self.battery is not None and not isinstance(self.battery, BatteryParams):
+            raise ValueError(f"battery must be BatteryParams or None, got {type(self.battery).__name__}")
         if self.offboard_loss_action not in (0, 3, 4, 5) or isinstance(self.offboard_loss_action, bool):
             raise ValueError(f"offboard_loss_action must be 0, 3, 4 or 5 (COM_OBL_RC_ACT), "
                              f"got {self.offboard_loss_action!r}")

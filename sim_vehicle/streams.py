@@ -9,13 +9,17 @@ from typing import TYPE_CHECKING, Any
 
 from link.transport import mavlink
 from link.wire.frames import euler_to_quaternion
+from sim_vehicle.gps import ned_to_geodetic
 
 if TYPE_CHECKING:
     from controllers.types import StateEstimate
+    from sim_vehicle.battery import Battery
+    from sim_vehicle.gps import GpsParams
     from sim_vehicle.server_config import SimServerConfig
 
 __all__ = ["LoadMeter", "attitude", "attitude_quaternion", "local_position", "global_position", "home_position",
-           "sys_status", "statustext_messages", "autopilot_version", "SENSORS"]
+           "sys_status", "statustext_messages", "autopilot_version", "SENSORS", "gps_raw_int", "vfr_hud",
+           "altitude", "battery_status"]
 
 SENSORS = (
     mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
@@ -24,8 +28,11 @@ SENSORS = (
     | mavlink.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION | mavlink.MAV_SYS_STATUS_SENSOR_YAW_POSITION
     | mavlink.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL | mavlink.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
     | mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | mavlink.MAV_SYS_STATUS_AHRS
+    | mavlink.MAV_SYS_STATUS_SENSOR_BATTERY
 )
-_EARTH_RADIUS_M = 6378137.0
+_BATTERY_BIT = mavlink.MAV_SYS_STATUS_SENSOR_BATTERY
+_INT16_MAX = 32767
+_UINT16_MAX = 65535
 _STATUSTEXT_LEN = 50
 _UID = 0x46585453494D0001  # uid "FXTSIM" + 1
 
@@ -73,19 +80,78 @@ def local_position(ms: int, est: "StateEstimate") -> Any:
                                                       est.vx_m_s, est.vy_m_s, est.vz_m_s)
 
 
+def _fin(v: float, default: float = 0.0) -> float:
+    """A finite value for the wire (a NaN estimate must not raise in struct.pack)."""
+    return v if math.isfinite(v) else default
+
+
+def _i32(v: float) -> int:
+    return max(-2147483648, min(2147483647, int(round(v))))
+
+
+def _cm(v: float) -> int:
+    return max(-32768, min(32767, int(round(_fin(v) * 100.0))))
+
+
+def _geodetic(est: "StateEstimate", cfg: "SimServerConfig") -> tuple[float, float, float]:
+    return ned_to_geodetic(_fin(est.x_m), _fin(est.y_m), _fin(est.z_m), cfg.home_lat_deg, cfg.home_lon_deg,
+                           cfg.home_alt_m)
+
+
 def global_position(ms: int, est: "StateEstimate", cfg: "SimServerConfig") -> Any:
     """GLOBAL_POSITION_INT: the NED position on a flat earth around the configured home."""
-    lat = cfg.home_lat_deg + math.degrees(est.x_m / _EARTH_RADIUS_M)
-    lon = cfg.home_lon_deg + math.degrees(est.y_m / (_EARTH_RADIUS_M * math.cos(math.radians(cfg.home_lat_deg))))
-    h = -est.z_m
-    hdg = int(round(math.degrees(est.yaw_rad) * 100.0)) % 36000
-
-    def cm(v: float) -> int:
-        return max(-32768, min(32767, int(round(v * 100.0))))
-
+    lat, lon, alt = _geodetic(est, cfg)
+    h = -_fin(est.z_m)
+    hdg = int(round(math.degrees(_fin(est.yaw_rad)) * 100.0)) % 36000
     return mavlink.MAVLink_global_position_int_message(
-        ms, int(round(lat * 1e7)), int(round(lon * 1e7)), int(round((cfg.home_alt_m + h) * 1000.0)),
-        int(round(h * 1000.0)), cm(est.vx_m_s), cm(est.vy_m_s), cm(est.vz_m_s), hdg)
+        ms, _i32(lat * 1e7), _i32(lon * 1e7), _i32(alt * 1000.0), _i32(h * 1000.0),
+        _cm(est.vx_m_s), _cm(est.vy_m_s), _cm(est.vz_m_s), hdg)
+
+
+def gps_raw_int(t_s: float, est: "StateEstimate", cfg: "SimServerConfig", gps: "GpsParams") -> Any:
+    """GPS_RAW_INT: the same position as GLOBAL_POSITION_INT (the measured NED position around the
+    home), the receiver's fix, satellites and accuracies; vel the ground speed, cog its course
+    (UINT16_MAX below 0.1 m/s, where a course means nothing); time_usec the sim time (us)."""
+    lat, lon, alt = _geodetic(est, cfg)
+    vn, ve = _fin(est.vx_m_s), _fin(est.vy_m_s)
+    gs = math.hypot(vn, ve)
+    cog = int(round(math.degrees(math.atan2(ve, vn)) * 100.0)) % 36000 if gs >= 0.1 else _UINT16_MAX
+    return mavlink.MAVLink_gps_raw_int_message(
+        int(t_s * 1e6), gps.fix_type, _i32(lat * 1e7), _i32(lon * 1e7), _i32(alt * 1000.0),
+        int(round(gps.hdop * 100.0)), int(round(gps.vdop * 100.0)), min(_UINT16_MAX - 1, int(round(gs * 100.0))),
+        cog, gps.satellites, _i32(alt * 1000.0), int(round(gps.h_acc_m * 1000.0)), int(round(gps.v_acc_m * 1000.0)),
+        int(round(gps.vel_acc_m_s * 1000.0)), 0, 0)
+
+
+def vfr_hud(est: "StateEstimate", cfg: "SimServerConfig", thrust_norm: float) -> Any:
+    """VFR_HUD: no airspeed sensor, so airspeed = groundspeed (m/s), heading 0..359 deg, throttle
+    the commanded collective thrust (%), alt AMSL (m), climb (m/s, up)."""
+    gs = math.hypot(_fin(est.vx_m_s), _fin(est.vy_m_s))
+    hdg = int(round(math.degrees(_fin(est.yaw_rad)))) % 360
+    thr = int(round(100.0 * (0.0 if not thrust_norm > 0.0 else min(thrust_norm, 1.0))))
+    return mavlink.MAVLink_vfr_hud_message(gs, gs, hdg, thr, cfg.home_alt_m - _fin(est.z_m), -_fin(est.vz_m_s))
+
+
+def altitude(t_s: float, est: "StateEstimate", cfg: "SimServerConfig") -> Any:
+    """ALTITUDE (m): monotonic and AMSL from home + h, local = relative = h (home at the NED
+    origin), terrain and bottom clearance h (flat ground at the home's altitude)."""
+    h = -_fin(est.z_m)
+    amsl = cfg.home_alt_m + h
+    return mavlink.MAVLink_altitude_message(int(t_s * 1e6), amsl, amsl, h, h, h, h)
+
+
+def battery_status(battery: "Battery", level: int) -> Any:
+    """BATTERY_STATUS of the pack: per-cell voltages (mV; unused cells UINT16_MAX), current (cA),
+    consumed (mAh), remaining (%), charge_state from the failsafe ``level`` (0 ok, 1 low, 2
+    critical, 3 emergency)."""
+    p = battery.params
+    cell_mv = min(_UINT16_MAX - 1, int(round(battery.cell_v * 1000.0)))
+    cells = [cell_mv] * min(p.cells, 10) + [_UINT16_MAX] * (10 - min(p.cells, 10))
+    ext = [cell_mv if k < p.cells - 10 else 0 for k in range(4)]
+    return mavlink.MAVLink_battery_status_message(
+        0, mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LIPO, _INT16_MAX, cells,
+        min(_INT16_MAX, int(round(battery.current_a * 100.0))), int(round(battery.consumed_mah)), -1,
+        int(round(battery.remaining * 100.0)), 0, mavlink.MAV_BATTERY_CHARGE_STATE_OK + max(0, min(3, level)), ext)
 
 
 def home_position(cfg: "SimServerConfig", t_s: float) -> Any:
@@ -94,13 +160,22 @@ def home_position(cfg: "SimServerConfig", t_s: float) -> Any:
         0.0, 0.0, 0.0, (1.0, 0.0, 0.0, 0.0), 0.0, 0.0, 0.0, int(t_s * 1e6))
 
 
-def sys_status(load_permille: int, stats: Any, overruns: int = 0) -> Any:
-    """SYS_STATUS with the CPU load (permille), the first link's drop rate and errors
-    (errors_comm), and the emulator's real-time overruns (errors_count1)."""
+def sys_status(load_permille: int, stats: Any, overruns: int = 0, battery: "Battery | None" = None,
+               battery_level: int = 0) -> Any:
+    """SYS_STATUS with the CPU load (permille), the battery (voltage mV, current cA, remaining %;
+    the battery sensor unhealthy from the critical level on), the first link's drop rate and
+    errors (errors_comm), and the emulator's real-time overruns (errors_count1)."""
     drop = int(min(10000, round(stats.loss_pct() * 100.0))) if stats else 0
     errors = min(65535, stats.bad_frames) if stats else 0
-    return mavlink.MAVLink_sys_status_message(SENSORS, SENSORS, SENSORS, load_permille,
-                                              4000, -1, -1, drop, errors, min(65535, overruns), 0, 0, 0)
+    if battery is None:
+        mv, ca, rem, health = 4000, -1, -1, SENSORS
+    else:
+        mv = min(_UINT16_MAX - 1, int(round(battery.voltage_v * 1000.0)))
+        ca = min(_INT16_MAX, int(round(battery.current_a * 100.0)))
+        rem = int(round(battery.remaining * 100.0))
+        health = SENSORS & ~_BATTERY_BIT if battery_level >= 2 else SENSORS
+    return mavlink.MAVLink_sys_status_message(SENSORS, SENSORS, health, load_permille,
+                                              mv, ca, rem, drop, errors, min(65535, overruns), 0, 0, 0)
 
 
 def autopilot_version(capabilities: int, flight_sw_version: int) -> Any:

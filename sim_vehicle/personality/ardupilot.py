@@ -39,7 +39,7 @@ from link.transport import mavlink
 from link.wire.frames import euler_to_quaternion, quaternion_to_euler
 from link.wire.modes import CopterMode
 from sim_vehicle.autopilot import NO_DESCEND_ALT_M, AutopilotConfig, ardupilot_return_altitude
-from sim_vehicle.param_table import C_CAST, ParameterTable, ParamSpec, ParamType, ardupilot_parameter_specs
+from sim_vehicle.param_table import C_CAST, Apply, ParameterTable, ParamSpec, ParamType, ardupilot_parameter_specs
 from sim_vehicle.vehicle import CommandMode
 from sim_vehicle.yaw_tracking import ArduPilotYaw, ArduPilotYawParams
 from sim_vehicle.personality.ardupilot_commander import CopterCommander, CopterConfig
@@ -179,11 +179,45 @@ class ArduPilotPersonality(Personality):
         self._spool = 0.0  # 0 shut down .. 1 ground idle .. 2 throttle unlimited (ramps over spool_time_s each)
         if self.strict:
             vehicle.yaw_tracking = ArduPilotYaw(self.yaw_params)
+        # battery failsafe (AP_BattMonitor): BATT_LOW_VOLT (ArduPilot's 10.5 V default is 3.5 V per
+        # cell of a 3S pack: scaled to this pack's cells), BATT_CRT_VOLT / *_MAH 0 = off,
+        # BATT_LOW_TIMER (s) for the voltage, BATT_FS_LOW_ACT / BATT_FS_CRT_ACT 0 none, 1 Land, 2 RTL
+        cells = self.battery.params.cells
+        self.batt = {"BATT_LOW_VOLT": 3.5 * cells, "BATT_CRT_VOLT": 0.0, "BATT_LOW_MAH": 0.0, "BATT_CRT_MAH": 0.0,
+                     "BATT_LOW_TIMER": 10.0, "BATT_FS_LOW_ACT": 0, "BATT_FS_CRT_ACT": 0}
+        self._batt_since: list[float | None] = [None, None]  # voltage below low / critical since (s)
         # RTL: ArduCopter's return altitude, no descend stage, RTL_LOIT_TIME above home
         self.rtl_alt_m, self.rtl_climb_min_m, self.rtl_cone_slope = 15.0, 0.0, 3.0
         self.autopilot.return_altitude_rule = self._return_altitude
         self.autopilot.set_config(replace(self.autopilot.config, rtl_descend_alt_m=NO_DESCEND_ALT_M,
                                           rtl_land_delay_s=5.0))
+
+    def battery_failsafe(self, t_s: float) -> None:
+        """AP_BattMonitor::check_failsafes: low / critical by voltage (held BATT_LOW_TIMER) or by
+        remaining mAh (at once); a rising level raises "Battery 1 is low/critical" and, armed in
+        the air, BATT_FS_LOW_ACT / BATT_FS_CRT_ACT (1 Land, 2 RTL; LAND is never left for RTL)."""
+        b, cfg = self.battery, self.batt
+        v = b.voltage_v
+        left_mah = b.params.capacity_mah * b.remaining
+        level = 0
+        for k, (volt, mah) in enumerate((("BATT_LOW_VOLT", "BATT_LOW_MAH"), ("BATT_CRT_VOLT", "BATT_CRT_MAH"))):
+            by_volt = cfg[volt] > 0.0 and v < cfg[volt]
+            since = self._batt_since[k]
+            self._batt_since[k] = (t_s if since is None else since) if by_volt else None
+            held = by_volt and t_s - self._batt_since[k] >= cfg["BATT_LOW_TIMER"] - 1e-9
+            if held or (cfg[mah] > 0.0 and left_mah < cfg[mah]):
+                level = k + 1
+        if level > self.battery_level:
+            word = "low" if level == 1 else "critical"
+            self.event(Severity.CRITICAL, f"Battery 1 is {word} {v:.2f}V used {b.consumed_mah:.0f} mAh")
+            act = int(cfg["BATT_FS_LOW_ACT" if level == 1 else "BATT_FS_CRT_ACT"])
+            c = self.commander
+            mode = CopterMode.LAND if act == 1 else (CopterMode.RTL if act == 2 else None)
+            if mode is not None and c.armed and not c.landed and c.mode is not CopterMode.LAND and c.mode is not mode:
+                if c.request_mode(t_s, mode).accepted:
+                    c.failsafe = True
+                    self.mode_changed()
+        self.battery_level = 1 if level == 1 else (2 if level == 2 else 0)
 
     def _return_altitude(self, x_m: float, y_m: float, h_m: float) -> float:
         return ardupilot_return_altitude(math.hypot(x_m, y_m), h_m, self.rtl_alt_m, self.rtl_climb_min_m,
@@ -196,6 +230,18 @@ class ArduPilotPersonality(Personality):
             sim_specs=sim_specs, hover_thrust_norm=self.hover_thrust_norm, arming_delay_s=float(cfg.arming_delay_s),
             land_speed_cm_s=int(round(cfg.land_speed_m_s * 100.0)), system_id=cfg.system_id)
         y, R = self.yaw_params, ParamType.REAL32
+        b, bp = self.batt, self.battery.params
+        specs = specs + [  # AP_BattMonitor (BATT_CAPACITY AP_Int32, *_VOLT / *_MAH / TIMER AP_Float, *_ACT AP_Int8)
+            ParamSpec("BATT_CAPACITY", ParamType.INT32, int(bp.capacity_mah), int(bp.capacity_mah),
+                      int(bp.capacity_mah), "mAh", "Battery capacity", Apply.READ_ONLY),
+            ParamSpec("BATT_LOW_VOLT", R, b["BATT_LOW_VOLT"], 0.0, 100.0, "V", "Low battery voltage (0: off)"),
+            ParamSpec("BATT_CRT_VOLT", R, b["BATT_CRT_VOLT"], 0.0, 100.0, "V", "Critical battery voltage (0: off)"),
+            ParamSpec("BATT_LOW_MAH", R, b["BATT_LOW_MAH"], 0.0, 100000.0, "mAh", "Low battery capacity left (0: off)"),
+            ParamSpec("BATT_CRT_MAH", R, b["BATT_CRT_MAH"], 0.0, 100000.0, "mAh", "Critical capacity left (0: off)"),
+            ParamSpec("BATT_LOW_TIMER", R, b["BATT_LOW_TIMER"], 0.0, 120.0, "s", "Voltage below a threshold this long"),
+            ParamSpec("BATT_FS_LOW_ACT", ParamType.INT8, 0, 0, 2, "", "Low battery action: 0 none, 1 Land, 2 RTL"),
+            ParamSpec("BATT_FS_CRT_ACT", ParamType.INT8, 0, 0, 2, "", "Critical battery action: 0 none, 1 Land, 2 RTL"),
+        ]
         specs = specs + [  # ArduCopter's RTL parameters (AP_Int32 / AP_Float / AP_Int16 / AP_Int32)
             ParamSpec("RTL_ALT", ParamType.INT32, 1500, 200, 300000, "cm", "RTL: return altitude above home"),
             ParamSpec("RTL_CONE_SLOPE", R, 3.0, 0.0, 10.0, "", "RTL: cone slope near home (< 0.5: no cone)"),
@@ -235,6 +281,9 @@ class ArduPilotPersonality(Personality):
         table.bind("WPNAV_SPEED_UP", speed("speed_up_m_s"))
         table.bind("WPNAV_SPEED_DN", speed("speed_dn_m_s"))
         table.bind("LAND_SPEED", lambda v: self.set_land_speed(v * 0.01))
+        for name in ("BATT_LOW_VOLT", "BATT_CRT_VOLT", "BATT_LOW_MAH", "BATT_CRT_MAH", "BATT_LOW_TIMER",
+                     "BATT_FS_LOW_ACT", "BATT_FS_CRT_ACT"):
+            table.bind(name, lambda v, name=name: self.batt.__setitem__(name, v))
         table.bind("RTL_ALT", lambda v: setattr(self, "rtl_alt_m", v * 0.01))
         table.bind("RTL_CONE_SLOPE", lambda v: setattr(self, "rtl_cone_slope", float(v)))
         table.bind("RTL_CLIMB_MIN", lambda v: setattr(self, "rtl_climb_min_m", v * 0.01))

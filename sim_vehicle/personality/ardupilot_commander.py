@@ -90,8 +90,8 @@ class CopterCommander(CommanderBase):
     :class:`Commander` (``update`` once per control period, requests at any time, sim time t_s).
 
     Read-only state: ``armed``, ``mode`` (CopterMode), ``ready`` (EKF position estimate),
-    ``landed`` (land_complete), ``ground_contact``, ``landed_state``, ``failsafe`` (always False:
-    FS_GCS_ENABLE = 0), ``has_flown``, ``custom_mode``, ``mav_state``, ``events``.
+    ``landed`` (land_complete), ``ground_contact``, ``landed_state``, ``failsafe`` (the battery
+    failsafe acted; FS_GCS_ENABLE = 0: no GCS-loss failsafe), ``has_flown``, ``custom_mode``, ``mav_state``, ``events``.
     """
 
     __slots__ = ("ready",)
@@ -116,6 +116,8 @@ class CopterCommander(CommanderBase):
 
     @property
     def mav_state(self) -> MavState:
+        if self.failsafe and self.armed:  # Copter::send_heartbeat: CRITICAL while a failsafe is on
+            return MavState.CRITICAL
         return MavState.ACTIVE if self.armed else MavState.STANDBY
 
     def _update_ready(self, t_s: float) -> None:

@@ -21,6 +21,7 @@ from typing import TYPE_CHECKING, Any, Callable
 from link.transport import mavlink
 from link.wire.frames import euler_to_quaternion
 from sim_vehicle.autopilot import Autopilot, AutopilotConfig
+from sim_vehicle.battery import Battery
 from sim_vehicle.param_table import ParameterTable, ParamSpec
 from sim_vehicle.personality.common import CommandResult, Event, Severity
 
@@ -91,6 +92,12 @@ class Personality(abc.ABC):
                                                    land_speed_m_s=config.land_speed_m_s))
         self.thrust_cmd = 0.0
         self.commander: Any = None  # the subclass's commander
+        # the battery integrates at its own low rate (every _bat_every control periods)
+        self.battery = Battery(config.battery_params)
+        self.battery_level = 0  # 0 ok, 1 low, 2 critical, 3 emergency (the personality's failsafe sets it)
+        self._bat_every = max(1, round(config.sim.control_rate_hz / config.battery_params.update_rate_hz))
+        self._bat_n = 0
+        self._hover_n = vp.mass_kg * vp.gravity_m_s2
 
     # ---- shared helpers -----------------------------------------------------------------
     def event(self, severity: Severity, text: str) -> None:
@@ -120,7 +127,19 @@ class Personality(abc.ABC):
         rate = math.sqrt(p * p + q * q + r * r)
         self.commander.update(v.t_s, -est.z_m, est.vz_m_s, self.thrust_cmd, v.on_ground, v.crashed,
                               rate if math.isfinite(rate) else math.inf)
+        self._bat_n += 1
+        if self._bat_n >= self._bat_every:
+            self._bat_n = 0
+            self.battery.update(self._bat_every * self.dt_s, v.thrust_n, self._hover_n, v.armed)
+            self.battery_failsafe(v.t_s)
         self.command_vehicle(est)
+
+    def battery_failsafe(self, t_s: float) -> None:
+        """The autopilot's low-battery checks after each battery update (sets ``battery_level``)."""
+
+    def set_battery_remaining(self, pct: float) -> None:
+        """SIM_BAT_PCT: the charge now (%, 0..100); the failsafe levels are re-evaluated from it."""
+        self.battery.reset(pct * 0.01)
 
     # ---- what each personality answers ------------------------------------------------------
     def parameter_specs(self, sim_specs: list[ParamSpec]) -> list[ParamSpec]:

@@ -23,7 +23,7 @@ from typing import TYPE_CHECKING, Any
 
 from link.transport import mavlink
 from link.wire.frames import euler_to_quaternion, quaternion_to_euler
-from sim_vehicle.param_table import BYTEWISE, ParameterTable, ParamSpec, ParamType
+from sim_vehicle.param_table import BYTEWISE, Apply, ParameterTable, ParamSpec, ParamType
 from sim_vehicle.personality.base import (
     BASE_CAPABILITIES,
     IDENTITY_Q,
@@ -36,7 +36,7 @@ from sim_vehicle.personality.base import (
     Personality,
     SetpointVerdict,
 )
-from sim_vehicle.personality.common import CommandResult, FlightMode, as_int, clamp01, finite
+from sim_vehicle.personality.common import CommandResult, FlightMode, Severity, as_int, clamp01, finite
 from sim_vehicle.personality.px4_attitude import Px4Attitude
 from sim_vehicle.personality.px4_commander import Commander, CommanderConfig
 
@@ -80,6 +80,11 @@ class Px4Personality(Personality):
             offboard_loss_timeout_s=config.offboard_loss_timeout_s, takeoff_alt_m=config.takeoff_alt_m,
             offboard_loss_action=config.offboard_loss_action, px4_mode_after_disarm=config.px4_mode_after_disarm,
             hover_thrust_norm=self.hover_thrust_norm))
+        # low battery (commander_params / battery_params: BAT_LOW_THR, BAT_CRIT_THR,
+        # BAT_EMERGEN_THR as remaining fractions; COM_LOW_BAT_ACT 0 warn, 2 land at critical,
+        # 3 RTL at critical and land at emergency)
+        self.bat_thr = (0.15, 0.07, 0.05)
+        self.low_bat_act = 0
         self.setpoint = OffboardSetpoint()
         self._sp_applied = False
         # strict attitude: PX4's yaw tracking and yaw-rate loop (px4_attitude.py); else the
@@ -102,7 +107,19 @@ class Px4Personality(Personality):
                       "RTL: half angle of the return-altitude cone above home (0: no cone)",
                       choices=(0, 25, 45, 65, 80, 90)),
         ]
-        return sim_specs + rtl + (self.attitude.specs() if self.attitude is not None else [])
+        bp = self.battery.params
+        bat = [
+            ParamSpec("BAT1_N_CELLS", I, bp.cells, bp.cells, bp.cells, "", "Battery: cells in series", Apply.READ_ONLY),
+            ParamSpec("BAT1_CAPACITY", R, bp.capacity_mah, bp.capacity_mah, bp.capacity_mah, "mAh",
+                      "Battery: capacity", Apply.READ_ONLY),
+            ParamSpec("BAT_LOW_THR", R, self.bat_thr[0], 0.12, 0.5, "", "Low battery warning (remaining fraction)"),
+            ParamSpec("BAT_CRIT_THR", R, self.bat_thr[1], 0.05, 0.5, "", "Critical battery (remaining fraction)"),
+            ParamSpec("BAT_EMERGEN_THR", R, self.bat_thr[2], 0.03, 0.5, "", "Emergency battery (remaining fraction)"),
+            ParamSpec("COM_LOW_BAT_ACT", I, self.low_bat_act, 0, 3, "",
+                      "Low-battery action: 0 warning, 2 land at critical, 3 RTL at critical and land at emergency",
+                      choices=(0, 2, 3)),
+        ]
+        return sim_specs + rtl + bat + (self.attitude.specs() if self.attitude is not None else [])
 
     def bind_parameters(self, table: ParameterTable) -> None:
         if self.attitude is not None:
@@ -114,6 +131,9 @@ class Px4Personality(Personality):
         table.bind("COM_DISARM_PRFLT", setter(disarm_preflight_s=float))
         table.bind("MIS_TAKEOFF_ALT", self._set_takeoff_alt)
         table.bind("MPC_LAND_SPEED", self.set_land_speed)
+        for k, name in enumerate(("BAT_LOW_THR", "BAT_CRIT_THR", "BAT_EMERGEN_THR")):
+            table.bind(name, lambda v, k=k: self._set_bat_thr(k, float(v)))
+        table.bind("COM_LOW_BAT_ACT", lambda v: setattr(self, "low_bat_act", int(v)))
         for name, fld in (("RTL_RETURN_ALT", "rtl_return_alt_m"), ("RTL_DESCEND_ALT", "rtl_descend_alt_m"),
                           ("RTL_LAND_DELAY", "rtl_land_delay_s"), ("RTL_MIN_DIST", "rtl_min_dist_m")):
             table.bind(name, lambda v, fld=fld: self.autopilot.set_config(
@@ -122,6 +142,34 @@ class Px4Personality(Personality):
         # vehicle climbs to (almost) the full return altitude anywhere past NAV_ACC_RAD
         table.bind("RTL_CONE_ANG", lambda v: self.autopilot.set_config(
             replace(self.autopilot.config, rtl_cone_deg=max(float(v), 1.0))))
+
+    def _set_bat_thr(self, k: int, value: float) -> None:
+        thr = list(self.bat_thr)
+        thr[k] = value
+        if not thr[0] > thr[1] > thr[2]:
+            raise ValueError("needs BAT_LOW_THR > BAT_CRIT_THR > BAT_EMERGEN_THR")
+        self.bat_thr = tuple(thr)
+
+    def battery_failsafe(self, t_s: float) -> None:
+        """PX4's battery levels from the remaining charge: a warning when the level rises, and
+        COM_LOW_BAT_ACT's action (taken only armed in the air, not deferred here)."""
+        r = self.battery.remaining
+        low, crit, emerg = self.bat_thr
+        level = 3 if r <= emerg else (2 if r <= crit else (1 if r <= low else 0))
+        if level > self.battery_level:
+            pct = round(r * 100.0)
+            if level == 1:
+                self.event(Severity.WARNING, f"Low battery level ({pct} %), return advised")
+            elif level == 2:
+                self.event(Severity.CRITICAL, f"Critical battery level ({pct} %), land now")
+            else:
+                self.event(Severity.EMERGENCY, f"Emergency battery level ({pct} %), land immediately")
+            act, c = self.low_bat_act, self.commander
+            if level >= 2 and (act == 2 or (act == 3 and level == 3)):
+                c.enter_failsafe(t_s, FlightMode.LAND, "Failsafe: battery, landing")
+            elif level == 2 and act == 3:
+                c.enter_failsafe(t_s, FlightMode.RTL, "Failsafe: battery, returning")
+        self.battery_level = level
 
     def _set_takeoff_alt(self, alt_m: float) -> None:
         self.commander.set_config(replace(self.commander.config, takeoff_alt_m=alt_m))

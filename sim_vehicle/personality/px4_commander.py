@@ -238,6 +238,16 @@ class Commander(CommanderBase):
         """MAV_CMD_NAV_LAND: switch to LAND."""
         return self.request_mode(t_s, FlightMode.LAND)
 
+    def enter_failsafe(self, t_s: float, mode: FlightMode, text: str) -> bool:
+        """A failsafe action (the low-battery one): switch to ``mode`` at once with a CRITICAL
+        ``text``, if armed and in the air. Never from LAND to another mode (landing is the
+        last resort) nor again into the mode it is in. True if the mode changed."""
+        if not self.armed or self.landed or self.mode is mode or self.mode is FlightMode.LAND:
+            return False
+        self._set_mode(t_s, mode, failsafe=True)
+        self._event(t_s, Severity.CRITICAL, text)
+        return True
+
     def _set_mode(self, t_s: float, mode: FlightMode, *, failsafe: bool = False) -> None:
         self.mode = mode
         self.failsafe = failsafe
