@@ -139,7 +139,7 @@ class CommandProtocol:
             link.px4.setdefault(mid, Px4StreamSchedule(0.0)).set_rate(hz)
             return CommandResult.ACCEPTED
         if interval_us == 0:
-            link.every[mid] = self._periods(self._rates[mid])
+            link.every[mid] = self._periods(self._link_rates(link.name).get(mid, 0.0))
         elif interval_us == -1:
             link.every[mid] = 0
         elif interval_us > 0:

@@ -144,8 +144,10 @@ class SimServer(CommandProtocol):
         self.links: list[_Link] = []
         self._tick_n = 0
         self._est = self.vehicle.measure()
+        # the offboard/API link's starting rates (Hz); the GCS link's come from _link_rates
         self._rates = dict(DEFAULT_STREAM_RATES_HZ) if persona.streams_unprompted else {
             mid: 0.0 for mid in DEFAULT_STREAM_RATES_HZ}
+        self._rates.update(persona.default_stream_rates_hz())
         self._rates.update(cfg.stream_rates_hz or {})
         self._tasks: list[asyncio.Task] = []
         self._stopped: asyncio.Event | None = None  # created in start(), on the running loop
@@ -188,7 +190,7 @@ class SimServer(CommandProtocol):
                 ep = MavEndpoint(url, source_system=cfg.system_id, source_component=cfg.component_id,
                                  signing=cfg.signing)
                 ep.open()
-                links.append(_Link(name, ep, self._default_every(), self._px4_schedules(name)))
+                links.append(_Link(name, ep, self._default_every(name), self._px4_schedules(name)))
         except Exception:
             for link in links:
                 link.ep.close()
@@ -206,8 +208,18 @@ class SimServer(CommandProtocol):
     def _px4_default_rates(self, link_name: str) -> dict[int, float]:
         return dict(PX4_NORMAL_RATES_HZ if link_name == "gcs" else PX4_ONBOARD_RATES_HZ)
 
-    def _default_every(self) -> dict[int, int]:
-        return {mid: self._periods(hz) for mid, hz in self._rates.items()}
+    def _link_rates(self, link_name: str = "mavlink") -> dict[int, float]:
+        """A link's default stream rates (Hz): PX4's GCS link runs the NORMAL mode's rates (a GCS
+        behind a radio, as QGC and MAVProxy expect: ~60 msg/s, not the control rate) also where
+        the schedule is not PX4's (lockstep, strict_streams off); every other link ``_rates``."""
+        if link_name == "gcs" and self.personality.name == "px4":
+            rates = {mid: 0.0 for mid in DEFAULT_STREAM_RATES_HZ}
+            rates.update(PX4_NORMAL_RATES_HZ)
+            return rates
+        return self._rates
+
+    def _default_every(self, link_name: str = "mavlink") -> dict[int, int]:
+        return {mid: self._periods(hz) for mid, hz in self._link_rates(link_name).items()}
 
     def _periods(self, hz: float) -> int:
         """A stream rate (Hz) as 'every N control periods' (0 = off)."""

@@ -54,6 +54,9 @@ class SimServerConfig:
     home_*: the geodetic home the NED origin maps to (PX4 SITL's default, Zurich; deg, deg, m AMSL):
     GPS_RAW_INT, GLOBAL_POSITION_INT and HOME_POSITION share it. gps: the receiver (GpsParams).
     battery: the pack (BatteryParams; None = BatteryParams.for_mass of the vehicle).
+    ardupilot_stream_rate_hz: ArduPilot only: the SRn_ stream groups' rate from boot on every link
+    (Hz, 0..50; 4 = MAVProxy's streamrate, what ArduPilot SITL users see; 0 = ArduCopter's
+    compiled defaults: nothing until asked).
     offboard_loss_timeout_s, takeoff_alt_m, land_speed_m_s: starting COM_OF_LOSS_T,
     MIS_TAKEOFF_ALT, MPC_LAND_SPEED (ArduPilot: LAND_SPEED). offboard_loss_action: PX4's starting
     COM_OBL_RC_ACT: 0 Position (PX4's default; without RC it ends in RTL, as PX4 SITL does), 3 RTL,
@@ -100,6 +103,7 @@ class SimServerConfig:
     strict_streams: bool = True
     offboard_loss_action: int = 0
     px4_mode_after_disarm: bool = False
+    ardupilot_stream_rate_hz: float = 4.0
     gps: GpsParams = field(default_factory=GpsParams)
     battery: BatteryParams | None = None
 
@@ -109,6 +113,9 @@ class SimServerConfig:
         return self.battery if self.battery is not None else BatteryParams.for_mass(self.vehicle.mass_kg)
 
     def __post_init__(self) -> None:
+        r = self.ardupilot_stream_rate_hz
+        if not (isinstance(r, (int, float)) and not isinstance(r, bool) and math.isfinite(r) and 0 <= r <= 50):
+            raise ValueError(f"ardupilot_stream_rate_hz must be in [0, 50] Hz, got {r!r}")
         if not isinstance(self.gps, GpsParams):
             raise ValueError(f"gps must be GpsParams, got {type(self.gps).__name__}")
         if self.battery is not None and not isinstance(self.battery, BatteryParams):

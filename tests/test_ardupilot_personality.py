@@ -233,7 +233,8 @@ async def test_auto_disarm_after_arming_without_takeoff():
 # ---- telemetry and parameters -------------------------------------------------------------------
 
 async def test_telemetry_only_after_set_message_interval_and_local_position_after_ekf():
-    server, client = await make(arming_delay_s=1.0)
+    # SRn_ at 0: ArduCopter's compiled defaults (the emulator's default streams them at 4 Hz)
+    server, client = await make(arming_delay_s=1.0, ardupilot_stream_rate_hz=0)
     try:
         await ticks(server, 100)
         await asyncio.sleep(0.05)
@@ -266,7 +267,7 @@ async def test_telemetry_only_after_set_message_interval_and_local_position_afte
 
 
 async def test_request_data_stream_and_home_position_need_the_ekf():
-    server, client = await make(arming_delay_s=0.5)
+    server, client = await make(arming_delay_s=0.5, ardupilot_stream_rate_hz=0)  # firmware defaults
     try:
         ack = await client.command(mavlink.MAV_CMD_REQUEST_MESSAGE, 242)
         assert ack.result != mavlink.MAV_RESULT_ACCEPTED  # no home before the EKF origin
@@ -503,6 +504,7 @@ async def test_land_descends_and_disarms_after_touchdown():
 @pytest.mark.realtime
 async def test_vehicle_session_sees_ardupilot_and_needs_requests_for_samples():
     server = SimServer(SimServerConfig(mavlink_url="udpin:127.0.0.1:0", personality="ardupilot",
+                                       ardupilot_stream_rate_hz=0,  # the firmware's SRn_ defaults
                                        arming_delay_s=1.0, speed=4.0))
     await server.start()
     port = server.local_addresses[0][1]

@@ -537,9 +537,12 @@ async def test_two_links_have_their_own_streams_and_share_events():
         mark_a, mark_b = len(a.msgs), len(b.msgs)
         await ticks(server, 10)
         await a.wait_for("LOCAL_POSITION_NED", lambda m: m.time_boot_ms == 50, start=mark_a)
-        await b.wait_for("LOCAL_POSITION_NED", lambda m: m.time_boot_ms == 50, start=mark_b)
+        await b.wait_for("ATTITUDE", start=mark_b)
+        await asyncio.sleep(0.05)
         assert not [m for m in a.msgs[mark_a:] if m.get_type() == "ATTITUDE"]
-        assert len([m for m in b.msgs[mark_b:] if m.get_type() == "ATTITUDE"]) == 10
+        # the GCS link at PX4's NORMAL rates (ATTITUDE 15 Hz), also on the lenient model
+        assert len([m for m in b.msgs[mark_b:] if m.get_type() == "ATTITUDE"]) == 1
+        assert len([m for m in a.msgs[mark_a:] if m.get_type() == "ATTITUDE_QUATERNION"]) == 10
         mark_a = len(a.msgs)
         ack = await b.command(400, 1.0)
         assert ack.result == R.MAV_RESULT_ACCEPTED and (ack.target_system, ack.target_component) == (255, 230)

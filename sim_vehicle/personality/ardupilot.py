@@ -8,8 +8,14 @@ without ArduPilot.
 - Arming refused (FAILED) with "PreArm: Need Position Estimate" until ``arming_delay_s`` of sim time
   after boot (the EKF; ArduPilot SITL needs 35-45 s); auto-disarm DISARM_DELAY (10 s) after arming
   without take-off; LAND descends at LAND_SPEED and disarms ~2 s after touchdown.
-- Telemetry only on request: SET_MESSAGE_INTERVAL (or REQUEST_DATA_STREAM) starts each stream;
-  LOCAL_POSITION_NED and HOME_POSITION only once the EKF is ready.
+- Telemetry: the SRn_ groups (EXT_STAT: SYS_STATUS, EXTENDED_SYS_STATE, GPS_RAW_INT; POSITION:
+  GLOBAL_POSITION_INT, LOCAL_POSITION_NED; EXTRA1: ATTITUDE(_QUATERNION); EXTRA2: VFR_HUD,
+  ATTITUDE_TARGET; EXTRA3: BATTERY_STATUS, HOME_POSITION) stream from boot at
+  ``ardupilot_stream_rate_hz`` (default 4 Hz). ArduCopter's compiled SRn_ defaults are 0 (nothing
+  streams: GCS_MAVLink_Parameters.cpp); SITL users see streams because MAVProxy's ``streamrate``
+  (4 Hz) asks for them, and MAVSDK, which asks for nothing but REQUEST_MESSAGE, needs them from
+  the vehicle: 0 imitates the bare firmware. SET_MESSAGE_INTERVAL and REQUEST_DATA_STREAM change
+  them per link; LOCAL_POSITION_NED and HOME_POSITION only once the EKF is ready.
 - SET_ATTITUDE_TARGET only in GUIDED (ignored otherwise, still a lockstep period). Rejected, and
   GUIDED falls back to holding position: THROTTLE_IGNORE set, a non-unit q (|q| off by > 1e-3)
   unless ATTITUDE_IGNORE, body rates only partly given. Yaw from q with the body rates as
@@ -70,12 +76,15 @@ _ID_HOME = mavlink.MAVLINK_MSG_ID_HOME_POSITION
 _NEEDS_EKF = frozenset({_ID_LPOS, _ID_HOME})  # no local position (nor home) until the EKF origin is set
 # REQUEST_DATA_STREAM ids (MAV_DATA_STREAM) -> the streams they start here (ArduPilot's SRn groups).
 _DATA_STREAMS = {
-    2: (mavlink.MAVLINK_MSG_ID_SYS_STATUS, mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE),  # EXTENDED_STATUS
+    2: (mavlink.MAVLINK_MSG_ID_SYS_STATUS, mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
+        mavlink.MAVLINK_MSG_ID_GPS_RAW_INT),  # EXTENDED_STATUS
     6: (_ID_LPOS, mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT),  # POSITION
     10: (mavlink.MAVLINK_MSG_ID_ATTITUDE, mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION),  # EXTRA1
-    11: (mavlink.MAVLINK_MSG_ID_ATTITUDE_TARGET,),  # EXTRA2
-    12: (_ID_HOME,),  # EXTRA3
+    11: (mavlink.MAVLINK_MSG_ID_ATTITUDE_TARGET, mavlink.MAVLINK_MSG_ID_VFR_HUD),  # EXTRA2
+    12: (_ID_HOME, mavlink.MAVLINK_MSG_ID_BATTERY_STATUS),  # EXTRA3
 }
+# the SRn_ parameter of each group (GCS_MAVLink_Parameters.cpp)
+_SR_PARAMS = {2: "SR0_EXT_STAT", 6: "SR0_POSITION", 10: "SR0_EXTRA1", 11: "SR0_EXTRA2", 12: "SR0_EXTRA3"}
 
 _G_HOLD, _G_ANGLE, _G_TIMEOUT = 0, 1, 2  # GUIDED sub-states
 
@@ -242,6 +251,10 @@ class ArduPilotPersonality(Personality):
             ParamSpec("BATT_FS_LOW_ACT", ParamType.INT8, 0, 0, 2, "", "Low battery action: 0 none, 1 Land, 2 RTL"),
             ParamSpec("BATT_FS_CRT_ACT", ParamType.INT8, 0, 0, 2, "", "Critical battery action: 0 none, 1 Land, 2 RTL"),
         ]
+        sr = int(round(self.config.ardupilot_stream_rate_hz))
+        specs = specs + [ParamSpec(name, ParamType.INT16, sr, sr, sr, "Hz",
+                                   "Stream rate of this group at boot (fxt sim sets it; ArduPilot: reboot required)",
+                                   Apply.READ_ONLY) for name in _SR_PARAMS.values()]
         specs = specs + [  # ArduCopter's RTL parameters (AP_Int32 / AP_Float / AP_Int16 / AP_Int32)
             ParamSpec("RTL_ALT", ParamType.INT32, 1500, 200, 300000, "cm", "RTL: return altitude above home"),
             ParamSpec("RTL_CONE_SLOPE", R, 3.0, 0.0, 10.0, "", "RTL: cone slope near home (< 0.5: no cone)"),
@@ -337,6 +350,11 @@ class ArduPilotPersonality(Personality):
 
     def mode_changed(self) -> None:
         self.guided.state = _G_HOLD  # a new GUIDED starts holding position, without a target
+
+    def default_stream_rates_hz(self) -> dict[int, float]:
+        """Each SRn_ group at ``ardupilot_stream_rate_hz`` on every link from boot."""
+        hz = float(self.config.ardupilot_stream_rate_hz)
+        return {mid: hz for group in _DATA_STREAMS.values() for mid in group}
 
     def data_stream_ids(self, stream_id: int) -> list[int] | None:
         """MAV_DATA_STREAM_ALL = 0: every group."""

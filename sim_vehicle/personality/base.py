@@ -153,6 +153,11 @@ class Personality(abc.ABC):
     def heartbeat(self) -> Any:
         """This period's HEARTBEAT message."""
 
+    def default_stream_rates_hz(self) -> dict[int, float]:
+        """Streams this autopilot starts unprompted on top of (or instead of) the emulator's
+        table, message id -> Hz (ArduPilot: its SRn_ groups)."""
+        return {}
+
     def hidden_streams(self) -> frozenset[int]:
         """Message ids not sent now (ArduPilot: no position before the EKF origin)."""
         return frozenset()
