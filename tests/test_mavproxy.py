@@ -60,7 +60,8 @@ class Proxy:
 
 @pytest.mark.realtime
 async def test_mavproxy_shows_and_sets_payload_arms_and_disarms(tmp_path):
-    server = SimServer(SimServerConfig(mavlink_url="udpin:127.0.0.1:0"))
+    # COM_OBL_RC_ACT 4, not the default 0: a non-zero INT32 shows the bytewise decoding
+    server = SimServer(SimServerConfig(mavlink_url="udpin:127.0.0.1:0", offboard_loss_action=4))
     await server.start()
     port = server.local_addresses[0][1]
     env = dict(os.environ, PYTHONUNBUFFERED="1")
