@@ -217,7 +217,7 @@ async def test_a_failed_flight_param_undoes_the_ones_already_written():
 
 @pytest.mark.realtime
 async def test_request_telemetry_starts_the_ardupilot_streams():
-    async with Sim() as (server, s):
+    async with Sim(ardupilot_stream_rate_hz=0) as (server, s):  # SRn_ 0: ArduCopter's compiled defaults
         await asyncio.sleep(0.1)
         assert s.sample_count == 0  # ArduPilot streams nothing until asked
         s.select_profile()
