@@ -78,6 +78,10 @@ _ID_SYS = mavlink.MAVLINK_MSG_ID_SYS_STATUS  # 1
 _ID_HOME = mavlink.MAVLINK_MSG_ID_HOME_POSITION  # 242
 _ID_HB = mavlink.MAVLINK_MSG_ID_HEARTBEAT  # 0
 _ID_VERSION = mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION  # 148
+_ID_GPS = mavlink.MAVLINK_MSG_ID_GPS_RAW_INT  # 24
+_ID_VFR = mavlink.MAVLINK_MSG_ID_VFR_HUD  # 74
+_ID_ALT = mavlink.MAVLINK_MSG_ID_ALTITUDE  # 141
+_ID_BAT = mavlink.MAVLINK_MSG_ID_BATTERY_STATUS  # 147
 
 # MAV_CMD values handled.
 _PARAMS_PER_BURST = 4  # PARAM_REQUEST_LIST pacing: this many per housekeeping period and link
@@ -140,8 +144,10 @@ class SimServer(CommandProtocol):
         self.links: list[_Link] = []
         self._tick_n = 0
         self._est = self.vehicle.measure()
+        # the offboard/API link's starting rates (Hz); the GCS link's come from _link_rates
         self._rates = dict(DEFAULT_STREAM_RATES_HZ) if persona.streams_unprompted else {
             mid: 0.0 for mid in DEFAULT_STREAM_RATES_HZ}
+        self._rates.update(persona.default_stream_rates_hz())
         self._rates.update(cfg.stream_rates_hz or {})
         self._tasks: list[asyncio.Task] = []
         self._stopped: asyncio.Event | None = None  # created in start(), on the running loop
@@ -184,7 +190,7 @@ class SimServer(CommandProtocol):
                 ep = MavEndpoint(url, source_system=cfg.system_id, source_component=cfg.component_id,
                                  signing=cfg.signing)
                 ep.open()
-                links.append(_Link(name, ep, self._default_every(), self._px4_schedules(name)))
+                links.append(_Link(name, ep, self._default_every(name), self._px4_schedules(name)))
         except Exception:
             for link in links:
                 link.ep.close()
@@ -202,8 +208,18 @@ class SimServer(CommandProtocol):
     def _px4_default_rates(self, link_name: str) -> dict[int, float]:
         return dict(PX4_NORMAL_RATES_HZ if link_name == "gcs" else PX4_ONBOARD_RATES_HZ)
 
-    def _default_every(self) -> dict[int, int]:
-        return {mid: self._periods(hz) for mid, hz in self._rates.items()}
+    def _link_rates(self, link_name: str = "mavlink") -> dict[int, float]:
+        """A link's default stream rates (Hz): PX4's GCS link runs the NORMAL mode's rates (a GCS
+        behind a radio, as QGC and MAVProxy expect: ~60 msg/s, not the control rate) also where
+        the schedule is not PX4's (lockstep, strict_streams off); every other link ``_rates``."""
+        if link_name == "gcs" and self.personality.name == "px4":
+            rates = {mid: 0.0 for mid in DEFAULT_STREAM_RATES_HZ}
+            rates.update(PX4_NORMAL_RATES_HZ)
+            return rates
+        return self._rates
+
+    def _default_every(self, link_name: str = "mavlink") -> dict[int, int]:
+        return {mid: self._periods(hz) for mid, hz in self._link_rates(link_name).items()}
 
     def _periods(self, hz: float) -> int:
         """A stream rate (Hz) as 'every N control periods' (0 = off)."""
@@ -421,11 +437,22 @@ class SimServer(CommandProtocol):
             return self._sys_status()
         if mid == _ID_HOME:
             return self._home_position()
+        if mid == _ID_GPS:
+            return streams.gps_raw_int(self.vehicle.t_s, est, self.config, self.config.gps)
+        if mid == _ID_VFR:
+            return streams.vfr_hud(est, self.config, self.personality.thrust_cmd)
+        if mid == _ID_ALT:
+            return streams.altitude(self.vehicle.t_s, est, self.config)
+        if mid == _ID_BAT:
+            p = self.personality
+            return streams.battery_status(p.battery, p.battery_level)
         raise KeyError(mid)
 
     def _sys_status(self) -> Any:
+        p = self.personality
         return streams.sys_status(self._load.permille(), self.links[0].ep.stats if self.links else None,
-                                  overruns=self.counters["overruns"])
+                                  overruns=self.counters["overruns"], battery=p.battery,
+                                  battery_level=p.battery_level)
 
     def _home_position(self) -> Any:
         return streams.home_position(self.config, self.vehicle.t_s)

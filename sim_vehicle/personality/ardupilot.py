@@ -3,13 +3,19 @@ observed on its SITL (mavlink-notes part 3), so the app's ArduPilot profile is t
 without ArduPilot.
 
 - HEARTBEAT autopilot 3 (ARDUPILOTMEGA), base_mode 0x59 (+0x80 armed), custom_mode the plain mode
-  number (0 STABILIZE at boot, 4 GUIDED, 5 LOITER, 6 RTL (lands in place), 9 LAND); DO_SET_MODE
+  number (0 STABILIZE at boot, 4 GUIDED, 5 LOITER, 6 RTL, 9 LAND); DO_SET_MODE
   param1 = 1 (custom mode), param2 = the number; unknown modes FAILED (:class:`CopterCommander`).
 - Arming refused (FAILED) with "PreArm: Need Position Estimate" until ``arming_delay_s`` of sim time
   after boot (the EKF; ArduPilot SITL needs 35-45 s); auto-disarm DISARM_DELAY (10 s) after arming
   without take-off; LAND descends at LAND_SPEED and disarms ~2 s after touchdown.
-- Telemetry only on request: SET_MESSAGE_INTERVAL (or REQUEST_DATA_STREAM) starts each stream;
-  LOCAL_POSITION_NED and HOME_POSITION only once the EKF is ready.
+- Telemetry: the SRn_ groups (EXT_STAT: SYS_STATUS, EXTENDED_SYS_STATE, GPS_RAW_INT; POSITION:
+  GLOBAL_POSITION_INT, LOCAL_POSITION_NED; EXTRA1: ATTITUDE(_QUATERNION); EXTRA2: VFR_HUD,
+  ATTITUDE_TARGET; EXTRA3: BATTERY_STATUS, HOME_POSITION) stream from boot at
+  ``ardupilot_stream_rate_hz`` (default 4 Hz). ArduCopter's compiled SRn_ defaults are 0 (nothing
+  streams: GCS_MAVLink_Parameters.cpp); SITL users see streams because MAVProxy's ``streamrate``
+  (4 Hz) asks for them, and MAVSDK, which asks for nothing but REQUEST_MESSAGE, needs them from
+  the vehicle: 0 imitates the bare firmware. SET_MESSAGE_INTERVAL and REQUEST_DATA_STREAM change
+  them per link; LOCAL_POSITION_NED and HOME_POSITION only once the EKF is ready.
 - SET_ATTITUDE_TARGET only in GUIDED (ignored otherwise, still a lockstep period). Rejected, and
   GUIDED falls back to holding position: THROTTLE_IGNORE set, a non-unit q (|q| off by > 1e-3)
   unless ATTITUDE_IGNORE, body rates only partly given. Yaw from q with the body rates as
@@ -20,6 +26,9 @@ without ArduPilot.
 - GUID_TIMEOUT (3 s) without a target: level, keep yaw, zero climb rate (hold altitude), stay
   GUIDED and armed (a NOTICE STATUSTEXT says so; ArduPilot itself is silent). No GCS-loss failsafe
   (FS_GCS_ENABLE = 0). The roll/pitch body-rate feed-forward is not modelled (only yaw's).
+- RTL (mode 6, or MAV_CMD_NAV_RETURN_TO_LAUNCH): climb to ArduCopter's return altitude (RTL_ALT,
+  RTL_CLIMB_MIN, lowered near home by RTL_CONE_SLOPE: :func:`~sim_vehicle.autopilot.
+  ardupilot_return_altitude`), fly home, loiter RTL_LOIT_TIME, land (RTL_ALT_FINAL 0), disarm.
 - Parameters C-cast (GUID_OPTIONS INT32, DISARM_DELAY / ATC_ANGLE_BOOST INT8, LAND_SPEED INT16, ...);
   SET_ACTUATOR_CONTROL_TARGET is not flown (ArduCopter does not accept it); NAV_TAKEOFF UNSUPPORTED.
 """
@@ -35,8 +44,8 @@ from controllers.pid import PidAxis
 from link.transport import mavlink
 from link.wire.frames import euler_to_quaternion, quaternion_to_euler
 from link.wire.modes import CopterMode
-from sim_vehicle.autopilot import AutopilotConfig
-from sim_vehicle.param_table import C_CAST, ParameterTable, ParamSpec, ParamType, ardupilot_parameter_specs
+from sim_vehicle.autopilot import NO_DESCEND_ALT_M, AutopilotConfig, ardupilot_return_altitude
+from sim_vehicle.param_table import C_CAST, Apply, ParameterTable, ParamSpec, ParamType, ardupilot_parameter_specs
 from sim_vehicle.vehicle import CommandMode
 from sim_vehicle.yaw_tracking import ArduPilotYaw, ArduPilotYawParams
 from sim_vehicle.personality.ardupilot_commander import CopterCommander, CopterConfig
@@ -67,12 +76,15 @@ _ID_HOME = mavlink.MAVLINK_MSG_ID_HOME_POSITION
 _NEEDS_EKF = frozenset({_ID_LPOS, _ID_HOME})  # no local position (nor home) until the EKF origin is set
 # REQUEST_DATA_STREAM ids (MAV_DATA_STREAM) -> the streams they start here (ArduPilot's SRn groups).
 _DATA_STREAMS = {
-    2: (mavlink.MAVLINK_MSG_ID_SYS_STATUS, mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE),  # EXTENDED_STATUS
+    2: (mavlink.MAVLINK_MSG_ID_SYS_STATUS, mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
+        mavlink.MAVLINK_MSG_ID_GPS_RAW_INT),  # EXTENDED_STATUS
     6: (_ID_LPOS, mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT),  # POSITION
     10: (mavlink.MAVLINK_MSG_ID_ATTITUDE, mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION),  # EXTRA1
-    11: (mavlink.MAVLINK_MSG_ID_ATTITUDE_TARGET,),  # EXTRA2
-    12: (_ID_HOME,),  # EXTRA3
+    11: (mavlink.MAVLINK_MSG_ID_ATTITUDE_TARGET, mavlink.MAVLINK_MSG_ID_VFR_HUD),  # EXTRA2
+    12: (_ID_HOME, mavlink.MAVLINK_MSG_ID_BATTERY_STATUS),  # EXTRA3
 }
+# the SRn_ parameter of each group (GCS_MAVLink_Parameters.cpp)
+_SR_PARAMS = {2: "SR0_EXT_STAT", 6: "SR0_POSITION", 10: "SR0_EXTRA1", 11: "SR0_EXTRA2", 12: "SR0_EXTRA3"}
 
 _G_HOLD, _G_ANGLE, _G_TIMEOUT = 0, 1, 2  # GUIDED sub-states
 
@@ -176,6 +188,49 @@ class ArduPilotPersonality(Personality):
         self._spool = 0.0  # 0 shut down .. 1 ground idle .. 2 throttle unlimited (ramps over spool_time_s each)
         if self.strict:
             vehicle.yaw_tracking = ArduPilotYaw(self.yaw_params)
+        # battery failsafe (AP_BattMonitor): BATT_LOW_VOLT (ArduPilot's 10.5 V default is 3.5 V per
+        # cell of a 3S pack: scaled to this pack's cells), BATT_CRT_VOLT / *_MAH 0 = off,
+        # BATT_LOW_TIMER (s) for the voltage, BATT_FS_LOW_ACT / BATT_FS_CRT_ACT 0 none, 1 Land, 2 RTL
+        cells = self.battery.params.cells
+        self.batt = {"BATT_LOW_VOLT": 3.5 * cells, "BATT_CRT_VOLT": 0.0, "BATT_LOW_MAH": 0.0, "BATT_CRT_MAH": 0.0,
+                     "BATT_LOW_TIMER": 10.0, "BATT_FS_LOW_ACT": 0, "BATT_FS_CRT_ACT": 0}
+        self._batt_since: list[float | None] = [None, None]  # voltage below low / critical since (s)
+        # RTL: ArduCopter's return altitude, no descend stage, RTL_LOIT_TIME above home
+        self.rtl_alt_m, self.rtl_climb_min_m, self.rtl_cone_slope = 15.0, 0.0, 3.0
+        self.autopilot.return_altitude_rule = self._return_altitude
+        self.autopilot.set_config(replace(self.autopilot.config, rtl_descend_alt_m=NO_DESCEND_ALT_M,
+                                          rtl_land_delay_s=5.0))
+
+    def battery_failsafe(self, t_s: float) -> None:
+        """AP_BattMonitor::check_failsafes: low / critical by voltage (held BATT_LOW_TIMER) or by
+        remaining mAh (at once); a rising level raises "Battery 1 is low/critical" and, armed in
+        the air, BATT_FS_LOW_ACT / BATT_FS_CRT_ACT (1 Land, 2 RTL; LAND is never left for RTL)."""
+        b, cfg = self.battery, self.batt
+        v = b.voltage_v
+        left_mah = b.params.capacity_mah * b.remaining
+        level = 0
+        for k, (volt, mah) in enumerate((("BATT_LOW_VOLT", "BATT_LOW_MAH"), ("BATT_CRT_VOLT", "BATT_CRT_MAH"))):
+            by_volt = cfg[volt] > 0.0 and v < cfg[volt]
+            since = self._batt_since[k]
+            self._batt_since[k] = (t_s if since is None else since) if by_volt else None
+            held = by_volt and t_s - self._batt_since[k] >= cfg["BATT_LOW_TIMER"] - 1e-9
+            if held or (cfg[mah] > 0.0 and left_mah < cfg[mah]):
+                level = k + 1
+        if level > self.battery_level:
+            word = "low" if level == 1 else "critical"
+            self.event(Severity.CRITICAL, f"Battery 1 is {word} {v:.2f}V used {b.consumed_mah:.0f} mAh")
+            act = int(cfg["BATT_FS_LOW_ACT" if level == 1 else "BATT_FS_CRT_ACT"])
+            c = self.commander
+            mode = CopterMode.LAND if act == 1 else (CopterMode.RTL if act == 2 else None)
+            if mode is not None and c.armed and not c.landed and c.mode is not CopterMode.LAND and c.mode is not mode:
+                if c.request_mode(t_s, mode).accepted:
+                    c.failsafe = True
+                    self.mode_changed()
+        self.battery_level = 1 if level == 1 else (2 if level == 2 else 0)
+
+    def _return_altitude(self, x_m: float, y_m: float, h_m: float) -> float:
+        return ardupilot_return_altitude(math.hypot(x_m, y_m), h_m, self.rtl_alt_m, self.rtl_climb_min_m,
+                                         self.rtl_cone_slope)
 
     # ---- parameters -----------------------------------------------------------------------
     def parameter_specs(self, sim_specs: list[ParamSpec]) -> list[ParamSpec]:
@@ -183,9 +238,31 @@ class ArduPilotPersonality(Personality):
         specs = ardupilot_parameter_specs(
             sim_specs=sim_specs, hover_thrust_norm=self.hover_thrust_norm, arming_delay_s=float(cfg.arming_delay_s),
             land_speed_cm_s=int(round(cfg.land_speed_m_s * 100.0)), system_id=cfg.system_id)
+        y, R = self.yaw_params, ParamType.REAL32
+        b, bp = self.batt, self.battery.params
+        specs = specs + [  # AP_BattMonitor (BATT_CAPACITY AP_Int32, *_VOLT / *_MAH / TIMER AP_Float, *_ACT AP_Int8)
+            ParamSpec("BATT_CAPACITY", ParamType.INT32, int(bp.capacity_mah), int(bp.capacity_mah),
+                      int(bp.capacity_mah), "mAh", "Battery capacity", Apply.READ_ONLY),
+            ParamSpec("BATT_LOW_VOLT", R, b["BATT_LOW_VOLT"], 0.0, 100.0, "V", "Low battery voltage (0: off)"),
+            ParamSpec("BATT_CRT_VOLT", R, b["BATT_CRT_VOLT"], 0.0, 100.0, "V", "Critical battery voltage (0: off)"),
+            ParamSpec("BATT_LOW_MAH", R, b["BATT_LOW_MAH"], 0.0, 100000.0, "mAh", "Low battery capacity left (0: off)"),
+            ParamSpec("BATT_CRT_MAH", R, b["BATT_CRT_MAH"], 0.0, 100000.0, "mAh", "Critical capacity left (0: off)"),
+            ParamSpec("BATT_LOW_TIMER", R, b["BATT_LOW_TIMER"], 0.0, 120.0, "s", "Voltage below a threshold this long"),
+            ParamSpec("BATT_FS_LOW_ACT", ParamType.INT8, 0, 0, 2, "", "Low battery action: 0 none, 1 Land, 2 RTL"),
+            ParamSpec("BATT_FS_CRT_ACT", ParamType.INT8, 0, 0, 2, "", "Critical battery action: 0 none, 1 Land, 2 RTL"),
+        ]
+        sr = int(round(self.config.ardupilot_stream_rate_hz))
+        specs = specs + [ParamSpec(name, ParamType.INT16, sr, sr, sr, "Hz",
+                                   "Stream rate of this group at boot (fxt sim sets it; ArduPilot: reboot required)",
+                                   Apply.READ_ONLY) for name in _SR_PARAMS.values()]
+        specs = specs + [  # ArduCopter's RTL parameters (AP_Int32 / AP_Float / AP_Int16 / AP_Int32)
+            ParamSpec("RTL_ALT", ParamType.INT32, 1500, 200, 300000, "cm", "RTL: return altitude above home"),
+            ParamSpec("RTL_CONE_SLOPE", R, 3.0, 0.0, 10.0, "", "RTL: cone slope near home (< 0.5: no cone)"),
+            ParamSpec("RTL_CLIMB_MIN", ParamType.INT16, 0, 0, 3000, "cm", "RTL: minimum climb before returning"),
+            ParamSpec("RTL_LOIT_TIME", ParamType.INT32, 5000, 0, 60000, "ms", "RTL: loiter above home before landing"),
+        ]
         if not self.strict:
             return specs
-        y, R = self.yaw_params, ParamType.REAL32
         return specs + [
             ParamSpec("ATC_INPUT_TC", R, y.input_tc, 0.0, 1.0, "s", "Attitude control input time constant"),
             ParamSpec("ATC_ACCEL_Y_MAX", R, round(math.degrees(y.accel_max_rad_s2) * 100.0, 3), 0.0, 72000.0,
@@ -217,6 +294,14 @@ class ArduPilotPersonality(Personality):
         table.bind("WPNAV_SPEED_UP", speed("speed_up_m_s"))
         table.bind("WPNAV_SPEED_DN", speed("speed_dn_m_s"))
         table.bind("LAND_SPEED", lambda v: self.set_land_speed(v * 0.01))
+        for name in ("BATT_LOW_VOLT", "BATT_CRT_VOLT", "BATT_LOW_MAH", "BATT_CRT_MAH", "BATT_LOW_TIMER",
+                     "BATT_FS_LOW_ACT", "BATT_FS_CRT_ACT"):
+            table.bind(name, lambda v, name=name: self.batt.__setitem__(name, v))
+        table.bind("RTL_ALT", lambda v: setattr(self, "rtl_alt_m", v * 0.01))
+        table.bind("RTL_CONE_SLOPE", lambda v: setattr(self, "rtl_cone_slope", float(v)))
+        table.bind("RTL_CLIMB_MIN", lambda v: setattr(self, "rtl_climb_min_m", v * 0.01))
+        table.bind("RTL_LOIT_TIME", lambda v: self.autopilot.set_config(
+            replace(self.autopilot.config, rtl_land_delay_s=v * 1e-3)))
         if self.strict:
             table.bind("ATC_INPUT_TC", lambda v: self._set_yaw_param(input_tc=max(float(v), 0.01)))
             table.bind("ATC_ACCEL_Y_MAX", lambda v: self._set_yaw_param(accel_max_rad_s2=math.radians(v * 0.01)))
@@ -248,6 +333,10 @@ class ArduPilotPersonality(Personality):
             return CommandResult.DENIED
         return self.commander.request_mode(t_s, p[1]).result
 
+    def rtl_command(self, t_s: float) -> CommandResult:
+        """MAV_CMD_NAV_RETURN_TO_LAUNCH: mode RTL."""
+        return self.commander.request_mode(t_s, CopterMode.RTL).result
+
     def set_mode_message(self, base_mode: int, custom_mode: int, t_s: float) -> None:
         c = self.commander
         before = c.mode
@@ -261,6 +350,11 @@ class ArduPilotPersonality(Personality):
 
     def mode_changed(self) -> None:
         self.guided.state = _G_HOLD  # a new GUIDED starts holding position, without a target
+
+    def default_stream_rates_hz(self) -> dict[int, float]:
+        """Each SRn_ group at ``ardupilot_stream_rate_hz`` on every link from boot."""
+        hz = float(self.config.ardupilot_stream_rate_hz)
+        return {mid: hz for group in _DATA_STREAMS.values() for mid in group}
 
     def data_stream_ids(self, stream_id: int) -> list[int] | None:
         """MAV_DATA_STREAM_ALL = 0: every group."""
@@ -346,8 +440,10 @@ class ArduPilotPersonality(Personality):
         if armed:
             if mode is CopterMode.LOITER:
                 ap_mode = FlightMode.HOLD
-            elif mode is CopterMode.LAND or mode is CopterMode.RTL:
+            elif mode is CopterMode.LAND:
                 ap_mode = FlightMode.LAND
+            elif mode is CopterMode.RTL:
+                ap_mode = FlightMode.RTL
             elif mode is CopterMode.GUIDED:
                 if g.state == _G_ANGLE and c.guided_target_stale(v.t_s):
                     g.state = _G_TIMEOUT  # level, keep yaw, zero climb rate: hold altitude from here

@@ -10,7 +10,8 @@
   of life for OFFBOARD; it is flown only in OFFBOARD. A setpoint that ignores thrust (bit 64) is
   not a setpoint (PX4 PR #27627); a q that is not a rotation is unusable.
 - Parameters bytewise; COM_OF_LOSS_T, COM_OBL_RC_ACT, COM_DISARM_*, MIS_TAKEOFF_ALT, MPC_LAND_SPEED,
-  RTL_RETURN_ALT; with ``strict_attitude`` PX4's yaw tracking and yaw-rate loop and their MC_*
+  RTL_RETURN_ALT / RTL_DESCEND_ALT / RTL_LAND_DELAY / RTL_MIN_DIST / RTL_CONE_ANG (AUTO.RTL, also by
+  MAV_CMD_NAV_RETURN_TO_LAUNCH); with ``strict_attitude`` PX4's yaw tracking and yaw-rate loop and their MC_*
   parameters (px4_attitude.py); with ``strict_streams`` PX4's stream rates per link (px4_streams.py).
 """
 
@@ -22,7 +23,7 @@ from typing import TYPE_CHECKING, Any
 
 from link.transport import mavlink
 from link.wire.frames import euler_to_quaternion, quaternion_to_euler
-from sim_vehicle.param_table import BYTEWISE, ParameterTable, ParamSpec, ParamType
+from sim_vehicle.param_table import BYTEWISE, Apply, ParameterTable, ParamSpec, ParamType
 from sim_vehicle.personality.base import (
     BASE_CAPABILITIES,
     IDENTITY_Q,
@@ -35,7 +36,7 @@ from sim_vehicle.personality.base import (
     Personality,
     SetpointVerdict,
 )
-from sim_vehicle.personality.common import CommandResult, FlightMode, as_int, clamp01, finite
+from sim_vehicle.personality.common import CommandResult, FlightMode, Severity, as_int, clamp01, finite
 from sim_vehicle.personality.px4_attitude import Px4Attitude
 from sim_vehicle.personality.px4_commander import Commander, CommanderConfig
 
@@ -79,6 +80,11 @@ class Px4Personality(Personality):
             offboard_loss_timeout_s=config.offboard_loss_timeout_s, takeoff_alt_m=config.takeoff_alt_m,
             offboard_loss_action=config.offboard_loss_action, px4_mode_after_disarm=config.px4_mode_after_disarm,
             hover_thrust_norm=self.hover_thrust_norm))
+        # low battery (commander_params / battery_params: BAT_LOW_THR, BAT_CRIT_THR,
+        # BAT_EMERGEN_THR as remaining fractions; COM_LOW_BAT_ACT 0 warn, 2 land at critical,
+        # 3 RTL at critical and land at emergency)
+        self.bat_thr = (0.15, 0.07, 0.05)
+        self.low_bat_act = 0
         self.setpoint = OffboardSetpoint()
         self._sp_applied = False
         # strict attitude: PX4's yaw tracking and yaw-rate loop (px4_attitude.py); else the
@@ -87,9 +93,33 @@ class Px4Personality(Personality):
 
     # ---- parameters -----------------------------------------------------------------------
     def parameter_specs(self, sim_specs: list[ParamSpec]) -> list[ParamSpec]:
-        rtl = ParamSpec("RTL_RETURN_ALT", ParamType.REAL32, self.autopilot.config.rtl_return_alt_m, 0.0, 150.0,
-                        "m", "RTL: return altitude above home (reduced near home by RTL_CONE_ANG)")
-        return sim_specs + [rtl] + (self.attitude.specs() if self.attitude is not None else [])
+        a, R, I = self.autopilot.config, ParamType.REAL32, ParamType.INT32
+        rtl = [  # PX4's RTL parameters, ranges and defaults (rtl_params.c, v1.15)
+            ParamSpec("RTL_RETURN_ALT", R, a.rtl_return_alt_m, 0.0, 150.0,
+                      "m", "RTL: return altitude above home (reduced near home by RTL_CONE_ANG)"),
+            ParamSpec("RTL_DESCEND_ALT", R, a.rtl_descend_alt_m, 2.0, 100.0, "m",
+                      "RTL: descend to this altitude above home, then RTL_LAND_DELAY, then land"),
+            ParamSpec("RTL_LAND_DELAY", R, a.rtl_land_delay_s, -1.0, 300.0, "s",
+                      "RTL: hover this long at RTL_DESCEND_ALT before landing (-1: never land)"),
+            ParamSpec("RTL_MIN_DIST", R, a.rtl_min_dist_m, 0.5, 100.0, "m",
+                      "RTL: within this distance of home the return altitude follows the cone"),
+            ParamSpec("RTL_CONE_ANG", I, int(a.rtl_cone_deg), 0, 90, "deg",
+                      "RTL: half angle of the return-altitude cone above home (0: no cone)",
+                      choices=(0, 25, 45, 65, 80, 90)),
+        ]
+        bp = self.battery.params
+        bat = [
+            ParamSpec("BAT1_N_CELLS", I, bp.cells, bp.cells, bp.cells, "", "Battery: cells in series", Apply.READ_ONLY),
+            ParamSpec("BAT1_CAPACITY", R, bp.capacity_mah, bp.capacity_mah, bp.capacity_mah, "mAh",
+                      "Battery: capacity", Apply.READ_ONLY),
+            ParamSpec("BAT_LOW_THR", R, self.bat_thr[0], 0.12, 0.5, "", "Low battery warning (remaining fraction)"),
+            ParamSpec("BAT_CRIT_THR", R, self.bat_thr[1], 0.05, 0.5, "", "Critical battery (remaining fraction)"),
+            ParamSpec("BAT_EMERGEN_THR", R, self.bat_thr[2], 0.03, 0.5, "", "Emergency battery (remaining fraction)"),
+            ParamSpec("COM_LOW_BAT_ACT", I, self.low_bat_act, 0, 3, "",
+                      "Low-battery action: 0 warning, 2 land at critical, 3 RTL at critical and land at emergency",
+                      choices=(0, 2, 3)),
+        ]
+        return sim_specs + rtl + bat + (self.attitude.specs() if self.attitude is not None else [])
 
     def bind_parameters(self, table: ParameterTable) -> None:
         if self.attitude is not None:
@@ -101,8 +131,45 @@ class Px4Personality(Personality):
         table.bind("COM_DISARM_PRFLT", setter(disarm_preflight_s=float))
         table.bind("MIS_TAKEOFF_ALT", self._set_takeoff_alt)
         table.bind("MPC_LAND_SPEED", self.set_land_speed)
-        table.bind("RTL_RETURN_ALT", lambda v: self.autopilot.set_config(
-            replace(self.autopilot.config, rtl_return_alt_m=float(v))))
+        for k, name in enumerate(("BAT_LOW_THR", "BAT_CRIT_THR", "BAT_EMERGEN_THR")):
+            table.bind(name, lambda v, k=k: self._set_bat_thr(k, float(v)))
+        table.bind("COM_LOW_BAT_ACT", lambda v: setattr(self, "low_bat_act", int(v)))
+        for name, fld in (("RTL_RETURN_ALT", "rtl_return_alt_m"), ("RTL_DESCEND_ALT", "rtl_descend_alt_m"),
+                          ("RTL_LAND_DELAY", "rtl_land_delay_s"), ("RTL_MIN_DIST", "rtl_min_dist_m")):
+            table.bind(name, lambda v, fld=fld: self.autopilot.set_config(
+                replace(self.autopilot.config, **{fld: float(v)})))
+        # PX4 constrains the half angle to [1, 89] deg: 0 acts as 1 deg, a cone so narrow that the
+        # vehicle climbs to (almost) the full return altitude anywhere past NAV_ACC_RAD
+        table.bind("RTL_CONE_ANG", lambda v: self.autopilot.set_config(
+            replace(self.autopilot.config, rtl_cone_deg=max(float(v), 1.0))))
+
+    def _set_bat_thr(self, k: int, value: float) -> None:
+        thr = list(self.bat_thr)
+        thr[k] = value
+        if not thr[0] > thr[1] > thr[2]:
+            raise ValueError("needs BAT_LOW_THR > BAT_CRIT_THR > BAT_EMERGEN_THR")
+        self.bat_thr = tuple(thr)
+
+    def battery_failsafe(self, t_s: float) -> None:
+        """PX4's battery levels from the remaining charge: a warning when the level rises, and
+        COM_LOW_BAT_ACT's action (taken only armed in the air, not deferred here)."""
+        r = self.battery.remaining
+        low, crit, emerg = self.bat_thr
+        level = 3 if r <= emerg else (2 if r <= crit else (1 if r <= low else 0))
+        if level > self.battery_level:
+            pct = round(r * 100.0)
+            if level == 1:
+                self.event(Severity.WARNING, f"Low battery level ({pct} %), return advised")
+            elif level == 2:
+                self.event(Severity.CRITICAL, f"Critical battery level ({pct} %), land now")
+            else:
+                self.event(Severity.EMERGENCY, f"Emergency battery level ({pct} %), land immediately")
+            act, c = self.low_bat_act, self.commander
+            if level >= 2 and (act == 2 or (act == 3 and level == 3)):
+                c.enter_failsafe(t_s, FlightMode.LAND, "Failsafe: battery, landing")
+            elif level == 2 and act == 3:
+                c.enter_failsafe(t_s, FlightMode.RTL, "Failsafe: battery, returning")
+        self.battery_level = level
 
     def _set_takeoff_alt(self, alt_m: float) -> None:
         self.commander.set_config(replace(self.commander.config, takeoff_alt_m=alt_m))
@@ -132,6 +199,10 @@ class Px4Personality(Personality):
 
     def takeoff_command(self, t_s: float) -> CommandResult:
         return self.commander.request_takeoff(t_s).result
+
+    def rtl_command(self, t_s: float) -> CommandResult:
+        """MAV_CMD_NAV_RETURN_TO_LAUNCH: AUTO.RTL."""
+        return self.commander.request_mode(t_s, FlightMode.RTL).result
 
     def set_mode_message(self, base_mode: int, custom_mode: int, t_s: float) -> None:
         mode = FlightMode.from_custom_mode(custom_mode) if base_mode & 1 else None
