@@ -452,7 +452,7 @@ class FlightActions:
         self._landing_requested = True
         s = self.session.latest_sample
         if s is not None:
-            self._land_h0, self.land_climb_m = -s.z, 0.0
+            self._land_h0, self.land_climb_m, self.land_descent_m_s = -s.z, 0.0, s.vz
         res = await self.session.land()
         if not res.accepted:
             self._landing_requested = False

@@ -172,6 +172,7 @@ class FlightCore(FlightActions):
         # Climb after LAND was requested (m; None: no LAND yet): the altitude then, and the most above it.
         self._land_h0: float | None = None
         self.land_climb_m: float | None = None
+        self.land_descent_m_s: float | None = None  # climb rate (down +) when LAND was requested
         self._armed_by_us = False  # our arm was accepted (and no disarm seen since)
         # Another controller (issue 11): the thrusts we sent lately, against the autopilot's
         # ATTITUDE_TARGET echo of the thrust it follows (PX4 and the emulator echo it exactly).

@@ -84,7 +84,7 @@ def result_from_core(core: FlightCore, scenario: Scenario, model: NominalModel, 
     flown = flown_part(scenario, flown_s) if exit_code else scenario
     metrics = compute_flight_metrics(columns, flown)
     # the hand-over to the vehicle's own LAND (judged: PX4 starts it from the measured acceleration)
-    metrics["landing"] = {"climb_m": core.land_climb_m}
+    metrics["landing"] = {"climb_m": core.land_climb_m, "descent_m_s": core.land_descent_m_s}
     if core.crashed:
         outcome = "crashed"
     elif diverged:
