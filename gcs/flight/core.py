@@ -50,6 +50,7 @@ from link.streamer import LockstepDriver, SetpointStreamer
 
 STALE_SAMPLE_S = 0.5  # no fresh telemetry for this long while flying -> stop sending, fail
 HOUSEKEEPING_HZ = 10.0
+LAND_CLIMB_UNTIL_DROP_M = 0.2  # the climb after LAND is measured until the vehicle is this far below
 # ATTITUDE_TARGET echo (another controller): its thrust matches one of the last ECHO_WINDOW we sent
 # (a float32 round trip is ~1e-7), once ECHO_LEARN housekeeping ticks have shown that the autopilot
 # echoes ours; ECHO_MISSES of the last ECHO_MISS_WINDOW ticks (1 s) with a thrust we never sent are
@@ -337,7 +338,11 @@ class FlightCore(FlightActions):
         h0 = self._land_h0
         if ph is Phase.LANDING and sample is not None and h0 is not None:
             climb = -sample.z - h0
-            if climb > self.land_climb_m:
+            if climb < -LAND_CLIMB_UNTIL_DROP_M:
+                # descending for good: measured no further (PX4 SIH's height estimate drifts up to
+                # 1.5 m once on the ground, truth unmoved: ULog), a climb is the hand-over's
+                self._land_h0 = None
+            elif climb > self.land_climb_m:
                 self.land_climb_m = climb
         if ph is Phase.SPOOL:
             self._spool_period(t, sample)
