@@ -53,9 +53,10 @@ HOUSEKEEPING_HZ = 10.0
 LAND_CLIMB_UNTIL_DROP_M = 0.2  # the climb after LAND is measured until the vehicle is this far below
 # ATTITUDE_TARGET echo (another controller): its thrust matches one of the last ECHO_WINDOW we sent
 # (a float32 round trip is ~1e-7), once ECHO_LEARN housekeeping ticks have shown that the autopilot
-# echoes ours; ECHO_MISSES of the last ECHO_MISS_WINDOW ticks (1 s) with a thrust we never sent are
-# someone else's.
-ECHO_WINDOW, ECHO_TOLERANCE, ECHO_LEARN, ECHO_MISS_WINDOW, ECHO_MISSES = 64, 1e-4, 5, 10, 4
+# echoes ours; ECHO_MISSES of the last ECHO_MISS_WINDOW ticks (2 s) with a thrust we never sent are
+# someone else's, if a later HEARTBEAT still says the offboard mode (a failsafe echoes its own
+# thrust before its mode shows: that is a mode change, handed over as such).
+ECHO_WINDOW, ECHO_TOLERANCE, ECHO_LEARN, ECHO_MISS_WINDOW, ECHO_MISSES = 64, 1e-4, 5, 20, 8
 # A stall of our own loop longer than this share of the vehicle's setpoint timeout (PX4
 # COM_OF_LOSS_T 1 s, ArduPilot GUID_TIMEOUT 3 s) stops the flight; shorter ones are survived,
 # counted and reported (loop.stalls), and the next period acts on a fresh sample.
@@ -181,6 +182,7 @@ class FlightCore(FlightActions):
         self._echo_seen = 0
         self._echo_matched = 0
         self._echo_misses: collections.deque[bool] = collections.deque(maxlen=ECHO_MISS_WINDOW)
+        self._echo_suspect_hb: float | None = None  # the last HEARTBEAT's time when the echo turned foreign
         self._controlled_since: float | None = None  # monotonic time control began (housekeeping)
         self._spool_t0: float | None = None
         self.handed_over = False  # the vehicle left our control (disarmed, a pilot took over): never LAND over it
@@ -350,13 +352,21 @@ class FlightCore(FlightActions):
             send_idle(self.session, self.mode, yaw, profile=self.profile)
 
     def _vehicle_still_ours(self, sample) -> bool:
-        """False (and control stopped) when the vehicle disarmed without us or its telemetry is stale."""
-        if self.session.state.armed:
+        """False (and control stopped) when the vehicle disarmed without us, left the offboard mode
+        without us (a pilot, another GCS, its failsafe: checked every period, so not one more
+        setpoint period follows the HEARTBEAT that shows it) or its telemetry is stale."""
+        st = self.session.state
+        if st.armed:
             self._seen_armed = True
         elif self._seen_armed and self.offboard_confirmed:
             # armed, then not: a disarm we did not command (a kill switch, another GCS, a crash).
             # (Not before the first armed HEARTBEAT: PX4 sends it at 1 Hz, after the arm ACK.)
             self._hand_over("the vehicle disarmed (not by us): stopped sending setpoints")
+            return False
+        if (self.offboard_confirmed and st.mode_name != self.profile.offboard_mode
+                and not self._landing_requested):
+            self._hand_over(f"vehicle left {self.profile.offboard_mode} (now {st.mode_name}): "
+                            f"it is someone else's now, nothing more sent or commanded")
             return False
         if not self.lockstep:
             now = time.monotonic()
@@ -669,6 +679,7 @@ class FlightCore(FlightActions):
             self._controlled_since = None
             self._echo_matched = 0
             self._echo_misses.clear()
+            self._echo_suspect_hb = None
         if self.phase is Phase.LANDING and not st.armed:
             self._set_phase(Phase.IDLE)
         if self.live_bounds:
@@ -697,9 +708,17 @@ class FlightCore(FlightActions):
         if ours:
             self._echo_matched += 1
         elif self._echo_matched >= ECHO_LEARN and sum(self._echo_misses) >= ECHO_MISSES:
-            # (a window, not a streak: two streams interleaved make the echo alternate)
-            self._hand_over(f"the vehicle follows thrust {echo:.3f}, none of ours (last {self._recent_thrusts[-1]:.3f}): "
-                            f"another controller is flying it; stopped sending ours")
+            # (a window, not a streak: two streams interleaved make the echo alternate.) Another
+            # controller only if a HEARTBEAT newer than the suspicion still says the offboard mode:
+            # a failsafe's own thrust is echoed before its mode shows (PX4 sends HEARTBEAT at 1 Hz).
+            hb = st.last_heartbeat_monotonic
+            if self._echo_suspect_hb is None:
+                self._echo_suspect_hb = hb
+            elif hb > self._echo_suspect_hb and st.mode_name == self.profile.offboard_mode:
+                self._hand_over(f"the vehicle follows thrust {echo:.3f}, none of ours (last {self._recent_thrusts[-1]:.3f}) "
+                                f"in {st.mode_name}: another controller is flying it; stopped sending ours")
+            return
+        self._echo_suspect_hb = None
 
     def _publish_vehicle_state(self, now: float) -> None:
         """Vehicle, link and loop fields (10 Hz; rates over about 1 s)."""
