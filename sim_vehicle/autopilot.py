@@ -27,6 +27,18 @@ corrected eqs. 4-5, E4/E5); the result drives ``SimVehicle.set_attitude_target``
   ``rtl_land_delay_s`` (RTL_LAND_DELAY; < 0 hovers for ever), then land as LAND does. A
   personality with another rule for the return altitude (ArduPilot's RTL_ALT and cone slope) sets
   ``Autopilot.return_altitude_rule``.
+- External targets (OFFBOARD / GUIDED position, velocity and acceleration setpoints,
+  :class:`PositionTarget`, set by ``set_target``): per axis (x/y together, h) the most
+  significant quantity given is flown, the rest is feed-forward: a position moves the reference
+  towards it at ``target_xy_speed_m_s`` / ``target_up_speed_m_s`` / ``target_down_speed_m_s``
+  (accelerating and braking at ``target_accel_m_s2``, so a far target is not a step into the
+  tilt limit), a velocity is ramped to at ``target_accel_m_s2`` and integrated into the
+  position reference (kept within ``target_lead_m`` of the vehicle), an acceleration alone goes
+  straight to the tilt/thrust mapping; a given velocity / acceleration rides along a position as
+  feed-forward. Yaw: the given angle, else the given rate integrated, else held. Landed, a
+  target is flown only once it asks to leave the ground (PX4 mc_pos_control's offboard
+  ``want_takeoff``: position above, velocity or acceleration up) and only if
+  ``targets_take_off`` (ArduPilot GUIDED needs MAV_CMD_NAV_TAKEOFF first).
 - Idle (rotors at the armed idle) when disarmed, or landed in HOLD/LAND/RTL.
 
 Capture happens whenever the controller becomes active or the mode changes, so every mode starts
@@ -45,10 +57,15 @@ from controllers.pid import PidAxis, PidGains
 from controllers.types import StateEstimate
 from sim_vehicle.personality.common import FlightMode
 
-__all__ = ["AutopilotConfig", "AutopilotOutput", "Autopilot", "ardupilot_return_altitude", "NO_DESCEND_ALT_M"]
+__all__ = ["AutopilotConfig", "AutopilotOutput", "Autopilot", "ardupilot_return_altitude", "NO_DESCEND_ALT_M",
+           "PositionTarget", "TAKEOFF_WANT_MARGIN_M"]
 
 # rtl_descend_alt_m for an autopilot without PX4's descend stage (ArduPilot lands from the return altitude)
 NO_DESCEND_ALT_M = 1.0e6
+# a landed vehicle takes a position target as a take-off request once it is this far above (m):
+# PX4 takes any height above, but sensor noise on the ground must not start a take-off here
+TAKEOFF_WANT_MARGIN_M = 0.1
+_NAN = math.nan
 
 
 def _altitude_gains() -> PidGains:
@@ -76,6 +93,11 @@ class AutopilotConfig:
     rtl_descend_alt_m [RTL_DESCEND_ALT] (m above home), rtl_descend_speed_m_s [MPC_Z_V_AUTO_DN]
     (m/s), rtl_land_delay_s [RTL_LAND_DELAY] (s; < 0: hover above home, never land).
     land_jerk_m_s3 [MPC_JERK_AUTO]: jerk limit of LAND's vertical trajectory (m/s^3).
+    target_xy_speed_m_s [MPC_XY_VEL_MAX / WPNAV_SPEED], target_up_speed_m_s [MPC_Z_VEL_MAX_UP /
+    WPNAV_SPEED_UP], target_down_speed_m_s [MPC_Z_VEL_MAX_DN / WPNAV_SPEED_DN]: how fast the
+    reference runs towards an external position target (m/s; the Mambo's, not a 2 kg quad's);
+    target_accel_m_s2: its acceleration and braking, and the ramp of velocity targets (m/s^2);
+    target_lead_m: a velocity target's integrated position stays this close to the vehicle (m).
     """
 
     takeoff_alt_m: float = 1.0
@@ -98,12 +120,18 @@ class AutopilotConfig:
     rtl_descend_alt_m: float = 30.0
     rtl_descend_speed_m_s: float = 1.5
     rtl_land_delay_s: float = 0.0
+    target_xy_speed_m_s: float = 2.0
+    target_up_speed_m_s: float = 1.0
+    target_down_speed_m_s: float = 0.7
+    target_accel_m_s2: float = 2.0
+    target_lead_m: float = 0.5
 
     def __post_init__(self) -> None:
         for name in ("takeoff_alt_m", "climb_speed_m_s", "land_speed_m_s", "land_lead_m", "land_ramp_s",
                      "vertical_accel_m_s2", "rtl_return_alt_m", "rtl_min_dist_m", "rtl_cone_deg",
                      "nav_acc_rad_m", "rtl_speed_m_s", "home_tol_m", "land_jerk_m_s3", "rtl_descend_alt_m",
-                     "rtl_descend_speed_m_s"):
+                     "rtl_descend_speed_m_s", "target_xy_speed_m_s", "target_up_speed_m_s",
+                     "target_down_speed_m_s", "target_accel_m_s2", "target_lead_m"):
             require_positive(name, getattr(self, name))
         d = self.rtl_land_delay_s
         if not (isinstance(d, (int, float)) and not isinstance(d, bool) and math.isfinite(d)):
@@ -128,6 +156,50 @@ def ardupilot_return_altitude(dist_m: float, h_m: float, rtl_alt_m: float, climb
     if cone_slope >= 0.5:
         target = max(h_m, min(target, max(dist_m * cone_slope, h_m + 2.5)))
     return target
+
+
+def _given(v: float) -> bool:
+    return v - v == 0.0  # finite (NaN = not given; inf is refused by PositionTarget)
+
+
+@dataclass(frozen=True, slots=True)
+class PositionTarget:
+    """An external setpoint in the local NED frame (home at 0, 0, 0; SI): position (m), velocity
+    (m/s), acceleration (m/s^2, without gravity: 0 hovers), yaw (rad) and yaw rate (rad/s). NaN =
+    not given (as PX4's trajectory_setpoint); inf is refused. x and y come in pairs (both given
+    or neither), and each axis (x/y, z) needs one of position, velocity or acceleration (PX4
+    PositionControl::_inputValid): ValueError otherwise."""
+
+    x_m: float = _NAN
+    y_m: float = _NAN
+    z_m: float = _NAN
+    vx_m_s: float = _NAN
+    vy_m_s: float = _NAN
+    vz_m_s: float = _NAN
+    ax_m_s2: float = _NAN
+    ay_m_s2: float = _NAN
+    az_m_s2: float = _NAN
+    yaw_rad: float = _NAN
+    yaw_rate_rad_s: float = _NAN
+
+    def __post_init__(self) -> None:
+        for name in self.__slots__:
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or math.isinf(v):
+                raise ValueError(f"{name} must be a finite number or NaN (not given), got {v!r}")
+        for a, b in (("x_m", "y_m"), ("vx_m_s", "vy_m_s"), ("ax_m_s2", "ay_m_s2")):
+            if _given(getattr(self, a)) != _given(getattr(self, b)):
+                raise ValueError(f"{a} and {b} must be given together")
+        if not (_given(self.x_m) or _given(self.vx_m_s) or _given(self.ax_m_s2)):
+            raise ValueError("x/y need a position, velocity or acceleration")
+        if not (_given(self.z_m) or _given(self.vz_m_s) or _given(self.az_m_s2)):
+            raise ValueError("z needs a position, velocity or acceleration")
+
+    def wants_up(self, h_m: float) -> bool:
+        """Whether this target asks a landed vehicle at altitude ``h_m`` (m, up) to take off
+        (PX4 mc_pos_control, offboard: position above, velocity up or acceleration up)."""
+        return ((_given(self.z_m) and -self.z_m > h_m + TAKEOFF_WANT_MARGIN_M)
+                or (_given(self.vz_m_s) and self.vz_m_s < 0.0) or (_given(self.az_m_s2) and self.az_m_s2 < 0.0))
 
 
 class AutopilotOutput:
@@ -157,7 +229,8 @@ class Autopilot:
         "config", "gravity", "max_thrust_n", "out", "_px", "_py", "_pz", "_mode", "_active",
         "_x_ref", "_y_ref", "_h_ref", "_yaw_ref", "_vh_ref", "_ramp", "_from_takeoff",
         "_cos_floor", "_rtl_phase", "_rtl_alt", "_ah_ref", "_a_up", "_prev_vh", "_rtl_t",
-        "return_altitude_rule",
+        "return_altitude_rule", "targets_take_off", "_target", "_tgt", "_vx_ref", "_vy_ref", "_ff", "_xy_speed",
+        "_direct", "_takeoff_alt",
     )
 
     def __init__(self, max_thrust_n: float, gravity_m_s2: float = 9.81,
@@ -176,6 +249,10 @@ class Autopilot:
         self._cos_floor = math.cos(self.config.tilt_floor_rad)
         # (x_m, y_m, h_m) -> return altitude (m above home); None = PX4's (return_altitude)
         self.return_altitude_rule: Callable[[float, float, float], float] | None = None
+        # whether a landed vehicle takes off for an external target that asks to (PX4 yes;
+        # ArduPilot GUIDED no: it needs MAV_CMD_NAV_TAKEOFF)
+        self.targets_take_off = True
+        self._target: PositionTarget | None = None
         self.reset()
 
     def reset(self) -> None:
@@ -193,6 +270,16 @@ class Autopilot:
         self._ah_ref = 0.0  # LAND's reference vertical acceleration (m/s^2, up)
         self._a_up = 0.0  # measured vertical acceleration, low-passed (m/s^2, up)
         self._prev_vh: float | None = None
+        # external targets: the target's position, extrapolated with its velocity between
+        # messages (x, y, h), the horizontal velocity reference, the acceleration feed-forward
+        # (x, y, h up), the reference's speed towards a horizontal position target, and which
+        # channels (x/y, h) fly the target's acceleration directly
+        self._tgt = [0.0, 0.0, 0.0]
+        self._vx_ref = self._vy_ref = 0.0
+        self._ff = [0.0, 0.0, 0.0]
+        self._xy_speed = 0.0
+        self._direct = [False, False]
+        self._takeoff_alt: float | None = None  # this take-off's altitude (m above home); None = config
         self.out.idle = True
         self.out.thrust_norm = 0.0
 
@@ -219,6 +306,55 @@ class Autopilot:
         """Current (x_m, y_m, h_m, yaw_rad) reference (NED x/y, h up)."""
         return self._x_ref, self._y_ref, self._h_ref, self._yaw_ref
 
+    @property
+    def target(self) -> PositionTarget | None:
+        """The external target flown in OFFBOARD (None: none, OFFBOARD idles)."""
+        return self._target
+
+    @property
+    def velocity_reference(self) -> tuple[float, float, float]:
+        """Current (vx, vy, vz) velocity reference (m/s, NED)."""
+        return self._vx_ref, self._vy_ref, -self._vh_ref
+
+    @property
+    def feed_forward(self) -> tuple[float, float, float]:
+        """The acceleration feed-forward (north, east, up; m/s^2) of the target flown (else 0)."""
+        return self._ff[0], self._ff[1], self._ff[2]
+
+    @property
+    def direct_axes(self) -> tuple[bool, bool]:
+        """Whether x/y and h fly the target's acceleration alone (no position/velocity loop)."""
+        return self._direct[0], self._direct[1]
+
+    @property
+    def target_active(self) -> bool:
+        """Whether the last update flew the external target (not idle on the ground)."""
+        return self._active and self._mode is FlightMode.OFFBOARD
+
+    def set_target(self, target: PositionTarget | None) -> None:
+        """The external target flown in OFFBOARD from now on (None: idle in OFFBOARD). A new
+        target restarts its extrapolation from the given position."""
+        if target is not None and not isinstance(target, PositionTarget):
+            raise ValueError(f"target must be a PositionTarget or None, got {type(target).__name__}")
+        self._target = target
+        if target is not None:
+            tg = self._tgt
+            if _given(target.x_m):
+                tg[0], tg[1] = target.x_m, target.y_m
+            if _given(target.z_m):
+                tg[2] = -target.z_m
+
+    @property
+    def takeoff_altitude_m(self) -> float:
+        """The altitude TAKEOFF climbs to (m above home): this take-off's, else MIS_TAKEOFF_ALT."""
+        return self._takeoff_alt if self._takeoff_alt is not None else self.config.takeoff_alt_m
+
+    def set_takeoff_altitude(self, alt_m: float | None) -> None:
+        """This take-off's altitude (m above home, > 0; None = the configured takeoff_alt_m)."""
+        if alt_m is not None:
+            require_positive("alt_m", alt_m)
+        self._takeoff_alt = None if alt_m is None else float(alt_m)
+
     def _capture(self, mode: FlightMode, est: StateEstimate) -> None:
         prev = self._mode if self._active else None
         self._px.reset()
@@ -228,12 +364,18 @@ class Autopilot:
         h = -est.z_m
         if mode is FlightMode.HOLD and prev is FlightMode.TAKEOFF:
             # Keep the take-off column and altitude (the switch happens just below the top).
-            self._h_ref = self.config.takeoff_alt_m
+            self._h_ref = self.takeoff_altitude_m
         else:
             self._x_ref, self._y_ref, self._yaw_ref = est.x_m, est.y_m, est.yaw_rad
             self._h_ref = h
         self._vh_ref = 0.0
         self._ah_ref = 0.0
+        self._vx_ref = self._vy_ref = self._xy_speed = 0.0
+        self._ff[0] = self._ff[1] = self._ff[2] = 0.0
+        self._direct[0] = self._direct[1] = False
+        if mode is FlightMode.OFFBOARD:
+            # a target flown from here: start from the vehicle's motion, not from rest
+            self._vx_ref, self._vy_ref, self._vh_ref = est.vx_m_s, est.vy_m_s, -est.vz_m_s
         if mode is FlightMode.LAND:
             # FlightTaskAuto: the trajectory starts from the vehicle's velocity and acceleration
             self._vh_ref = -est.vz_m_s
@@ -269,7 +411,7 @@ class Autopilot:
         h = -est.z_m
         dv = c.vertical_accel_m_s2 * dt
         if mode is FlightMode.TAKEOFF:
-            target = c.takeoff_alt_m
+            target = self.takeoff_altitude_m
             # Climb speed ramps up, and down again over the last stretch (v^2 = 2 a d).
             to_go = target - self._h_ref
             v_max = min(c.climb_speed_m_s, math.sqrt(2.0 * c.vertical_accel_m_s2 * to_go)) if to_go > 0 else 0.0
@@ -325,6 +467,82 @@ class Autopilot:
         else:
             self._vh_ref = 0.0
 
+    def _advance_target(self, est: StateEstimate, dt: float) -> None:
+        """Move the references one period towards the external target (module docstring)."""
+        t, c, tg, ff = self._target, self.config, self._tgt, self._ff
+        acc = c.target_accel_m_s2
+        v0x, v0y, v0h = self._vx_ref, self._vy_ref, self._vh_ref
+        dv = acc * dt
+        # ---- horizontal: position, else velocity, else acceleration
+        vtx = t.vx_m_s if _given(t.vx_m_s) else 0.0
+        vty = t.vy_m_s if _given(t.vy_m_s) else 0.0
+        ff[0], ff[1] = (t.ax_m_s2, t.ay_m_s2) if _given(t.ax_m_s2) else (0.0, 0.0)
+        self._direct[0] = False
+        if _given(t.x_m):
+            tg[0] += vtx * dt  # the target moves with its own velocity between messages
+            tg[1] += vty * dt
+            ex, ey = tg[0] - self._x_ref, tg[1] - self._y_ref
+            d = math.hypot(ex, ey)
+            s = min(self._xy_speed + dv, c.target_xy_speed_m_s, math.sqrt(2.0 * acc * d))
+            step = min(s * dt, d)
+            self._xy_speed = step / dt
+            ux, uy = (ex / d, ey / d) if d > 0.0 else (0.0, 0.0)
+            self._x_ref += ux * step + vtx * dt
+            self._y_ref += uy * step + vty * dt
+            self._vx_ref = ux * self._xy_speed + vtx
+            self._vy_ref = uy * self._xy_speed + vty
+        elif _given(t.vx_m_s):
+            ex, ey = vtx - self._vx_ref, vty - self._vy_ref
+            d = math.hypot(ex, ey)
+            k = 1.0 if d <= dv else dv / d
+            self._vx_ref += k * ex
+            self._vy_ref += k * ey
+            lead = c.target_lead_m
+            self._x_ref = min(max(self._x_ref + self._vx_ref * dt, est.x_m - lead), est.x_m + lead)
+            self._y_ref = min(max(self._y_ref + self._vy_ref * dt, est.y_m - lead), est.y_m + lead)
+        else:  # acceleration only: no position / velocity feedback; references follow the vehicle
+            self._direct[0] = True
+            self._x_ref, self._y_ref, self._vx_ref, self._vy_ref = est.x_m, est.y_m, est.vx_m_s, est.vy_m_s
+        # ---- vertical (h up)
+        vth = -t.vz_m_s if _given(t.vz_m_s) else 0.0
+        ff[2] = -t.az_m_s2 if _given(t.az_m_s2) else 0.0
+        self._direct[1] = False
+        h = -est.z_m
+        if _given(t.z_m):
+            tg[2] += vth * dt
+            e = tg[2] - self._h_ref
+            vc = self._vh_ref - vth  # the reference's own closing speed (signed, up)
+            v_max = c.target_up_speed_m_s if e > 0.0 else c.target_down_speed_m_s
+            want = math.copysign(min(v_max, math.sqrt(2.0 * acc * abs(e))), e)
+            vc = min(vc + dv, want) if want > vc else max(vc - dv, want)
+            step = vc * dt
+            if step * e > 0.0 and abs(step) >= abs(e):  # arrives this period
+                step, vc = e, e / dt
+            self._h_ref += step + vth * dt
+            self._vh_ref = vc + vth
+        elif _given(t.vz_m_s):
+            vr = self._vh_ref
+            self._vh_ref = min(vr + dv, vth) if vth > vr else max(vr - dv, vth)
+            lead = c.target_lead_m
+            self._h_ref = min(max(self._h_ref + self._vh_ref * dt, h - lead), h + lead)
+        else:
+            self._direct[1] = True
+            self._h_ref, self._vh_ref = h, -est.vz_m_s
+        # the reference's own acceleration rides along as feed-forward, so the vehicle does not
+        # lag the reference while it speeds up and overshoot the speed limit catching up
+        lim = 2.0 * acc
+        if not self._direct[0]:
+            ff[0] += min(max((self._vx_ref - v0x) / dt, -lim), lim)
+            ff[1] += min(max((self._vy_ref - v0y) / dt, -lim), lim)
+        if not self._direct[1]:
+            ff[2] += min(max((self._vh_ref - v0h) / dt, -lim), lim)
+        # ---- yaw: the angle, else the rate integrated, else held
+        if _given(t.yaw_rad):
+            self._yaw_ref = t.yaw_rad
+        elif _given(t.yaw_rate_rad_s):
+            y = self._yaw_ref + t.yaw_rate_rad_s * dt
+            self._yaw_ref = math.atan2(math.sin(y), math.cos(y)) if abs(y) > math.pi else y
+
     def update(self, mode: FlightMode, est: StateEstimate, dt: float, *, armed: bool, landed: bool,
                ground_contact: bool, mass_kg: float) -> AutopilotOutput:
         """One period: the command for ``mode`` from the measured state ``est``.
@@ -339,8 +557,11 @@ class Autopilot:
             if self._prev_vh is not None:
                 self._a_up += dt / (dt + 0.025) * ((vh_meas - self._prev_vh) / dt - self._a_up)
             self._prev_vh = vh_meas
-        if (not armed or mode is FlightMode.OFFBOARD
-                or (landed and mode in (FlightMode.HOLD, FlightMode.LAND, FlightMode.RTL))):
+        target = self._target if mode is FlightMode.OFFBOARD else None
+        if (not armed or (mode is FlightMode.OFFBOARD and target is None)
+                or (landed and mode in (FlightMode.HOLD, FlightMode.LAND, FlightMode.RTL))
+                or (landed and target is not None  # on the ground: idle until the target asks up
+                    and not (self.targets_take_off and target.wants_up(-est.z_m)))):
             self._active = False
             out.idle = True
             out.thrust_norm = 0.0
@@ -352,11 +573,24 @@ class Autopilot:
         c = self.config
         h = -est.z_m
         vh = -est.vz_m_s
-        self._advance_reference(mode, est, dt, ground_contact)
         g = self.gravity
-        v_up = self._pz.update(h - self._h_ref, vh - self._vh_ref, 0.0, dt, -g, math.inf)
-        ax = self._px.update(est.x_m - self._x_ref, est.vx_m_s, 0.0, dt)
-        ay = self._py.update(est.y_m - self._y_ref, est.vy_m_s, 0.0, dt)
+        if target is None:
+            self._advance_reference(mode, est, dt, ground_contact)
+            v_up = self._pz.update(h - self._h_ref, vh - self._vh_ref, 0.0, dt, -g, math.inf)
+            ax = self._px.update(est.x_m - self._x_ref, est.vx_m_s, 0.0, dt)
+            ay = self._py.update(est.y_m - self._y_ref, est.vy_m_s, 0.0, dt)
+        else:
+            self._advance_target(est, dt)
+            ff = self._ff
+            if self._direct[1]:
+                v_up = ff[2] if ff[2] > -g else -g
+            else:
+                v_up = self._pz.update(h - self._h_ref, vh - self._vh_ref, ff[2], dt, -g, math.inf)
+            if self._direct[0]:
+                ax, ay = ff[0], ff[1]  # tilt_from_acceleration limits them to the tilt budget
+            else:
+                ax = self._px.update(est.x_m - self._x_ref, est.vx_m_s - self._vx_ref, ff[0], dt)
+                ay = self._py.update(est.y_m - self._y_ref, est.vy_m_s - self._vy_ref, ff[1], dt)
         roll, pitch, _ = tilt_from_acceleration(ax, ay, v_up, est.yaw_rad, g, c.max_tilt_rad)
         tilt = math.cos(est.roll_rad) * math.cos(est.pitch_rad)
         if tilt < self._cos_floor:

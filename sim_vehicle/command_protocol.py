@@ -14,6 +14,7 @@ from sim_vehicle.server_config import DEFAULT_STREAM_RATES_HZ
 
 _ID_HB = mavlink.MAVLINK_MSG_ID_HEARTBEAT  # 0
 _ID_VERSION = mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION  # 148
+_ID_POS_TGT = mavlink.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED  # 85
 CMD_NAV_RETURN_TO_LAUNCH = 20
 CMD_NAV_LAND = 21
 CMD_NAV_TAKEOFF = 22
@@ -58,8 +59,9 @@ class CommandProtocol:
         self.personality.sync_armed()  # arming/disarming acts at once, not a period later
         link.ep.send(mavlink.MAVLink_command_ack_message(command, int(result), 0, 0,
                                                          m.get_srcSystem(), m.get_srcComponent()))
-        if reply is not None:
-            link.ep.send(reply())  # ACK first, then the message
+        msg = reply() if reply is not None else None  # None: nothing to send now (an idle target)
+        if msg is not None:
+            link.ep.send(msg)  # ACK first, then the message
         if command in _STATE_COMMANDS and result == CommandResult.ACCEPTED:
             self._send_heartbeat()  # the new armed state/mode in the first heartbeat after the ACK
         self._flush_events()
@@ -119,6 +121,8 @@ class CommandProtocol:
             return self._autopilot_version
         if mid == _ID_HB:
             return self.personality.heartbeat
+        if mid == _ID_POS_TGT and self.personality.position_target_local(0) is None:
+            return None  # the position controller flies nothing now: no target to report
         if mid in DEFAULT_STREAM_RATES_HZ:
             return lambda: self._build(mid, int(round(self.vehicle.t_s * 1000.0)) & 0xFFFFFFFF, self._est)
         return None

@@ -7,7 +7,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-__all__ = ["GpsParams", "ned_to_geodetic", "EARTH_RADIUS_M"]
+__all__ = ["GpsParams", "ned_to_geodetic", "geodetic_to_ned", "EARTH_RADIUS_M"]
 
 EARTH_RADIUS_M = 6378137.0  # WGS-84 equatorial radius (m)
 
@@ -20,6 +20,16 @@ def ned_to_geodetic(x_m: float, y_m: float, z_m: float, lat0_deg: float, lon0_de
     lat = lat0_deg + math.degrees(x_m / EARTH_RADIUS_M)
     lon = lon0_deg + math.degrees(y_m / (EARTH_RADIUS_M * math.cos(math.radians(lat0_deg))))
     return lat, lon, alt0_m - z_m
+
+
+def geodetic_to_ned(lat_deg: float, lon_deg: float, alt_m: float, lat0_deg: float, lon0_deg: float,
+                    alt0_m: float) -> tuple[float, float, float]:
+    """The inverse of :func:`ned_to_geodetic`: the NED point (m) of (lat, lon deg; alt m AMSL)
+    around the home (lat0, lon0 deg; alt0 m AMSL), on the same flat earth, so a position target
+    given as GLOBAL_POSITION_INT reported it lands on the same local point."""
+    x = math.radians(lat_deg - lat0_deg) * EARTH_RADIUS_M
+    y = math.radians(lon_deg - lon0_deg) * EARTH_RADIUS_M * math.cos(math.radians(lat0_deg))
+    return x, y, alt0_m - alt_m
 
 
 @dataclass(frozen=True, slots=True)

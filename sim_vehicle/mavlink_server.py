@@ -25,7 +25,10 @@ what reference/mavlink-notes.md ("Checklist for the emulator") asks of a vehicle
 - Setpoints: SET_ATTITUDE_TARGET by type_mask (attitude with yaw angle when the yaw-rate bit is
   set, e.g. MAVSDK's mask 7; attitude with body_yaw_rate when it is clear, our default mask 3;
   body rates when the attitude bit is set) and SET_ACTUATOR_CONTROL_TARGET group 0 (torques +
-  thrust). Every valid setpoint is proof of life for OFFBOARD; it is applied only in OFFBOARD.
+  thrust), SET_POSITION_TARGET_LOCAL_NED and SET_POSITION_TARGET_GLOBAL_INT (position, velocity,
+  acceleration, yaw, as each personality reads them; flown by the onboard position controller,
+  echoed as POSITION_TARGET_LOCAL_NED). Every valid setpoint is proof of life for OFFBOARD; it
+  is applied only in OFFBOARD.
   Non-finite or unusable setpoints are counted and never applied. One controller per vehicle:
   in OFFBOARD/GUIDED, setpoints from a second (sysid, compid) are refused (STATUSTEXT once). A setpoint that ignores thrust
   (bit 64) is not a setpoint (PX4 PR #27627).
@@ -82,6 +85,8 @@ _ID_GPS = mavlink.MAVLINK_MSG_ID_GPS_RAW_INT  # 24
 _ID_VFR = mavlink.MAVLINK_MSG_ID_VFR_HUD  # 74
 _ID_ALT = mavlink.MAVLINK_MSG_ID_ALTITUDE  # 141
 _ID_BAT = mavlink.MAVLINK_MSG_ID_BATTERY_STATUS  # 147
+_ID_POS_TGT = mavlink.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED  # 85
+_NOT_BUILT = object()  # _send_streams' cache marker (a builder may return None: nothing to send)
 
 # MAV_CMD values handled.
 _PARAMS_PER_BURST = 4  # PARAM_REQUEST_LIST pacing: this many per housekeeping period and link
@@ -414,10 +419,11 @@ class SimServer(CommandProtocol):
                     k = every.get(mid, 0)
                     send = k and n % k == 0
                 if send and mid not in hidden:
-                    msg = cache.get(mid)
-                    if msg is None:
+                    msg = cache.get(mid, _NOT_BUILT)
+                    if msg is _NOT_BUILT:
                         msg = cache[mid] = self._build(mid, ms, est)
-                    ep.send(msg)
+                    if msg is not None:
+                        ep.send(msg)
 
     def _build(self, mid: int, ms: int, est) -> Any:
         if mid == _ID_ATT:
@@ -446,6 +452,8 @@ class SimServer(CommandProtocol):
         if mid == _ID_BAT:
             p = self.personality
             return streams.battery_status(p.battery, p.battery_level)
+        if mid == _ID_POS_TGT:
+            return self.personality.position_target_local(ms)
         raise KeyError(mid)
 
     def _sys_status(self) -> Any:
@@ -502,6 +510,23 @@ class SimServer(CommandProtocol):
         if not self._from_controller(m) or (m.group_mlx == 0 and self._stale(m.time_usec // 1000)):
             return
         self._setpoint_verdict(self.personality.parse_actuator_target(m))
+
+    def _on_set_position_target_local_ned(self, link: _Link, m) -> None:
+        self._on_position_target(m, self.personality.parse_position_target_local)
+
+    def _on_set_position_target_global_int(self, link: _Link, m) -> None:
+        self._on_position_target(m, self.personality.parse_position_target_global)
+
+    def _on_position_target(self, m, parse: Callable[[Any], SetpointVerdict]) -> None:
+        """SET_POSITION_TARGET_*: as the other setpoints (addressed to us, one controller, not
+        stale), then the personality's reading; a refusal it explains is sent at once."""
+        if not self._for_us(m.target_system, m.target_component):
+            self.counters["setpoints_not_for_us"] += 1
+            return
+        if not self._from_controller(m) or self._stale(m.time_boot_ms):
+            return
+        self._setpoint_verdict(parse(m))
+        self._flush_events()
 
     def _from_controller(self, m) -> bool:
         """One controller per vehicle (issue 11): while the offboard mode (PX4 OFFBOARD, ArduPilot
@@ -618,6 +643,8 @@ class SimServer(CommandProtocol):
 _HANDLERS: dict[str, Callable[[SimServer, _Link, object], None]] = {
     "SET_ATTITUDE_TARGET": SimServer._on_set_attitude_target,
     "SET_ACTUATOR_CONTROL_TARGET": SimServer._on_set_actuator_control_target,
+    "SET_POSITION_TARGET_LOCAL_NED": SimServer._on_set_position_target_local_ned,
+    "SET_POSITION_TARGET_GLOBAL_INT": SimServer._on_set_position_target_global_int,
     "COMMAND_LONG": SimServer._on_command_long,
     "COMMAND_INT": SimServer._on_command_int,
     "SET_MODE": SimServer._on_set_mode,

@@ -34,6 +34,8 @@ DEFAULT_STREAM_RATES_HZ: Mapping[int, float] = {
     mavlink.MAVLINK_MSG_ID_VFR_HUD: 10.0,
     mavlink.MAVLINK_MSG_ID_ALTITUDE: 10.0,
     mavlink.MAVLINK_MSG_ID_BATTERY_STATUS: 0.5,
+    # what the onboard position controller tracks (sent only while it flies)
+    mavlink.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED: 10.0,
 }
 STREAM_ORDER = tuple(DEFAULT_STREAM_RATES_HZ)  # the send order within one control period
 

@@ -23,6 +23,13 @@ without ArduPilot.
   normalised thrust, times ArduPilot's angle boost 1/cos(tilt) unless ATC_ANGLE_BOOST = 0; else a
   climb-rate demand (0.5 holds, 1.0 climbs at WPNAV_SPEED_UP, 0 descends at WPNAV_SPEED_DN) flown
   by the emulator's own altitude loop. On the ground only a positive thrust / climb takes off.
+- SET_POSITION_TARGET_LOCAL_NED / GLOBAL_INT only in GUIDED, as ArduCopter reads them
+  (:mod:`sim_vehicle.personality.position_target`: its frames, its four mask combinations;
+  anything else REJECTED and GUIDED holds position), flown by the onboard position controller
+  (the Autopilot LOITER/LAND/RTL use). On the ground they do not take off (ArduCopter's GUIDED
+  waits for MAV_CMD_NAV_TAKEOFF); a velocity or acceleration target older than GUID_TIMEOUT
+  stops the vehicle (velocity zero, heading held), a position target stays. Yaw: given, else
+  held (ArduPilot's WP_YAW_BEHAVIOR, the nose along the track, is not modelled).
 - GUID_TIMEOUT (3 s) without a target: level, keep yaw, zero climb rate (hold altitude), stay
   GUIDED and armed (a NOTICE STATUSTEXT says so; ArduPilot itself is silent). No GCS-loss failsafe
   (FS_GCS_ENABLE = 0). The roll/pitch body-rate feed-forward is not modelled (only yaw's).
@@ -44,7 +51,7 @@ from controllers.pid import PidAxis
 from link.transport import mavlink
 from link.wire.frames import euler_to_quaternion, quaternion_to_euler
 from link.wire.modes import CopterMode
-from sim_vehicle.autopilot import NO_DESCEND_ALT_M, AutopilotConfig, ardupilot_return_altitude
+from sim_vehicle.autopilot import NO_DESCEND_ALT_M, AutopilotConfig, PositionTarget, ardupilot_return_altitude
 from sim_vehicle.param_table import C_CAST, Apply, ParameterTable, ParamSpec, ParamType, ardupilot_parameter_specs
 from sim_vehicle.vehicle import CommandMode
 from sim_vehicle.yaw_tracking import ArduPilotYaw, ArduPilotYawParams
@@ -57,6 +64,7 @@ from sim_vehicle.personality.base import (
     Personality,
     SetpointVerdict,
 )
+from sim_vehicle.personality import position_target as pt
 from sim_vehicle.personality.common import CommandResult, FlightMode, Severity, as_int, clamp01, finite
 
 if TYPE_CHECKING:
@@ -86,20 +94,21 @@ _DATA_STREAMS = {
 # the SRn_ parameter of each group (GCS_MAVLink_Parameters.cpp)
 _SR_PARAMS = {2: "SR0_EXT_STAT", 6: "SR0_POSITION", 10: "SR0_EXTRA1", 11: "SR0_EXTRA2", 12: "SR0_EXTRA3"}
 
-_G_HOLD, _G_ANGLE, _G_TIMEOUT = 0, 1, 2  # GUIDED sub-states
+_G_HOLD, _G_ANGLE, _G_TIMEOUT, _G_POS = 0, 1, 2, 3  # GUIDED sub-states
 
 
 class GuidedTarget:
     """GUIDED: the latest accepted SET_ATTITUDE_TARGET and what GUIDED flies now.
 
     state: _G_HOLD (position hold: on entry and after a rejected target), _G_ANGLE (the target),
-    _G_TIMEOUT (GUID_TIMEOUT passed: level, ``hold_yaw``, zero climb rate). Angles rad; ``ff`` the
+    _G_TIMEOUT (GUID_TIMEOUT passed: level, ``hold_yaw``, zero climb rate), _G_POS (``target``, a
+    PositionTarget, flown by the Autopilot). Angles rad; ``ff`` the
     body-rate feed-forward (p, q, r) rad/s or None; ``rate_mode``: q ignored, fly the body rates.
     ``use_thrust``: ``value`` is thrust 0..1, else a climb rate (m/s, up).
     """
 
     __slots__ = ("state", "roll", "pitch", "yaw", "ff", "rate_mode", "use_thrust", "value", "hold_yaw",
-                 "type_mask")
+                 "type_mask", "target")
 
     def __init__(self) -> None:
         self.state = _G_HOLD
@@ -108,6 +117,7 @@ class GuidedTarget:
         self.rate_mode = False
         self.use_thrust = False
         self.type_mask = 0
+        self.target: PositionTarget | None = None
 
 
 class ClimbRateLoop:
@@ -198,6 +208,7 @@ class ArduPilotPersonality(Personality):
         # RTL: ArduCopter's return altitude, no descend stage, RTL_LOIT_TIME above home
         self.rtl_alt_m, self.rtl_climb_min_m, self.rtl_cone_slope = 15.0, 0.0, 3.0
         self.autopilot.return_altitude_rule = self._return_altitude
+        self.autopilot.targets_take_off = False  # GUIDED leaves the ground only by NAV_TAKEOFF
         self.autopilot.set_config(replace(self.autopilot.config, rtl_descend_alt_m=NO_DESCEND_ALT_M,
                                           rtl_land_delay_s=5.0))
 
@@ -410,12 +421,50 @@ class ArduPilotPersonality(Personality):
                        else -(0.5 - t) * 2.0 * self.speed_dn_m_s)
         return SetpointVerdict.ACCEPTED
 
+    def parse_position_target_local(self, m: Any) -> SetpointVerdict:
+        """SET_POSITION_TARGET_LOCAL_NED in GUIDED (position_target.ardupilot_local)."""
+        if self.commander.mode is not CopterMode.GUIDED:
+            return self._ignored_outside_guided()
+        return self._position_verdict(pt.ardupilot_local(m, self.estimate()), m.type_mask)
+
+    def parse_position_target_global(self, m: Any) -> SetpointVerdict:
+        """SET_POSITION_TARGET_GLOBAL_INT in GUIDED (position_target.ardupilot_global)."""
+        if self.commander.mode is not CopterMode.GUIDED:
+            return self._ignored_outside_guided()
+        cfg = self.config
+        home = (cfg.home_lat_deg, cfg.home_lon_deg, cfg.home_alt_m)
+        return self._position_verdict(pt.ardupilot_global(m, home, self.estimate()), m.type_mask)
+
+    def _ignored_outside_guided(self) -> SetpointVerdict:
+        # ArduCopter leaves before reading anything: a setpoint (a lockstep period) that
+        # accept_setpoint ignores, as SET_ATTITUDE_TARGET outside GUIDED
+        self._pending.target = None
+        return SetpointVerdict.ACCEPTED
+
+    def _position_verdict(self, result: tuple, mask: int) -> SetpointVerdict:
+        verdict, target, reason = result
+        if verdict is not SetpointVerdict.ACCEPTED and self.guided.state != _G_HOLD:
+            self.guided.state = _G_HOLD  # mode_guided.init(true): stop, hold position
+        if verdict is not SetpointVerdict.ACCEPTED:
+            self.warn_once(reason)
+            return verdict
+        self._pending.target, self._pending.type_mask = target, mask
+        self._pending.state = _G_POS
+        return verdict
+
     def accept_setpoint(self, est: "StateEstimate") -> bool:
         """Fly the pending target in GUIDED (restarting GUID_TIMEOUT); ignored in any other mode."""
         c = self.commander
+        p = self._pending
         if c.mode is not CopterMode.GUIDED:
+            p.state, p.target = _G_HOLD, None
             return False
-        g, p = self.guided, self._pending
+        g = self.guided
+        if p.state == _G_POS:  # a position / velocity / acceleration target
+            p.state = _G_HOLD
+            g.state, g.target, g.type_mask = _G_POS, p.target, p.type_mask
+            c.note_setpoint(self.vehicle.t_s)
+            return True
         g.state = _G_ANGLE
         g.roll, g.pitch, g.yaw, g.ff, g.rate_mode, g.type_mask = p.roll, p.pitch, p.yaw, p.ff, p.rate_mode, p.type_mask
         g.use_thrust, g.value = p.use_thrust, p.value
@@ -450,16 +499,23 @@ class ArduPilotPersonality(Personality):
                     g.hold_yaw = est.yaw_rad if math.isfinite(est.yaw_rad) else g.yaw
                     self._climb.reset(-est.z_m)
                     self.event(Severity.NOTICE, "Guided: no attitude target for GUID_TIMEOUT, levelling")
+                if g.state == _G_POS:
+                    self._guided_target_timeout(est, v.t_s)
                 if g.state == _G_HOLD:
                     ap_mode = FlightMode.HOLD
         else:
             g.state = _G_HOLD
-        out = self.autopilot.update(ap_mode, est, self.dt_s, armed=armed, landed=c.landed,
-                                    ground_contact=c.ground_contact, mass_kg=self.mass_kg)
+        flying_target = armed and mode is CopterMode.GUIDED and g.state == _G_POS
+        want = g.target if flying_target else None
+        ap = self.autopilot
+        if ap.target is not want:
+            ap.set_target(want)
+        out = ap.update(ap_mode, est, self.dt_s, armed=armed, landed=c.landed,
+                        ground_contact=c.ground_contact, mass_kg=self.mass_kg)
         if not armed:
             self.thrust_cmd = 0.0
             return
-        if ap_mode is not FlightMode.OFFBOARD:
+        if ap_mode is not FlightMode.OFFBOARD or flying_target:
             out.apply(v)
             self.thrust_cmd = 0.0 if out.idle else out.thrust_norm
         elif mode is CopterMode.GUIDED:
@@ -467,6 +523,18 @@ class ArduPilotPersonality(Personality):
         else:
             v.set_motors_idle()
             self.thrust_cmd = 0.0
+
+    def _guided_target_timeout(self, est: "StateEstimate", t_s: float) -> None:
+        """GUID_TIMEOUT for velocity / acceleration targets (mode_guided.cpp: "stop" once no
+        target came for that long): velocity zero with the heading held; positions stay."""
+        g, t = self.guided, self.guided.target
+        if t is None or t.x_m == t.x_m or not self.commander.guided_target_stale(t_s):
+            return
+        if t.vx_m_s == 0.0 and t.vy_m_s == 0.0 and t.vz_m_s == 0.0 and t.yaw_rad == t.yaw_rad:
+            return  # already stopped
+        yaw = est.yaw_rad if math.isfinite(est.yaw_rad) else self.autopilot.reference[3]
+        g.target = PositionTarget(vx_m_s=0.0, vy_m_s=0.0, vz_m_s=0.0, yaw_rad=yaw)
+        self.event(Severity.NOTICE, "Guided: no velocity target for GUID_TIMEOUT, stopping")
 
     def _advance_spool(self, armed: bool, wants_thrust: bool) -> None:
         """AP_MotorsMulticopter's spool states (strict mode), one control period: shut down
@@ -543,7 +611,7 @@ class ArduPilotPersonality(Personality):
 
     def attitude_target(self, ms: int) -> Any:
         c, g = self.commander, self.guided
-        if c.armed and c.mode is CopterMode.GUIDED and g.state != _G_HOLD:
+        if c.armed and c.mode is CopterMode.GUIDED and g.state not in (_G_HOLD, _G_POS):
             yaw = g.hold_yaw if g.state == _G_TIMEOUT else g.yaw
             roll, pitch = (0.0, 0.0) if g.state == _G_TIMEOUT else (g.roll, g.pitch)
             return mavlink.MAVLink_attitude_target_message(ms, g.type_mask & 0xFF,

@@ -98,11 +98,26 @@ class Personality(abc.ABC):
         self._bat_every = max(1, round(config.sim.control_rate_hz / config.battery_params.update_rate_hz))
         self._bat_n = 0
         self._hover_n = vp.mass_kg * vp.gravity_m_s2
+        # the newest measurement (body-frame setpoints are rotated by its heading); None until
+        # the first control period
+        self.est: "StateEstimate | None" = None
+        self._warned: set[str] = set()  # setpoint refusals already explained by STATUSTEXT
 
     # ---- shared helpers -----------------------------------------------------------------
     def event(self, severity: Severity, text: str) -> None:
         """Raise a STATUSTEXT-worthy event now (sim time); the server sends it."""
         self.commander.events.append(Event(self.vehicle.t_s, severity, text))
+
+    def warn_once(self, text: str) -> None:
+        """A setpoint refusal explained once (the autopilots log one per message: at 50 Hz that
+        would flood the link); the counters keep the number."""
+        if text and text not in self._warned and len(self._warned) < 64:
+            self._warned.add(text)
+            self.event(Severity.WARNING, text)
+
+    def estimate(self) -> "StateEstimate":
+        """The newest measurement (the truth before the first control period)."""
+        return self.est if self.est is not None else self.vehicle.truth()
 
     @property
     def mass_kg(self) -> float:
@@ -123,6 +138,7 @@ class Personality(abc.ABC):
         """One control period after the physics step: the commander sees the measurement and the
         thrust commanded last period, then the personality commands the vehicle."""
         v = self.vehicle
+        self.est = est
         p, q, r = est.p_rad_s, est.q_rad_s, est.r_rad_s
         rate = math.sqrt(p * p + q * q + r * r)
         self.commander.update(v.t_s, -est.z_m, est.vz_m_s, self.thrust_cmd, v.on_ground, v.crashed,
@@ -201,6 +217,14 @@ class Personality(abc.ABC):
         """Read one SET_ACTUATOR_CONTROL_TARGET (addressed to us, not stale)."""
         return SetpointVerdict.UNSUPPORTED
 
+    def parse_position_target_local(self, m: Any) -> SetpointVerdict:
+        """Read one SET_POSITION_TARGET_LOCAL_NED (addressed to us, not stale)."""
+        return SetpointVerdict.UNSUPPORTED
+
+    def parse_position_target_global(self, m: Any) -> SetpointVerdict:
+        """Read one SET_POSITION_TARGET_GLOBAL_INT (addressed to us, not stale)."""
+        return SetpointVerdict.UNSUPPORTED
+
     @abc.abstractmethod
     def accept_setpoint(self, est: "StateEstimate") -> bool:
         """Take the setpoint just parsed as ACCEPTED: proof of life, and fly it if the mode does.
@@ -215,6 +239,27 @@ class Personality(abc.ABC):
         v, c = self.vehicle, self.commander
         if v.armed != c.armed:
             v.armed = c.armed
+
+    def position_target_local(self, ms: int) -> Any:
+        """POSITION_TARGET_LOCAL_NED: what the onboard position controller tracks now (its
+        references: position, velocity, acceleration feed-forward, yaw; the channels flown on an
+        acceleration alone marked ignored in position and velocity), None while it does not fly
+        (idle, or an attitude/rate/torque setpoint in the offboard mode): PX4 sends the stream
+        only while vehicle_local_position_setpoint updates."""
+        ap = self.autopilot
+        if ap.out.idle or not self.commander.armed:
+            return None
+        x, y, h, yaw = ap.reference
+        vx, vy, vz = ap.velocity_reference
+        ax, ay, ah = ap.feed_forward
+        dxy, dh = ap.direct_axes
+        mask = 2048  # no yaw-rate reference: the yaw angle is tracked
+        if dxy:
+            mask |= 1 | 2 | 8 | 16
+        if dh:
+            mask |= 4 | 32
+        return mavlink.MAVLink_position_target_local_ned_message(
+            ms, mavlink.MAV_FRAME_LOCAL_NED, mask, x, y, -h, vx, vy, vz, ax, ay, -ah, yaw, 0.0)
 
     def attitude_target(self, ms: int) -> Any:
         """ATTITUDE_TARGET: what the attitude loop tracks now (the autopilot's own output unless a

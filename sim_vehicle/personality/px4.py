@@ -4,6 +4,11 @@
   OFFBOARD, + SAFETY_ARMED), custom_mode = main << 16 | sub << 24 (:mod:`link.wire.modes`).
 - DO_SET_MODE param2 main, param3 sub; OFFBOARD only while setpoints stream (the
   :class:`~sim_vehicle.personality.px4_commander.Commander`); NAV_TAKEOFF flies AUTO.TAKEOFF.
+- SET_POSITION_TARGET_LOCAL_NED (LOCAL_NED, BODY_NED) and SET_POSITION_TARGET_GLOBAL_INT as PX4
+  reads them (:mod:`sim_vehicle.personality.position_target`): proof of life like any setpoint,
+  flown in OFFBOARD by the onboard position controller (the Autopilot TAKEOFF/LAND/RTL use;
+  landed, it takes off once the target asks to go up); POSITION_TARGET_LOCAL_NED echoes its
+  references.
 - SET_ATTITUDE_TARGET by type_mask: attitude with yaw angle when the yaw-rate bit is set (MAVSDK's
   mask 7), attitude with body_yaw_rate when it is clear (our mask 3), body rates when the attitude
   bit is set; SET_ACTUATOR_CONTROL_TARGET group 0 (torques + thrust). Every valid setpoint is proof
@@ -37,6 +42,7 @@ from sim_vehicle.personality.base import (
     SetpointVerdict,
 )
 from sim_vehicle.personality.common import CommandResult, FlightMode, Severity, as_int, clamp01, finite
+from sim_vehicle.personality import position_target as pt
 from sim_vehicle.personality.px4_attitude import Px4Attitude
 from sim_vehicle.personality.px4_commander import Commander, CommanderConfig
 
@@ -51,16 +57,19 @@ _FLIGHT_SW_VERSION = (1 << 24) | (15 << 16) | (0 << 8) | 255  # "PX4 v1.15.0, of
 
 
 class OffboardSetpoint:
-    """The latest valid offboard setpoint (kind: 'att_yaw', 'att_rate', 'rate', 'torque'): a, b, c
-    are roll, pitch, yaw (rad), body rates p, q, r (rad/s) or normalised torques; thrust 0..1."""
+    """The latest valid offboard setpoint (kind: 'att_yaw', 'att_rate', 'rate', 'torque',
+    'position'): a, b, c are roll, pitch, yaw (rad), body rates p, q, r (rad/s) or normalised
+    torques; thrust 0..1; ``target`` the PositionTarget of a 'position' setpoint (flown by the
+    Autopilot)."""
 
-    __slots__ = ("kind", "a", "b", "c", "thrust", "yaw_rate", "type_mask")
+    __slots__ = ("kind", "a", "b", "c", "thrust", "yaw_rate", "type_mask", "target")
 
     def __init__(self) -> None:
         self.kind = ""
         self.a = self.b = self.c = self.thrust = 0.0
         self.yaw_rate: float | None = None
         self.type_mask = 0
+        self.target = None
 
 
 class Px4Personality(Personality):
@@ -264,6 +273,25 @@ class Px4Personality(Personality):
         sp.type_mask = 0
         return SetpointVerdict.ACCEPTED
 
+    def parse_position_target_local(self, m: Any) -> SetpointVerdict:
+        """SET_POSITION_TARGET_LOCAL_NED (position_target.px4_local; BODY_NED by the measured heading)."""
+        return self._position_verdict(pt.px4_local(m, self.estimate().yaw_rad), m.type_mask)
+
+    def parse_position_target_global(self, m: Any) -> SetpointVerdict:
+        """SET_POSITION_TARGET_GLOBAL_INT around the home the GPS reports (position_target.px4_global)."""
+        cfg = self.config
+        return self._position_verdict(pt.px4_global(m, (cfg.home_lat_deg, cfg.home_lon_deg, cfg.home_alt_m)),
+                                      m.type_mask)
+
+    def _position_verdict(self, result: tuple, mask: int) -> SetpointVerdict:
+        verdict, target, reason = result
+        if verdict is not SetpointVerdict.ACCEPTED:
+            self.warn_once(reason)
+            return verdict
+        sp = self.setpoint
+        sp.kind, sp.target, sp.type_mask, sp.yaw_rate = "position", target, mask, None
+        return verdict
+
     def accept_setpoint(self, est: "StateEstimate") -> bool:
         """Proof of life in any mode (PX4 publishes offboard_control_mode for every message);
         flown at once in OFFBOARD when armed."""
@@ -272,7 +300,8 @@ class Px4Personality(Personality):
         self._sp_applied = False
         if c.mode is FlightMode.OFFBOARD and c.armed:
             self._apply_setpoint()
-            self.thrust_cmd = self.setpoint.thrust
+            if self.setpoint.kind != "position":  # a position target's thrust is the Autopilot's
+                self.thrust_cmd = self.setpoint.thrust
         return True
 
     def _apply_setpoint(self) -> None:
@@ -286,6 +315,9 @@ class Px4Personality(Personality):
             v.set_rate_target(sp.a, sp.b, sp.c, sp.thrust)
         elif k == "torque":
             v.set_torque_target(sp.a, sp.b, sp.c, sp.thrust)
+        # the Autopilot flies a position target (from the next period on); any other kind
+        # leaves it idle in OFFBOARD
+        self.autopilot.set_target(sp.target if k == "position" else None)
         self._sp_applied = True
 
     def sync_armed(self) -> None:
@@ -295,7 +327,8 @@ class Px4Personality(Personality):
             self._sp_applied = False
             if c.armed and c.mode is FlightMode.OFFBOARD and self.setpoint.kind:
                 self._apply_setpoint()
-                self.thrust_cmd = self.setpoint.thrust
+                if self.setpoint.kind != "position":
+                    self.thrust_cmd = self.setpoint.thrust
 
     # ---- one control period -------------------------------------------------------------------
     def command_vehicle(self, est: "StateEstimate") -> None:
@@ -306,9 +339,16 @@ class Px4Personality(Personality):
             v.armed = armed
             self._sp_applied = False
         mode = c.mode
+        sp = self.setpoint
+        if mode is FlightMode.OFFBOARD and armed and sp.kind and not self._sp_applied:
+            self._apply_setpoint()  # before the Autopilot runs: it may fly the setpoint
         out = self.autopilot.update(mode, est, self.dt_s, armed=armed, landed=c.landed,
                                     ground_contact=c.ground_contact, mass_kg=self.mass_kg)
-        if mode is FlightMode.OFFBOARD:
+        if mode is FlightMode.OFFBOARD and sp.kind == "position":
+            if armed:
+                out.apply(v)
+            self.thrust_cmd = 0.0 if out.idle or not armed else out.thrust_norm
+        elif mode is FlightMode.OFFBOARD:
             if armed and self.setpoint.kind:
                 if not self._sp_applied:
                     self._apply_setpoint()
@@ -323,7 +363,7 @@ class Px4Personality(Personality):
 
     def attitude_target(self, ms: int) -> Any:
         c, sp = self.commander, self.setpoint
-        if c.mode is FlightMode.OFFBOARD and sp.kind and c.armed:
+        if c.mode is FlightMode.OFFBOARD and sp.kind and sp.kind != "position" and c.armed:
             if sp.kind in ("att_yaw", "att_rate"):
                 q = euler_to_quaternion(sp.a, sp.b, sp.c)
                 yr = sp.yaw_rate if sp.yaw_rate is not None else 0.0
