@@ -79,7 +79,7 @@ class CommandProtocol:
         if command == CMD_DO_SET_MODE:
             return persona.set_mode_command(p, t), None
         if command == CMD_NAV_TAKEOFF:
-            return persona.takeoff_command(t), None
+            return persona.takeoff_command(t, p), None
         if command == CMD_NAV_LAND:
             return c.request_land(t).result, None
         if command == CMD_NAV_RETURN_TO_LAUNCH:

@@ -37,7 +37,11 @@ without ArduPilot.
   RTL_CLIMB_MIN, lowered near home by RTL_CONE_SLOPE: :func:`~sim_vehicle.autopilot.
   ardupilot_return_altitude`), fly home, loiter RTL_LOIT_TIME, land (RTL_ALT_FINAL 0), disarm.
 - Parameters C-cast (GUID_OPTIONS INT32, DISARM_DELAY / ATC_ANGLE_BOOST INT8, LAND_SPEED INT16, ...);
-  SET_ACTUATOR_CONTROL_TARGET is not flown (ArduCopter does not accept it); NAV_TAKEOFF UNSUPPORTED.
+  SET_ACTUATOR_CONTROL_TARGET is not flown (ArduCopter does not accept it).
+- MAV_CMD_NAV_TAKEOFF (Mode::do_user_takeoff) in GUIDED: armed, landed, param7 (m above home)
+  above the vehicle, else FAILED; climbs vertically (the Autopilot's climb speed, not
+  WPNAV_SPEED_UP) and then holds there until a target comes. Other modes FAILED (LOITER's
+  user take-off is not modelled).
 """
 
 from __future__ import annotations
@@ -94,7 +98,8 @@ _DATA_STREAMS = {
 # the SRn_ parameter of each group (GCS_MAVLink_Parameters.cpp)
 _SR_PARAMS = {2: "SR0_EXT_STAT", 6: "SR0_POSITION", 10: "SR0_EXTRA1", 11: "SR0_EXTRA2", 12: "SR0_EXTRA3"}
 
-_G_HOLD, _G_ANGLE, _G_TIMEOUT, _G_POS = 0, 1, 2, 3  # GUIDED sub-states
+_G_HOLD, _G_ANGLE, _G_TIMEOUT, _G_POS, _G_TAKEOFF = 0, 1, 2, 3, 4  # GUIDED sub-states
+_TAKEOFF_DONE_M = 0.1  # GUIDED's take-off is complete this close below its altitude (m)
 
 
 class GuidedTarget:
@@ -102,7 +107,7 @@ class GuidedTarget:
 
     state: _G_HOLD (position hold: on entry and after a rejected target), _G_ANGLE (the target),
     _G_TIMEOUT (GUID_TIMEOUT passed: level, ``hold_yaw``, zero climb rate), _G_POS (``target``, a
-    PositionTarget, flown by the Autopilot). Angles rad; ``ff`` the
+    PositionTarget, flown by the Autopilot), _G_TAKEOFF (MAV_CMD_NAV_TAKEOFF's climb). Angles rad; ``ff`` the
     body-rate feed-forward (p, q, r) rad/s or None; ``rate_mode``: q ignored, fly the body rates.
     ``use_thrust``: ``value`` is thrust 0..1, else a climb rate (m/s, up).
     """
@@ -344,6 +349,22 @@ class ArduPilotPersonality(Personality):
             return CommandResult.DENIED
         return self.commander.request_mode(t_s, p[1]).result
 
+    def takeoff_command(self, t_s: float, p: tuple = (math.nan,) * 7) -> CommandResult:
+        """MAV_CMD_NAV_TAKEOFF, ArduCopter's Mode::do_user_takeoff: FAILED unless armed, landed,
+        in GUIDED and param7 (m above home) above the vehicle; then GUIDED's take-off sub-mode."""
+        c = self.commander
+        alt = p[6]
+        h = -self.estimate().z_m
+        if c.mode is not CopterMode.GUIDED or not c.armed or not c.landed:
+            return CommandResult.FAILED
+        if not (math.isfinite(alt) and math.isfinite(h) and alt > h):  # "can't takeoff downwards"
+            return CommandResult.FAILED
+        self.autopilot.set_takeoff_altitude(alt)
+        g = self.guided
+        g.state, g.target = _G_TAKEOFF, None
+        self.event(Severity.INFO, f"Takeoff to {alt:.1f} m")
+        return CommandResult.ACCEPTED
+
     def rtl_command(self, t_s: float) -> CommandResult:
         """MAV_CMD_NAV_RETURN_TO_LAUNCH: mode RTL."""
         return self.commander.request_mode(t_s, CopterMode.RTL).result
@@ -501,6 +522,11 @@ class ArduPilotPersonality(Personality):
                     self.event(Severity.NOTICE, "Guided: no attitude target for GUID_TIMEOUT, levelling")
                 if g.state == _G_POS:
                     self._guided_target_timeout(est, v.t_s)
+                if g.state == _G_TAKEOFF:
+                    if -est.z_m >= self.autopilot.takeoff_altitude_m - _TAKEOFF_DONE_M:
+                        g.state = _G_HOLD  # complete: hold the take-off altitude (the Autopilot's HOLD after TAKEOFF)
+                    else:
+                        ap_mode = FlightMode.TAKEOFF
                 if g.state == _G_HOLD:
                     ap_mode = FlightMode.HOLD
         else:
@@ -611,7 +637,7 @@ class ArduPilotPersonality(Personality):
 
     def attitude_target(self, ms: int) -> Any:
         c, g = self.commander, self.guided
-        if c.armed and c.mode is CopterMode.GUIDED and g.state not in (_G_HOLD, _G_POS):
+        if c.armed and c.mode is CopterMode.GUIDED and g.state not in (_G_HOLD, _G_POS, _G_TAKEOFF):
             yaw = g.hold_yaw if g.state == _G_TIMEOUT else g.yaw
             roll, pitch = (0.0, 0.0) if g.state == _G_TIMEOUT else (g.roll, g.pitch)
             return mavlink.MAVLink_attitude_target_message(ms, g.type_mask & 0xFF,

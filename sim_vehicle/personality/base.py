@@ -186,8 +186,8 @@ class Personality(abc.ABC):
     def set_mode_command(self, p: tuple, t_s: float) -> CommandResult:
         """MAV_CMD_DO_SET_MODE with params ``p`` (param1..7)."""
 
-    def takeoff_command(self, t_s: float) -> CommandResult:
-        """MAV_CMD_NAV_TAKEOFF."""
+    def takeoff_command(self, t_s: float, p: tuple = (math.nan,) * 7) -> CommandResult:
+        """MAV_CMD_NAV_TAKEOFF with params ``p`` (param1..7; param7 the altitude, m)."""
         return CommandResult.UNSUPPORTED
 
     def rtl_command(self, t_s: float) -> CommandResult:

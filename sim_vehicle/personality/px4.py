@@ -3,7 +3,8 @@
 - HEARTBEAT autopilot 12, base_mode CUSTOM_MODE_ENABLED | STABILIZE (+ GUIDED, + AUTO outside
   OFFBOARD, + SAFETY_ARMED), custom_mode = main << 16 | sub << 24 (:mod:`link.wire.modes`).
 - DO_SET_MODE param2 main, param3 sub; OFFBOARD only while setpoints stream (the
-  :class:`~sim_vehicle.personality.px4_commander.Commander`); NAV_TAKEOFF flies AUTO.TAKEOFF.
+  :class:`~sim_vehicle.personality.px4_commander.Commander`); NAV_TAKEOFF flies AUTO.TAKEOFF to
+  param7 (m AMSL; NaN or lower than MIS_TAKEOFF_ALT above the vehicle: MIS_TAKEOFF_ALT, as PX4).
 - SET_POSITION_TARGET_LOCAL_NED (LOCAL_NED, BODY_NED) and SET_POSITION_TARGET_GLOBAL_INT as PX4
   reads them (:mod:`sim_vehicle.personality.position_target`): proof of life like any setpoint,
   flown in OFFBOARD by the onboard position controller (the Autopilot TAKEOFF/LAND/RTL use;
@@ -201,13 +202,37 @@ class Px4Personality(Personality):
         """DO_SET_MODE: param2 main, param3 sub (PX4 ignores param1's flags)."""
         if as_int(p[1]) is None:
             return CommandResult.DENIED
-        return self.commander.request_mode(t_s, FlightMode.from_main_sub(p[1], p[2])).result
+        out = self.commander.request_mode(t_s, FlightMode.from_main_sub(p[1], p[2]))
+        if self.commander.takeoff_target_m is None:
+            self.autopilot.set_takeoff_altitude(None)  # a TAKEOFF by set-mode: MIS_TAKEOFF_ALT
+        return out.result
 
     def offboard_mode_active(self) -> bool:
         return self.commander.mode is FlightMode.OFFBOARD
 
-    def takeoff_command(self, t_s: float) -> CommandResult:
-        return self.commander.request_takeoff(t_s).result
+    def takeoff_command(self, t_s: float, p: tuple = (math.nan,) * 7) -> CommandResult:
+        """MAV_CMD_NAV_TAKEOFF: AUTO.TAKEOFF to param7 (m AMSL, as PX4's navigator takes it:
+        Takeoff::set_takeoff_position) but at least MIS_TAKEOFF_ALT above where the vehicle is
+        ("Using minimum takeoff altitude", CRITICAL when param7 is more than 0.1 m lower, INFO
+        when NaN) and never below it ("Already higher than takeoff altitude"). param5/6
+        (lat/lon) are not flown: the climb is vertical."""
+        h = -self.estimate().z_m
+        h = h if math.isfinite(h) else 0.0
+        c = self.commander
+        low = h + c.config.takeoff_alt_m
+        alt = p[6] - self.config.home_alt_m if math.isfinite(p[6]) else math.nan
+        if not math.isfinite(alt) or alt < low:
+            if not math.isfinite(alt) or alt < low - 0.1:
+                text = f"Using minimum takeoff altitude: {c.config.takeoff_alt_m:.2f} m"
+                self.event(Severity.INFO if not math.isfinite(alt) else Severity.CRITICAL, text)
+            alt = low
+        if alt < h:
+            alt = h
+            self.event(Severity.CRITICAL, "Already higher than takeoff altitude")
+        out = c.request_takeoff(t_s, alt)
+        if out.accepted:
+            self.autopilot.set_takeoff_altitude(alt)
+        return out.result
 
     def rtl_command(self, t_s: float) -> CommandResult:
         """MAV_CMD_NAV_RETURN_TO_LAUNCH: AUTO.RTL."""

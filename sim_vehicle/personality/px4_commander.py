@@ -142,6 +142,7 @@ class Commander(CommanderBase):
 
     __slots__ = (
         "maybe_landed", "_sp_times", "_sp_n", "_gc_since", "_ml_since", "_t", "_mode_after_disarm",
+        "takeoff_target_m",
     )
 
     config_type = CommanderConfig
@@ -157,6 +158,8 @@ class Commander(CommanderBase):
         self._ml_since: float | None = None
         self._t = 0.0
         self._mode_after_disarm = self.boot_mode
+        # this take-off's altitude above home (m; MAV_CMD_NAV_TAKEOFF param7), None = MIS_TAKEOFF_ALT
+        self.takeoff_target_m: float | None = None
 
     # ---- derived wire values ------------------------------------------------------------
     @property
@@ -223,16 +226,28 @@ class Commander(CommanderBase):
             self._event(t_s, Severity.WARNING, "Offboard not available: no setpoints")
             return CommandOutcome(CommandResult.TEMPORARILY_REJECTED, reason)
         self._set_mode(t_s, mode)
+        self.takeoff_target_m = None  # a TAKEOFF by set-mode climbs to MIS_TAKEOFF_ALT
         if mode not in _NOT_AFTER_DISARM:
             self._mode_after_disarm = mode
         return CommandOutcome(CommandResult.ACCEPTED)
 
-    def request_takeoff(self, t_s: float) -> CommandOutcome:
-        """MAV_CMD_NAV_TAKEOFF: switch to TAKEOFF (the climb starts once armed)."""
+    def request_takeoff(self, t_s: float, alt_m: float | None = None) -> CommandOutcome:
+        """MAV_CMD_NAV_TAKEOFF: switch to TAKEOFF (the climb starts once armed) to ``alt_m`` (m
+        above home; None = MIS_TAKEOFF_ALT), also when already in TAKEOFF (a new altitude)."""
         if self._crashed:
             self._event(t_s, Severity.CRITICAL, "Takeoff denied: vehicle crashed")
             return CommandOutcome(CommandResult.DENIED, "vehicle crashed")
-        return self.request_mode(t_s, FlightMode.TAKEOFF)
+        if alt_m is not None:
+            check_finite("alt_m", alt_m)
+        out = self.request_mode(t_s, FlightMode.TAKEOFF)
+        if out.accepted:
+            self.takeoff_target_m = alt_m
+        return out
+
+    @property
+    def takeoff_altitude_m(self) -> float:
+        """The altitude TAKEOFF switches to HOLD at (m above home)."""
+        return self.takeoff_target_m if self.takeoff_target_m is not None else self.config.takeoff_alt_m
 
     def request_land(self, t_s: float) -> CommandOutcome:
         """MAV_CMD_NAV_LAND: switch to LAND."""
@@ -312,7 +327,7 @@ class Commander(CommanderBase):
         self._land_detector(t_s, alt_m, vz_m_s, thrust_norm, rate_rad_s)
         # TAKEOFF -> HOLD at the take-off altitude.
         if (self.mode is FlightMode.TAKEOFF and not self.landed and math.isfinite(alt_m)
-                and alt_m >= c.takeoff_alt_m - c.takeoff_tolerance_m):
+                and alt_m >= self.takeoff_altitude_m - c.takeoff_tolerance_m):
             self._set_mode(t_s, FlightMode.HOLD)
             self._event(t_s, Severity.INFO, "Takeoff complete, holding")
         # Auto-disarm.
