@@ -38,7 +38,8 @@ corrected eqs. 4-5, E4/E5); the result drives ``SimVehicle.set_attitude_target``
   feed-forward. Yaw: the given angle, else the given rate integrated, else held. Landed, a
   target is flown only once it asks to leave the ground (PX4 mc_pos_control's offboard
   ``want_takeoff``: position above, velocity or acceleration up) and only if
-  ``targets_take_off`` (ArduPilot GUIDED needs MAV_CMD_NAV_TAKEOFF first).
+  ``targets_take_off`` (ArduPilot GUIDED needs MAV_CMD_NAV_TAKEOFF first). HOLD flies a
+  ``set_hold_target`` position the same way (PX4's DO_REPOSITION).
 - Idle (rotors at the armed idle) when disarmed, or landed in HOLD/LAND/RTL.
 
 Capture happens whenever the controller becomes active or the mode changes, so every mode starts
@@ -230,7 +231,7 @@ class Autopilot:
         "_x_ref", "_y_ref", "_h_ref", "_yaw_ref", "_vh_ref", "_ramp", "_from_takeoff",
         "_cos_floor", "_rtl_phase", "_rtl_alt", "_ah_ref", "_a_up", "_prev_vh", "_rtl_t",
         "return_altitude_rule", "targets_take_off", "_target", "_tgt", "_vx_ref", "_vy_ref", "_ff", "_xy_speed",
-        "_direct", "_takeoff_alt",
+        "_direct", "_takeoff_alt", "_hold_target", "_hold_fresh",
     )
 
     def __init__(self, max_thrust_n: float, gravity_m_s2: float = 9.81,
@@ -253,6 +254,9 @@ class Autopilot:
         # ArduPilot GUIDED no: it needs MAV_CMD_NAV_TAKEOFF)
         self.targets_take_off = True
         self._target: PositionTarget | None = None
+        # HOLD's go-to target (PX4 DO_REPOSITION) and whether it was set for the coming capture
+        self._hold_target: PositionTarget | None = None
+        self._hold_fresh = False
         self.reset()
 
     def reset(self) -> None:
@@ -343,6 +347,17 @@ class Autopilot:
                 tg[0], tg[1] = target.x_m, target.y_m
             if _given(target.z_m):
                 tg[2] = -target.z_m
+
+    def set_hold_target(self, target: PositionTarget | None) -> None:
+        """A position HOLD flies to and holds (PX4's DO_REPOSITION), from now on while in HOLD;
+        the next entry into HOLD by any other way forgets it (HOLD holds where it starts)."""
+        if target is not None and not (isinstance(target, PositionTarget) and _given(target.x_m)
+                                       and _given(target.z_m)):
+            raise ValueError("a hold target needs a position (x, y, z)")
+        self._hold_target = target
+        self._hold_fresh = target is not None
+        if target is not None:
+            self._tgt[0], self._tgt[1], self._tgt[2] = target.x_m, target.y_m, -target.z_m
 
     @property
     def takeoff_altitude_m(self) -> float:
@@ -467,9 +482,9 @@ class Autopilot:
         else:
             self._vh_ref = 0.0
 
-    def _advance_target(self, est: StateEstimate, dt: float) -> None:
-        """Move the references one period towards the external target (module docstring)."""
-        t, c, tg, ff = self._target, self.config, self._tgt, self._ff
+    def _advance_target(self, t: PositionTarget, est: StateEstimate, dt: float) -> None:
+        """Move the references one period towards the target ``t`` (module docstring)."""
+        c, tg, ff = self.config, self._tgt, self._ff
         acc = c.target_accel_m_s2
         v0x, v0y, v0h = self._vx_ref, self._vy_ref, self._vh_ref
         dv = acc * dt
@@ -557,7 +572,8 @@ class Autopilot:
             if self._prev_vh is not None:
                 self._a_up += dt / (dt + 0.025) * ((vh_meas - self._prev_vh) / dt - self._a_up)
             self._prev_vh = vh_meas
-        target = self._target if mode is FlightMode.OFFBOARD else None
+        target = self._target if mode is FlightMode.OFFBOARD else (
+            self._hold_target if mode is FlightMode.HOLD else None)
         if (not armed or (mode is FlightMode.OFFBOARD and target is None)
                 or (landed and mode in (FlightMode.HOLD, FlightMode.LAND, FlightMode.RTL))
                 or (landed and target is not None  # on the ground: idle until the target asks up
@@ -569,6 +585,9 @@ class Autopilot:
         if not est.is_finite():
             return out
         if not self._active or mode is not self._mode:
+            if mode is FlightMode.HOLD and target is not None and not self._hold_fresh:
+                self._hold_target = target = None  # a HOLD entered since: holds where it starts
+            self._hold_fresh = False
             self._capture(mode, est)
         c = self.config
         h = -est.z_m
@@ -580,7 +599,7 @@ class Autopilot:
             ax = self._px.update(est.x_m - self._x_ref, est.vx_m_s, 0.0, dt)
             ay = self._py.update(est.y_m - self._y_ref, est.vy_m_s, 0.0, dt)
         else:
-            self._advance_target(est, dt)
+            self._advance_target(target, est, dt)
             ff = self._ff
             if self._direct[1]:
                 v_up = ff[2] if ff[2] > -g else -g

@@ -19,6 +19,7 @@ CMD_NAV_RETURN_TO_LAUNCH = 20
 CMD_NAV_LAND = 21
 CMD_NAV_TAKEOFF = 22
 CMD_DO_SET_MODE = 176
+CMD_DO_REPOSITION = 192
 CMD_DO_FLIGHTTERMINATION = 185
 CMD_PREFLIGHT_REBOOT_SHUTDOWN = 246
 CMD_COMPONENT_ARM_DISARM = 400
@@ -28,7 +29,7 @@ CMD_REQUEST_MESSAGE = 512
 CMD_REQUEST_AUTOPILOT_CAPABILITIES = 520
 # Commands whose accepted result changes armed state or mode: a HEARTBEAT follows the ACK at once.
 _STATE_COMMANDS = frozenset({CMD_COMPONENT_ARM_DISARM, CMD_DO_SET_MODE, CMD_NAV_TAKEOFF, CMD_NAV_LAND,
-                             CMD_NAV_RETURN_TO_LAUNCH,
+                             CMD_NAV_RETURN_TO_LAUNCH, CMD_DO_REPOSITION,
                              CMD_DO_FLIGHTTERMINATION})
 
 
@@ -53,7 +54,11 @@ class CommandProtocol:
         the new state."""
         self.counters["commands"] += 1
         mode_before = self.commander.mode
-        result, reply = self._execute(link, command, p)
+        if command == CMD_DO_REPOSITION:  # needs to know COMMAND_INT (lat/lon x 1e7, its frame) from _LONG
+            frame = getattr(m, "frame", None)  # COMMAND_LONG has none
+            result, reply = self.personality.reposition_command(self.vehicle.t_s, p, frame), None
+        else:
+            result, reply = self._execute(link, command, p)
         if self.commander.mode is not mode_before:
             self.personality.mode_changed()
         self.personality.sync_armed()  # arming/disarming acts at once, not a period later

@@ -108,3 +108,83 @@ def test_ardupilot_takeoff_refusals(setup, p7):
     assert _cmd(server, link, 22, *_mavproxy_takeoff(p7)) is CommandResult.FAILED
     _fly(server, 1.0)
     assert server.vehicle.on_ground
+
+
+# ---- MAV_CMD_DO_REPOSITION --------------------------------------------------------------------------
+
+class _Int:
+    """A COMMAND_INT's sender and frame (SimServer._command reads them)."""
+
+    def __init__(self, frame: int) -> None:
+        self.frame = frame
+
+    def get_type(self) -> str:
+        return "COMMAND_INT"
+
+    def get_srcSystem(self) -> int:
+        return 255
+
+    def get_srcComponent(self) -> int:
+        return 190
+
+
+def _reposition_int(server, link, lat, lon, alt, frame=6, flags=1.0, yaw=math.nan) -> CommandResult:
+    n = len(link.ep.sent)
+    server._command(link, _Int(frame), 192, (-1.0, flags, 0.0, yaw, lat * 1e7, lon * 1e7, alt))
+    return CommandResult(next(m for m in link.ep.sent[n:] if m.get_type() == "COMMAND_ACK").result)
+
+
+def _point(server, north, east):
+    from sim_vehicle.gps import ned_to_geodetic
+    cfg = server.config
+    lat, lon, _ = ned_to_geodetic(north, east, 0.0, cfg.home_lat_deg, cfg.home_lon_deg, cfg.home_alt_m)
+    return lat, lon
+
+
+def test_px4_reposition_goes_to_the_point_and_holds_in_hold():
+    server, link = _server()
+    lat, lon = _point(server, 3.0, -2.0)
+    assert _cmd(server, link, 192, -1.0, 1.0, 0.0, math.nan, lat, lon, 500.0) is CommandResult.DENIED  # landed
+    assert _cmd(server, link, 22) is CommandResult.ACCEPTED and _cmd(server, link, 400, 1.0) is CommandResult.ACCEPTED
+    _fly(server, 10.0, until=lambda: server.commander.mode is FlightMode.HOLD)
+    # COMMAND_LONG: degrees and AMSL (MAVSDK goto_location); yaw 1 rad
+    alt = server.config.home_alt_m + 2.0
+    assert _cmd(server, link, 192, -1.0, 1.0, 0.0, 1.0, lat, lon, alt) is CommandResult.ACCEPTED
+    _fly(server, 10.0)
+    tr = _truth(server)
+    assert math.dist((tr.x_m, tr.y_m, tr.h_m), (3.0, -2.0, 2.0)) < 0.05 and tr.yaw_rad == pytest.approx(1.0, abs=0.03)
+    assert server.commander.mode is FlightMode.HOLD
+    # COMMAND_INT relative altitude, NaN lat/lon: stay, climb
+    assert _reposition_int(server, link, math.nan, math.nan, 3.0) is CommandResult.ACCEPTED
+    _fly(server, 6.0)
+    tr = _truth(server)
+    assert math.dist((tr.x_m, tr.y_m, tr.h_m), (3.0, -2.0, 3.0)) < 0.05
+
+
+def test_px4_reposition_outside_hold_needs_the_change_mode_flag():
+    server, link = _server()
+    assert _cmd(server, link, 22) is CommandResult.ACCEPTED and _cmd(server, link, 400, 1.0) is CommandResult.ACCEPTED
+    _fly(server, 1.0)
+    assert server.commander.mode is FlightMode.TAKEOFF
+    lat, lon = _point(server, 1.0, 0.0)
+    assert _cmd(server, link, 192, -1.0, 0.0, 0.0, math.nan, lat, lon, math.nan) is CommandResult.DENIED
+    assert _cmd(server, link, 192, -1.0, 1.0, 0.0, math.nan, lat, lon, math.nan) is CommandResult.ACCEPTED
+    assert server.commander.mode is FlightMode.HOLD
+
+
+def test_ardupilot_reposition_switches_to_guided_and_goes_there():
+    server, link = _ardupilot()
+    assert _cmd(server, link, 176, 1.0, float(CopterMode.GUIDED)) is CommandResult.ACCEPTED
+    assert _cmd(server, link, 400, 1.0) is CommandResult.ACCEPTED
+    assert _cmd(server, link, 22, *_mavproxy_takeoff(1.5)) is CommandResult.ACCEPTED
+    _fly(server, 8.0)
+    assert _cmd(server, link, 176, 1.0, float(CopterMode.LOITER)) is CommandResult.ACCEPTED
+    lat, lon = _point(server, -2.0, 2.0)
+    assert _cmd(server, link, 192, -1.0, 1.0, 0.0, math.nan, lat, lon, 2.0) is CommandResult.UNSUPPORTED  # LONG
+    assert _reposition_int(server, link, lat, lon, 2.0, flags=0.0) is CommandResult.DENIED  # not GUIDED
+    assert _reposition_int(server, link, 0.0, 0.0, 2.0) is CommandResult.DENIED  # 0/0 sanitised
+    assert _reposition_int(server, link, lat, lon, 2.0) is CommandResult.ACCEPTED
+    assert server.commander.mode is CopterMode.GUIDED
+    _fly(server, 8.0)
+    tr = _truth(server)
+    assert math.dist((tr.x_m, tr.y_m, tr.h_m), (-2.0, 2.0, 2.0)) < 0.05

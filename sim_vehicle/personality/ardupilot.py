@@ -41,7 +41,8 @@ without ArduPilot.
 - MAV_CMD_NAV_TAKEOFF (Mode::do_user_takeoff) in GUIDED: armed, landed, param7 (m above home)
   above the vehicle, else FAILED; climbs vertically (the Autopilot's climb speed, not
   WPNAV_SPEED_UP) and then holds there until a target comes. Other modes FAILED (LOITER's
-  user take-off is not modelled).
+  user take-off is not modelled). MAV_CMD_DO_REPOSITION (COMMAND_INT) in GUIDED, or switching to
+  it with the CHANGE_MODE flag: a go-to flown as a position target.
 """
 
 from __future__ import annotations
@@ -189,6 +190,7 @@ class ArduPilotPersonality(Personality):
         self.commander = CopterCommander(CopterConfig(
             arming_delay_s=float(config.arming_delay_s), hover_thrust_norm=self.hover_thrust_norm))
         self.guided = GuidedTarget()
+        self._mode_seen = self.commander.mode  # the mode mode_changed() last saw
         self._pending = GuidedTarget()  # the target just parsed, until accepted
         self._climb = ClimbRateLoop(vp.max_thrust_n, vp.gravity_m_s2)
         self.guid_options = 0
@@ -365,6 +367,31 @@ class ArduPilotPersonality(Personality):
         self.event(Severity.INFO, f"Takeoff to {alt:.1f} m")
         return CommandResult.ACCEPTED
 
+    def reposition_command(self, t_s: float, p: tuple, frame: int | None) -> CommandResult:
+        """MAV_CMD_DO_REPOSITION (ArduCopter handle_command_int_do_reposition): COMMAND_INT only
+        (COMMAND_LONG UNSUPPORTED); DENIED outside GUIDED without the CHANGE_MODE flag (param2
+        bit 0), for a bad latitude/longitude or lat/lon 0/0 (Location::sanitize), else GUIDED
+        flies to the point (altitude NaN: the current one) as a position target."""
+        if frame is None:
+            return CommandResult.UNSUPPORTED
+        c = self.commander
+        flags = as_int(p[1]) if math.isfinite(p[1]) else 0
+        if flags is None or (c.mode is not CopterMode.GUIDED and not flags & 1):
+            return CommandResult.DENIED
+        if p[4] == 0.0 and p[5] == 0.0:
+            return CommandResult.DENIED
+        point = self.reposition_point(p, frame, -self.estimate().z_m)
+        if point is None or not all(math.isfinite(v) for v in point):
+            return CommandResult.DENIED
+        if c.mode is not CopterMode.GUIDED:
+            if not c.request_mode(t_s, CopterMode.GUIDED).accepted:
+                return CommandResult.FAILED
+            self.mode_changed()
+        g = self.guided
+        g.state, g.target = _G_POS, PositionTarget(x_m=point[0], y_m=point[1], z_m=point[2])
+        c.note_setpoint(t_s)
+        return CommandResult.ACCEPTED
+
     def rtl_command(self, t_s: float) -> CommandResult:
         """MAV_CMD_NAV_RETURN_TO_LAUNCH: mode RTL."""
         return self.commander.request_mode(t_s, CopterMode.RTL).result
@@ -381,7 +408,11 @@ class ArduPilotPersonality(Personality):
         return self.commander.mode is CopterMode.GUIDED
 
     def mode_changed(self) -> None:
-        self.guided.state = _G_HOLD  # a new GUIDED starts holding position, without a target
+        # a new GUIDED starts holding position, without a target; once per actual change (a
+        # command may report the change after the personality acted on it: DO_REPOSITION)
+        if self.commander.mode is not self._mode_seen:
+            self._mode_seen = self.commander.mode
+            self.guided.state = _G_HOLD
 
     def default_stream_rates_hz(self) -> dict[int, float]:
         """Each SRn_ group at ``ardupilot_stream_rate_hz`` on every link from boot."""

@@ -22,6 +22,7 @@ from link.transport import mavlink
 from link.wire.frames import euler_to_quaternion
 from sim_vehicle.autopilot import Autopilot, AutopilotConfig
 from sim_vehicle.battery import Battery
+from sim_vehicle.gps import geodetic_to_ned
 from sim_vehicle.param_table import ParameterTable, ParamSpec
 from sim_vehicle.personality.common import CommandResult, Event, Severity
 
@@ -189,6 +190,32 @@ class Personality(abc.ABC):
     def takeoff_command(self, t_s: float, p: tuple = (math.nan,) * 7) -> CommandResult:
         """MAV_CMD_NAV_TAKEOFF with params ``p`` (param1..7; param7 the altitude, m)."""
         return CommandResult.UNSUPPORTED
+
+    def reposition_command(self, t_s: float, p: tuple, frame: int | None) -> CommandResult:
+        """MAV_CMD_DO_REPOSITION with params ``p``; ``frame`` the COMMAND_INT frame (lat/lon in
+        p[4], p[5] as degrees x 1e7), None for COMMAND_LONG (degrees)."""
+        return CommandResult.UNSUPPORTED
+
+    def reposition_point(self, p: tuple, frame: int | None, h_now_m: float) -> tuple[float, float, float] | None:
+        """DO_REPOSITION's point as local NED (m) around the GPS home: lat/lon (NaN: stay), altitude
+        AMSL (COMMAND_LONG, GLOBAL(_INT)) or above home (GLOBAL_RELATIVE_ALT(_INT)), NaN: keep
+        ``h_now_m``; None for an unknown frame or a latitude/longitude out of range."""
+        cfg, est = self.config, self.estimate()
+        scale = 1e-7 if frame is not None else 1.0
+        lat, lon, alt = p[4] * scale, p[5] * scale, p[6]
+        if frame is not None and frame not in (0, 3, 5, 6):
+            return None
+        if math.isfinite(lat) and math.isfinite(lon):
+            if not (abs(lat) <= 90.0 and abs(lon) <= 180.0):
+                return None
+            x, y, _ = geodetic_to_ned(lat, lon, cfg.home_alt_m, cfg.home_lat_deg, cfg.home_lon_deg, cfg.home_alt_m)
+        else:
+            x, y = est.x_m, est.y_m
+        if not math.isfinite(alt):
+            h = h_now_m
+        else:
+            h = alt if frame in (3, 6) else alt - cfg.home_alt_m
+        return x, y, -h
 
     def rtl_command(self, t_s: float) -> CommandResult:
         """MAV_CMD_NAV_RETURN_TO_LAUNCH."""

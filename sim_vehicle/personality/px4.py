@@ -4,7 +4,8 @@
   OFFBOARD, + SAFETY_ARMED), custom_mode = main << 16 | sub << 24 (:mod:`link.wire.modes`).
 - DO_SET_MODE param2 main, param3 sub; OFFBOARD only while setpoints stream (the
   :class:`~sim_vehicle.personality.px4_commander.Commander`); NAV_TAKEOFF flies AUTO.TAKEOFF to
-  param7 (m AMSL; NaN or lower than MIS_TAKEOFF_ALT above the vehicle: MIS_TAKEOFF_ALT, as PX4).
+  param7 (m AMSL; NaN or lower than MIS_TAKEOFF_ALT above the vehicle: MIS_TAKEOFF_ALT, as PX4);
+  DO_REPOSITION flies to the point and holds it in HOLD.
 - SET_POSITION_TARGET_LOCAL_NED (LOCAL_NED, BODY_NED) and SET_POSITION_TARGET_GLOBAL_INT as PX4
   reads them (:mod:`sim_vehicle.personality.position_target`): proof of life like any setpoint,
   flown in OFFBOARD by the onboard position controller (the Autopilot TAKEOFF/LAND/RTL use;
@@ -29,6 +30,7 @@ from typing import TYPE_CHECKING, Any
 
 from link.transport import mavlink
 from link.wire.frames import euler_to_quaternion, quaternion_to_euler
+from sim_vehicle.autopilot import PositionTarget
 from sim_vehicle.param_table import BYTEWISE, Apply, ParameterTable, ParamSpec, ParamType
 from sim_vehicle.personality.base import (
     BASE_CAPABILITIES,
@@ -233,6 +235,27 @@ class Px4Personality(Personality):
         if out.accepted:
             self.autopilot.set_takeoff_altitude(alt)
         return out.result
+
+    def reposition_command(self, t_s: float, p: tuple, frame: int | None) -> CommandResult:
+        """MAV_CMD_DO_REPOSITION (MAVSDK goto_location): fly to p5/p6/p7 (lat, lon; NaN stays)
+        and hold there, yaw p4 (NaN keeps the heading), in HOLD: param2 bit 0
+        (MAV_DO_REPOSITION_FLAGS_CHANGE_MODE) switches to HOLD first, otherwise the vehicle must
+        be in HOLD already. Armed in the air only (DENIED otherwise); ground speed p1 not flown."""
+        c = self.commander
+        flags = as_int(p[1]) if math.isfinite(p[1]) else 0
+        if not c.armed or c.landed or flags is None:
+            return CommandResult.DENIED
+        if c.mode is not FlightMode.HOLD and not flags & 1:
+            return CommandResult.DENIED
+        h = -self.estimate().z_m
+        point = self.reposition_point(p, frame, h)
+        if point is None:
+            return CommandResult.DENIED
+        yaw = p[3] if math.isfinite(p[3]) else self.autopilot.reference[3]
+        if c.mode is not FlightMode.HOLD and not c.request_mode(t_s, FlightMode.HOLD).accepted:
+            return CommandResult.TEMPORARILY_REJECTED
+        self.autopilot.set_hold_target(PositionTarget(x_m=point[0], y_m=point[1], z_m=point[2], yaw_rad=yaw))
+        return CommandResult.ACCEPTED
 
     def rtl_command(self, t_s: float) -> CommandResult:
         """MAV_CMD_NAV_RETURN_TO_LAUNCH: AUTO.RTL."""
