@@ -232,6 +232,14 @@ def test_px4_global_int_relative_altitude_goes_to_the_point_the_gps_reports():
     assert _truth(server).h_m == pytest.approx(1.0, abs=0.05)
 
 
+def test_both_personalities_advertise_position_targets():
+    for personality in ("px4", "ardupilot"):
+        server, _ = _server(personality=personality)
+        caps = server._autopilot_version().capabilities
+        assert caps & mav.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+        assert caps & mav.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT
+
+
 def test_geodetic_round_trip():
     x, y, z = geodetic_to_ned(*ned_to_geodetic(123.4, -56.7, -8.9, 47.4, 8.5, 488.0), 47.4, 8.5, 488.0)
     assert (x, y, z) == pytest.approx((123.4, -56.7, -8.9), abs=1e-6)
