@@ -14,10 +14,12 @@ from sim_vehicle.server_config import DEFAULT_STREAM_RATES_HZ
 
 _ID_HB = mavlink.MAVLINK_MSG_ID_HEARTBEAT  # 0
 _ID_VERSION = mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION  # 148
+_ID_POS_TGT = mavlink.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED  # 85
 CMD_NAV_RETURN_TO_LAUNCH = 20
 CMD_NAV_LAND = 21
 CMD_NAV_TAKEOFF = 22
 CMD_DO_SET_MODE = 176
+CMD_DO_REPOSITION = 192
 CMD_DO_FLIGHTTERMINATION = 185
 CMD_PREFLIGHT_REBOOT_SHUTDOWN = 246
 CMD_COMPONENT_ARM_DISARM = 400
@@ -27,7 +29,7 @@ CMD_REQUEST_MESSAGE = 512
 CMD_REQUEST_AUTOPILOT_CAPABILITIES = 520
 # Commands whose accepted result changes armed state or mode: a HEARTBEAT follows the ACK at once.
 _STATE_COMMANDS = frozenset({CMD_COMPONENT_ARM_DISARM, CMD_DO_SET_MODE, CMD_NAV_TAKEOFF, CMD_NAV_LAND,
-                             CMD_NAV_RETURN_TO_LAUNCH,
+                             CMD_NAV_RETURN_TO_LAUNCH, CMD_DO_REPOSITION,
                              CMD_DO_FLIGHTTERMINATION})
 
 
@@ -52,14 +54,19 @@ class CommandProtocol:
         the new state."""
         self.counters["commands"] += 1
         mode_before = self.commander.mode
-        result, reply = self._execute(link, command, p)
+        if command == CMD_DO_REPOSITION:  # needs to know COMMAND_INT (lat/lon x 1e7, its frame) from _LONG
+            frame = getattr(m, "frame", None)  # COMMAND_LONG has none
+            result, reply = self.personality.reposition_command(self.vehicle.t_s, p, frame), None
+        else:
+            result, reply = self._execute(link, command, p)
         if self.commander.mode is not mode_before:
             self.personality.mode_changed()
         self.personality.sync_armed()  # arming/disarming acts at once, not a period later
         link.ep.send(mavlink.MAVLink_command_ack_message(command, int(result), 0, 0,
                                                          m.get_srcSystem(), m.get_srcComponent()))
-        if reply is not None:
-            link.ep.send(reply())  # ACK first, then the message
+        msg = reply() if reply is not None else None  # None: nothing to send now (an idle target)
+        if msg is not None:
+            link.ep.send(msg)  # ACK first, then the message
         if command in _STATE_COMMANDS and result == CommandResult.ACCEPTED:
             self._send_heartbeat()  # the new armed state/mode in the first heartbeat after the ACK
         self._flush_events()
@@ -77,7 +84,7 @@ class CommandProtocol:
         if command == CMD_DO_SET_MODE:
             return persona.set_mode_command(p, t), None
         if command == CMD_NAV_TAKEOFF:
-            return persona.takeoff_command(t), None
+            return persona.takeoff_command(t, p), None
         if command == CMD_NAV_LAND:
             return c.request_land(t).result, None
         if command == CMD_NAV_RETURN_TO_LAUNCH:
@@ -119,6 +126,8 @@ class CommandProtocol:
             return self._autopilot_version
         if mid == _ID_HB:
             return self.personality.heartbeat
+        if mid == _ID_POS_TGT and self.personality.position_target_local(0) is None:
+            return None  # the position controller flies nothing now: no target to report
         if mid in DEFAULT_STREAM_RATES_HZ:
             return lambda: self._build(mid, int(round(self.vehicle.t_s * 1000.0)) & 0xFFFFFFFF, self._est)
         return None

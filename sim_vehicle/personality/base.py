@@ -22,6 +22,7 @@ from link.transport import mavlink
 from link.wire.frames import euler_to_quaternion
 from sim_vehicle.autopilot import Autopilot, AutopilotConfig
 from sim_vehicle.battery import Battery
+from sim_vehicle.gps import geodetic_to_ned
 from sim_vehicle.param_table import ParameterTable, ParamSpec
 from sim_vehicle.personality.common import CommandResult, Event, Severity
 
@@ -46,6 +47,8 @@ IDENTITY_Q = (1.0, 0.0, 0.0, 0.0)
 BASE_CAPABILITIES = (
     mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mavlink.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
     | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT | mavlink.MAV_PROTOCOL_CAPABILITY_FLIGHT_TERMINATION
+    | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+    | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT
 )
 
 
@@ -98,11 +101,26 @@ class Personality(abc.ABC):
         self._bat_every = max(1, round(config.sim.control_rate_hz / config.battery_params.update_rate_hz))
         self._bat_n = 0
         self._hover_n = vp.mass_kg * vp.gravity_m_s2
+        # the newest measurement (body-frame setpoints are rotated by its heading); None until
+        # the first control period
+        self.est: "StateEstimate | None" = None
+        self._warned: set[str] = set()  # setpoint refusals already explained by STATUSTEXT
 
     # ---- shared helpers -----------------------------------------------------------------
     def event(self, severity: Severity, text: str) -> None:
         """Raise a STATUSTEXT-worthy event now (sim time); the server sends it."""
         self.commander.events.append(Event(self.vehicle.t_s, severity, text))
+
+    def warn_once(self, text: str) -> None:
+        """A setpoint refusal explained once (the autopilots log one per message: at 50 Hz that
+        would flood the link); the counters keep the number."""
+        if text and text not in self._warned and len(self._warned) < 64:
+            self._warned.add(text)
+            self.event(Severity.WARNING, text)
+
+    def estimate(self) -> "StateEstimate":
+        """The newest measurement (the truth before the first control period)."""
+        return self.est if self.est is not None else self.vehicle.truth()
 
     @property
     def mass_kg(self) -> float:
@@ -123,6 +141,7 @@ class Personality(abc.ABC):
         """One control period after the physics step: the commander sees the measurement and the
         thrust commanded last period, then the personality commands the vehicle."""
         v = self.vehicle
+        self.est = est
         p, q, r = est.p_rad_s, est.q_rad_s, est.r_rad_s
         rate = math.sqrt(p * p + q * q + r * r)
         self.commander.update(v.t_s, -est.z_m, est.vz_m_s, self.thrust_cmd, v.on_ground, v.crashed,
@@ -170,9 +189,35 @@ class Personality(abc.ABC):
     def set_mode_command(self, p: tuple, t_s: float) -> CommandResult:
         """MAV_CMD_DO_SET_MODE with params ``p`` (param1..7)."""
 
-    def takeoff_command(self, t_s: float) -> CommandResult:
-        """MAV_CMD_NAV_TAKEOFF."""
+    def takeoff_command(self, t_s: float, p: tuple = (math.nan,) * 7) -> CommandResult:
+        """MAV_CMD_NAV_TAKEOFF with params ``p`` (param1..7; param7 the altitude, m)."""
         return CommandResult.UNSUPPORTED
+
+    def reposition_command(self, t_s: float, p: tuple, frame: int | None) -> CommandResult:
+        """MAV_CMD_DO_REPOSITION with params ``p``; ``frame`` the COMMAND_INT frame (lat/lon in
+        p[4], p[5] as degrees x 1e7), None for COMMAND_LONG (degrees)."""
+        return CommandResult.UNSUPPORTED
+
+    def reposition_point(self, p: tuple, frame: int | None, h_now_m: float) -> tuple[float, float, float] | None:
+        """DO_REPOSITION's point as local NED (m) around the GPS home: lat/lon (NaN: stay), altitude
+        AMSL (COMMAND_LONG, GLOBAL(_INT)) or above home (GLOBAL_RELATIVE_ALT(_INT)), NaN: keep
+        ``h_now_m``; None for an unknown frame or a latitude/longitude out of range."""
+        cfg, est = self.config, self.estimate()
+        scale = 1e-7 if frame is not None else 1.0
+        lat, lon, alt = p[4] * scale, p[5] * scale, p[6]
+        if frame is not None and frame not in (0, 3, 5, 6):
+            return None
+        if math.isfinite(lat) and math.isfinite(lon):
+            if not (abs(lat) <= 90.0 and abs(lon) <= 180.0):
+                return None
+            x, y, _ = geodetic_to_ned(lat, lon, cfg.home_alt_m, cfg.home_lat_deg, cfg.home_lon_deg, cfg.home_alt_m)
+        else:
+            x, y = est.x_m, est.y_m
+        if not math.isfinite(alt):
+            h = h_now_m
+        else:
+            h = alt if frame in (3, 6) else alt - cfg.home_alt_m
+        return x, y, -h
 
     def rtl_command(self, t_s: float) -> CommandResult:
         """MAV_CMD_NAV_RETURN_TO_LAUNCH."""
@@ -201,6 +246,14 @@ class Personality(abc.ABC):
         """Read one SET_ACTUATOR_CONTROL_TARGET (addressed to us, not stale)."""
         return SetpointVerdict.UNSUPPORTED
 
+    def parse_position_target_local(self, m: Any) -> SetpointVerdict:
+        """Read one SET_POSITION_TARGET_LOCAL_NED (addressed to us, not stale)."""
+        return SetpointVerdict.UNSUPPORTED
+
+    def parse_position_target_global(self, m: Any) -> SetpointVerdict:
+        """Read one SET_POSITION_TARGET_GLOBAL_INT (addressed to us, not stale)."""
+        return SetpointVerdict.UNSUPPORTED
+
     @abc.abstractmethod
     def accept_setpoint(self, est: "StateEstimate") -> bool:
         """Take the setpoint just parsed as ACCEPTED: proof of life, and fly it if the mode does.
@@ -215,6 +268,27 @@ class Personality(abc.ABC):
         v, c = self.vehicle, self.commander
         if v.armed != c.armed:
             v.armed = c.armed
+
+    def position_target_local(self, ms: int) -> Any:
+        """POSITION_TARGET_LOCAL_NED: what the onboard position controller tracks now (its
+        references: position, velocity, acceleration feed-forward, yaw; the channels flown on an
+        acceleration alone marked ignored in position and velocity), None while it does not fly
+        (idle, or an attitude/rate/torque setpoint in the offboard mode): PX4 sends the stream
+        only while vehicle_local_position_setpoint updates."""
+        ap = self.autopilot
+        if ap.out.idle or not self.commander.armed:
+            return None
+        x, y, h, yaw = ap.reference
+        vx, vy, vz = ap.velocity_reference
+        ax, ay, ah = ap.feed_forward
+        dxy, dh = ap.direct_axes
+        mask = 2048  # no yaw-rate reference: the yaw angle is tracked
+        if dxy:
+            mask |= 1 | 2 | 8 | 16
+        if dh:
+            mask |= 4 | 32
+        return mavlink.MAVLink_position_target_local_ned_message(
+            ms, mavlink.MAV_FRAME_LOCAL_NED, mask, x, y, -h, vx, vy, vz, ax, ay, -ah, yaw, 0.0)
 
     def attitude_target(self, ms: int) -> Any:
         """ATTITUDE_TARGET: what the attitude loop tracks now (the autopilot's own output unless a

@@ -3,7 +3,14 @@
 - HEARTBEAT autopilot 12, base_mode CUSTOM_MODE_ENABLED | STABILIZE (+ GUIDED, + AUTO outside
   OFFBOARD, + SAFETY_ARMED), custom_mode = main << 16 | sub << 24 (:mod:`link.wire.modes`).
 - DO_SET_MODE param2 main, param3 sub; OFFBOARD only while setpoints stream (the
-  :class:`~sim_vehicle.personality.px4_commander.Commander`); NAV_TAKEOFF flies AUTO.TAKEOFF.
+  :class:`~sim_vehicle.personality.px4_commander.Commander`); NAV_TAKEOFF flies AUTO.TAKEOFF to
+  param7 (m AMSL; NaN or lower than MIS_TAKEOFF_ALT above the vehicle: MIS_TAKEOFF_ALT, as PX4);
+  DO_REPOSITION flies to the point and holds it in HOLD.
+- SET_POSITION_TARGET_LOCAL_NED (LOCAL_NED, BODY_NED) and SET_POSITION_TARGET_GLOBAL_INT as PX4
+  reads them (:mod:`sim_vehicle.personality.position_target`): proof of life like any setpoint,
+  flown in OFFBOARD by the onboard position controller (the Autopilot TAKEOFF/LAND/RTL use;
+  landed, it takes off once the target asks to go up); POSITION_TARGET_LOCAL_NED echoes its
+  references.
 - SET_ATTITUDE_TARGET by type_mask: attitude with yaw angle when the yaw-rate bit is set (MAVSDK's
   mask 7), attitude with body_yaw_rate when it is clear (our mask 3), body rates when the attitude
   bit is set; SET_ACTUATOR_CONTROL_TARGET group 0 (torques + thrust). Every valid setpoint is proof
@@ -23,6 +30,7 @@ from typing import TYPE_CHECKING, Any
 
 from link.transport import mavlink
 from link.wire.frames import euler_to_quaternion, quaternion_to_euler
+from sim_vehicle.autopilot import PositionTarget
 from sim_vehicle.param_table import BYTEWISE, Apply, ParameterTable, ParamSpec, ParamType
 from sim_vehicle.personality.base import (
     BASE_CAPABILITIES,
@@ -37,6 +45,7 @@ from sim_vehicle.personality.base import (
     SetpointVerdict,
 )
 from sim_vehicle.personality.common import CommandResult, FlightMode, Severity, as_int, clamp01, finite
+from sim_vehicle.personality import position_target as pt
 from sim_vehicle.personality.px4_attitude import Px4Attitude
 from sim_vehicle.personality.px4_commander import Commander, CommanderConfig
 
@@ -51,16 +60,19 @@ _FLIGHT_SW_VERSION = (1 << 24) | (15 << 16) | (0 << 8) | 255  # "PX4 v1.15.0, of
 
 
 class OffboardSetpoint:
-    """The latest valid offboard setpoint (kind: 'att_yaw', 'att_rate', 'rate', 'torque'): a, b, c
-    are roll, pitch, yaw (rad), body rates p, q, r (rad/s) or normalised torques; thrust 0..1."""
+    """The latest valid offboard setpoint (kind: 'att_yaw', 'att_rate', 'rate', 'torque',
+    'position'): a, b, c are roll, pitch, yaw (rad), body rates p, q, r (rad/s) or normalised
+    torques; thrust 0..1; ``target`` the PositionTarget of a 'position' setpoint (flown by the
+    Autopilot)."""
 
-    __slots__ = ("kind", "a", "b", "c", "thrust", "yaw_rate", "type_mask")
+    __slots__ = ("kind", "a", "b", "c", "thrust", "yaw_rate", "type_mask", "target")
 
     def __init__(self) -> None:
         self.kind = ""
         self.a = self.b = self.c = self.thrust = 0.0
         self.yaw_rate: float | None = None
         self.type_mask = 0
+        self.target = None
 
 
 class Px4Personality(Personality):
@@ -192,13 +204,58 @@ class Px4Personality(Personality):
         """DO_SET_MODE: param2 main, param3 sub (PX4 ignores param1's flags)."""
         if as_int(p[1]) is None:
             return CommandResult.DENIED
-        return self.commander.request_mode(t_s, FlightMode.from_main_sub(p[1], p[2])).result
+        out = self.commander.request_mode(t_s, FlightMode.from_main_sub(p[1], p[2]))
+        if self.commander.takeoff_target_m is None:
+            self.autopilot.set_takeoff_altitude(None)  # a TAKEOFF by set-mode: MIS_TAKEOFF_ALT
+        return out.result
 
     def offboard_mode_active(self) -> bool:
         return self.commander.mode is FlightMode.OFFBOARD
 
-    def takeoff_command(self, t_s: float) -> CommandResult:
-        return self.commander.request_takeoff(t_s).result
+    def takeoff_command(self, t_s: float, p: tuple = (math.nan,) * 7) -> CommandResult:
+        """MAV_CMD_NAV_TAKEOFF: AUTO.TAKEOFF to param7 (m AMSL, as PX4's navigator takes it:
+        Takeoff::set_takeoff_position) but at least MIS_TAKEOFF_ALT above where the vehicle is
+        ("Using minimum takeoff altitude", CRITICAL when param7 is more than 0.1 m lower, INFO
+        when NaN) and never below it ("Already higher than takeoff altitude"). param5/6
+        (lat/lon) are not flown: the climb is vertical."""
+        h = -self.estimate().z_m
+        h = h if math.isfinite(h) else 0.0
+        c = self.commander
+        low = h + c.config.takeoff_alt_m
+        alt = p[6] - self.config.home_alt_m if math.isfinite(p[6]) else math.nan
+        if not math.isfinite(alt) or alt < low:
+            if not math.isfinite(alt) or alt < low - 0.1:
+                text = f"Using minimum takeoff altitude: {c.config.takeoff_alt_m:.2f} m"
+                self.event(Severity.INFO if not math.isfinite(alt) else Severity.CRITICAL, text)
+            alt = low
+        if alt < h:
+            alt = h
+            self.event(Severity.CRITICAL, "Already higher than takeoff altitude")
+        out = c.request_takeoff(t_s, alt)
+        if out.accepted:
+            self.autopilot.set_takeoff_altitude(alt)
+        return out.result
+
+    def reposition_command(self, t_s: float, p: tuple, frame: int | None) -> CommandResult:
+        """MAV_CMD_DO_REPOSITION (MAVSDK goto_location): fly to p5/p6/p7 (lat, lon; NaN stays)
+        and hold there, yaw p4 (NaN keeps the heading), in HOLD: param2 bit 0
+        (MAV_DO_REPOSITION_FLAGS_CHANGE_MODE) switches to HOLD first, otherwise the vehicle must
+        be in HOLD already. Armed in the air only (DENIED otherwise); ground speed p1 not flown."""
+        c = self.commander
+        flags = as_int(p[1]) if math.isfinite(p[1]) else 0
+        if not c.armed or c.landed or flags is None:
+            return CommandResult.DENIED
+        if c.mode is not FlightMode.HOLD and not flags & 1:
+            return CommandResult.DENIED
+        h = -self.estimate().z_m
+        point = self.reposition_point(p, frame, h)
+        if point is None:
+            return CommandResult.DENIED
+        yaw = p[3] if math.isfinite(p[3]) else self.autopilot.reference[3]
+        if c.mode is not FlightMode.HOLD and not c.request_mode(t_s, FlightMode.HOLD).accepted:
+            return CommandResult.TEMPORARILY_REJECTED
+        self.autopilot.set_hold_target(PositionTarget(x_m=point[0], y_m=point[1], z_m=point[2], yaw_rad=yaw))
+        return CommandResult.ACCEPTED
 
     def rtl_command(self, t_s: float) -> CommandResult:
         """MAV_CMD_NAV_RETURN_TO_LAUNCH: AUTO.RTL."""
@@ -264,6 +321,25 @@ class Px4Personality(Personality):
         sp.type_mask = 0
         return SetpointVerdict.ACCEPTED
 
+    def parse_position_target_local(self, m: Any) -> SetpointVerdict:
+        """SET_POSITION_TARGET_LOCAL_NED (position_target.px4_local; BODY_NED by the measured heading)."""
+        return self._position_verdict(pt.px4_local(m, self.estimate().yaw_rad), m.type_mask)
+
+    def parse_position_target_global(self, m: Any) -> SetpointVerdict:
+        """SET_POSITION_TARGET_GLOBAL_INT around the home the GPS reports (position_target.px4_global)."""
+        cfg = self.config
+        return self._position_verdict(pt.px4_global(m, (cfg.home_lat_deg, cfg.home_lon_deg, cfg.home_alt_m)),
+                                      m.type_mask)
+
+    def _position_verdict(self, result: tuple, mask: int) -> SetpointVerdict:
+        verdict, target, reason = result
+        if verdict is not SetpointVerdict.ACCEPTED:
+            self.warn_once(reason)
+            return verdict
+        sp = self.setpoint
+        sp.kind, sp.target, sp.type_mask, sp.yaw_rate = "position", target, mask, None
+        return verdict
+
     def accept_setpoint(self, est: "StateEstimate") -> bool:
         """Proof of life in any mode (PX4 publishes offboard_control_mode for every message);
         flown at once in OFFBOARD when armed."""
@@ -272,7 +348,8 @@ class Px4Personality(Personality):
         self._sp_applied = False
         if c.mode is FlightMode.OFFBOARD and c.armed:
             self._apply_setpoint()
-            self.thrust_cmd = self.setpoint.thrust
+            if self.setpoint.kind != "position":  # a position target's thrust is the Autopilot's
+                self.thrust_cmd = self.setpoint.thrust
         return True
 
     def _apply_setpoint(self) -> None:
@@ -286,6 +363,9 @@ class Px4Personality(Personality):
             v.set_rate_target(sp.a, sp.b, sp.c, sp.thrust)
         elif k == "torque":
             v.set_torque_target(sp.a, sp.b, sp.c, sp.thrust)
+        # the Autopilot flies a position target (from the next period on); any other kind
+        # leaves it idle in OFFBOARD
+        self.autopilot.set_target(sp.target if k == "position" else None)
         self._sp_applied = True
 
     def sync_armed(self) -> None:
@@ -295,7 +375,8 @@ class Px4Personality(Personality):
             self._sp_applied = False
             if c.armed and c.mode is FlightMode.OFFBOARD and self.setpoint.kind:
                 self._apply_setpoint()
-                self.thrust_cmd = self.setpoint.thrust
+                if self.setpoint.kind != "position":
+                    self.thrust_cmd = self.setpoint.thrust
 
     # ---- one control period -------------------------------------------------------------------
     def command_vehicle(self, est: "StateEstimate") -> None:
@@ -306,9 +387,16 @@ class Px4Personality(Personality):
             v.armed = armed
             self._sp_applied = False
         mode = c.mode
+        sp = self.setpoint
+        if mode is FlightMode.OFFBOARD and armed and sp.kind and not self._sp_applied:
+            self._apply_setpoint()  # before the Autopilot runs: it may fly the setpoint
         out = self.autopilot.update(mode, est, self.dt_s, armed=armed, landed=c.landed,
                                     ground_contact=c.ground_contact, mass_kg=self.mass_kg)
-        if mode is FlightMode.OFFBOARD:
+        if mode is FlightMode.OFFBOARD and sp.kind == "position":
+            if armed:
+                out.apply(v)
+            self.thrust_cmd = 0.0 if out.idle or not armed else out.thrust_norm
+        elif mode is FlightMode.OFFBOARD:
             if armed and self.setpoint.kind:
                 if not self._sp_applied:
                     self._apply_setpoint()
@@ -323,7 +411,7 @@ class Px4Personality(Personality):
 
     def attitude_target(self, ms: int) -> Any:
         c, sp = self.commander, self.setpoint
-        if c.mode is FlightMode.OFFBOARD and sp.kind and c.armed:
+        if c.mode is FlightMode.OFFBOARD and sp.kind and sp.kind != "position" and c.armed:
             if sp.kind in ("att_yaw", "att_rate"):
                 q = euler_to_quaternion(sp.a, sp.b, sp.c)
                 yr = sp.yaw_rate if sp.yaw_rate is not None else 0.0
