@@ -200,6 +200,20 @@ class FlightActions:
             return f"the vehicle is airborne under its own control (mode {st.mode_name}): land it first"
         return None
 
+    GROUND_Z_TOLERANCE_M = 0.05  # an estimate this close to the origin on the ground is the origin
+
+    def _set_ground(self) -> None:
+        """Before a take-off from the ground: altitudes above the take-off point when the vehicle's
+        height estimate there is off the origin by more than GROUND_Z_TOLERANCE_M (said once)."""
+        st = self.session.state
+        s = self.session.latest_sample
+        if s is None or (st.armed and st.landed_state in IN_AIR_STATES):
+            return
+        self.ground_z_m = s.z if abs(s.z) > self.GROUND_Z_TOLERANCE_M else 0.0
+        if self.ground_z_m:
+            self._say(f"the vehicle's altitude estimate on the ground is {-s.z:.2f} m: altitudes are flown "
+                      f"above the take-off point")
+
     def _another_controller(self) -> str | None:
         """Why another controller seems to fly the vehicle (None: no sign of one). One controller per
         vehicle: its setpoints seen on our link lately, or the vehicle armed in the offboard mode
@@ -218,7 +232,7 @@ class FlightActions:
         s = self.session.latest_sample
         if s is None:
             return Reference(h=AxisRef(0.0 if h is None else h))
-        return Reference(AxisRef(s.x), AxisRef(s.y), AxisRef(-s.z if h is None else h), AxisRef(s.yaw))
+        return Reference(AxisRef(s.x), AxisRef(s.y), AxisRef(self.ground_z_m - s.z if h is None else h), AxisRef(s.yaw))
 
     async def arm(self) -> ActionResult:
         st = self.session.state
@@ -248,6 +262,7 @@ class FlightActions:
         why = self._on_ground_ready()
         if why:
             return ActionResult(False, why)
+        self._set_ground()
         await self.enter_offboard()
         refs = takeoff_references(self._current_pose_ref(), float(alt_m), TAKEOFF_S)
         self.cascade.reset()
@@ -273,6 +288,7 @@ class FlightActions:
         if why or self.phase in CONTROLLED:
             raise FlightError(why or f"already flying ({self.phase.value})")
         await self._set_payload_for(scenario.payload_g_at(0.0))
+        self._set_ground()
         await self.enter_offboard()
         if announce is not None:
             announce()

@@ -171,6 +171,10 @@ class FlightCore(FlightActions):
         self._last_boot_ms: int | None = None
         self.held_periods = 0  # periods that re-sent the last setpoint for want of a new sample
         self._seen_armed = False  # a HEARTBEAT said armed since control began
+        # z (NED, m) of the take-off point when the vehicle's estimate there was off the origin (PX4
+        # SIH's height estimate drifts by metres on the ground after some flights): altitudes are
+        # then flown above it, not into the ground
+        self.ground_z_m = 0.0
         # Climb after LAND was requested (m; None: no LAND yet): the altitude then, and the most above it.
         self._land_h0: float | None = None
         self.land_climb_m: float | None = None
@@ -381,7 +385,7 @@ class FlightCore(FlightActions):
 
     def _control_period(self, t: float, sample) -> None:
         """A new sample under control: the reference of the phase, the cascade, the setpoint out."""
-        st = fill_state(self._st, sample)
+        st = fill_state(self._st, sample, self.ground_z_m)
         dt = self._sample_dt(sample)
         ph = self.phase
         if ph is Phase.TAKEOFF or ph is Phase.TRANSITION:
@@ -763,7 +767,7 @@ class FlightCore(FlightActions):
             s.payload_pending_g = self.payload_pending_g
             if not s.controlling:
                 # Not flying under the controller: show the telemetry, no references or commands.
-                s.state = fill_state(StateEstimate(), st)
+                s.state = fill_state(StateEstimate(), st, self.ground_z_m)
                 s.reference = s.setpoint = None
                 s.t_s = self.t
                 board._history(self.t, s)

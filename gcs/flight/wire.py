@@ -9,9 +9,10 @@ from link.profiles import AutopilotProfile, YawCarriage
 from link.session import VehicleSession
 
 
-def fill_state(st: StateEstimate, s) -> StateEstimate:
-    """Copy a link ``Sample`` (NED, FRD, ZYX Euler) into a StateEstimate in place."""
-    st.x_m, st.y_m, st.z_m = s.x, s.y, s.z
+def fill_state(st: StateEstimate, s, ground_z_m: float = 0.0) -> StateEstimate:
+    """Copy a link ``Sample`` (NED, FRD, ZYX Euler) into a StateEstimate in place; z relative to
+    ``ground_z_m`` (the take-off point's z, when the vehicle's estimate there was not 0)."""
+    st.x_m, st.y_m, st.z_m = s.x, s.y, s.z - ground_z_m
     st.vx_m_s, st.vy_m_s, st.vz_m_s = s.vx, s.vy, s.vz
     st.roll_rad, st.pitch_rad, st.yaw_rad = s.roll, s.pitch, s.yaw
     st.p_rad_s, st.q_rad_s, st.r_rad_s = s.p, s.q, s.r
