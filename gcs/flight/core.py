@@ -48,6 +48,7 @@ from link.session import ParamTimeout, SessionClosed, VehicleSession
 from link.streamer import LockstepDriver, SetpointStreamer
 
 
+STALL_DRAIN_S = 0.1  # after a stall of ours, stale samples are held (not failed on) this long (s)
 STALE_SAMPLE_S = 0.5  # no fresh telemetry for this long while flying -> stop sending, fail
 HOUSEKEEPING_HZ = 10.0
 LAND_CLIMB_UNTIL_DROP_M = 0.2  # the climb after LAND is measured until the vehicle is this far below
@@ -171,6 +172,8 @@ class FlightCore(FlightActions):
         self._last_boot_ms: int | None = None
         self.held_periods = 0  # periods that re-sent the last setpoint for want of a new sample
         self._seen_armed = False  # a HEARTBEAT said armed since control began
+        self._stalls_seen = 0  # the driver's survived stalls already answered by a drain window
+        self._drain_until = -math.inf
         # z (NED, m) of the take-off point when the vehicle's estimate there was off the origin (PX4
         # SIH's height estimate drifts by metres on the ground after some flights): altitudes are
         # then flown above it, not into the ground
@@ -379,6 +382,18 @@ class FlightCore(FlightActions):
                 clock.update(sample.time_boot_ms * 1e-3, sample.rx_monotonic)
             # age by the vehicle's clock: samples buffered during a stall of ours are old, not fresh
             if max(clock.age(sample.time_boot_ms * 1e-3, now), now - sample.rx_monotonic) > STALE_SAMPLE_S:
+                driver = self.driver
+                stalls = getattr(driver, "stalls", 0)
+                if stalls != self._stalls_seen:
+                    # our own stall just ended: the fresh samples are still in the socket, behind
+                    # the ones buffered meanwhile; hold for STALL_DRAIN_S while the reader drains them
+                    self._stalls_seen = stalls
+                    self._drain_until = now + STALL_DRAIN_S
+                if now < self._drain_until:
+                    if self._last_sp is not None:
+                        self.held_periods += 1
+                        send_setpoint(self.session, self.mode, self._last_sp, profile=self.profile)
+                    return False
                 self._fail_control(f"no fresh telemetry for {STALE_SAMPLE_S:g} s: stopped sending setpoints")
                 return False
         return True
