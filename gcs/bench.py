@@ -218,9 +218,31 @@ def load_flight_record(index: int, scenario: str, returncode: int | None, stdout
         outcome = "refused"
     altitude = summary.get("altitude") if isinstance(summary, dict) else None
     excursion = altitude.get("max_abs_m") if isinstance(altitude, dict) else None
+    step = _altitude_step_m(scenario)
+    if step and isinstance(altitude, dict):
+        # the error of a step scenario is the step itself by design: its excursion is the overshoot
+        over = altitude.get("overshoot_pct")
+        excursion = abs(step) * over / 100.0 if isinstance(over, (int, float)) else excursion
     return {"flight": index, "scenario": scenario, "outcome": outcome, "exit": returncode,
             "reason": errors[-1] if errors and outcome != "ok" else "",
             "max_excursion_m": float(excursion) if isinstance(excursion, (int, float)) else None}
+
+
+def _altitude_step_m(scenario: str) -> float | None:
+    """The size (m) of the altitude step of a scenario whose altitude error is that step by design
+    (its quality limits switch the altitude max off: ``step``), else None."""
+    from gcs.flight.quality import limits_for
+
+    try:
+        sc = load_scenario(scenario)
+    except ValueError:
+        return None
+    if limits_for(sc).altitude_max_m is not None:
+        return None
+    for e in sc.step_events:
+        if e.axis == "h":
+            return e.to_value - e.from_value
+    return None
 
 
 def aggregate_load(records: list[dict]) -> dict:
@@ -238,7 +260,8 @@ def aggregate_load(records: list[dict]) -> dict:
 
 def format_load_flights(records: list[dict]) -> str:
     """The per-flight table of the load benchmark."""
-    lines = [f"{'flight':>6s}  {'scenario':10s} {'outcome':9s} {'max exc. mm':>11s}  abort reason"]
+    lines = [f"{'flight':>6s}  {'scenario':10s} {'outcome':9s} {'max exc. mm':>11s}  abort reason"
+             "   (a step scenario's excursion: its overshoot beyond the step)"]
     for r in records:
         exc = "-" if r["max_excursion_m"] is None else f"{r['max_excursion_m'] * 1e3:11.0f}"
         lines.append(f"{r['flight']:6d}  {r['scenario']:10s} {r['outcome']:9s} {exc:>11s}  {r['reason'] or '-'}")

@@ -4,6 +4,8 @@ import json
 import subprocess
 import sys
 
+import pytest
+
 
 def test_bench_quick_cascade_reports_the_documented_keys():
     proc = subprocess.run([sys.executable, "-m", "gcs", "bench", "--quick", "--only", "cascade", "--json"],
@@ -46,6 +48,10 @@ def test_load_records_classify_outcomes_and_take_the_altitude_excursion():
     assert "no thrust scale" in refused["reason"]
     timeout = load_flight_record(5, "step", None, "not json", "")
     assert timeout["outcome"] == "timeout" and timeout["max_excursion_m"] is None
+    # the step scenario's error is its 0.5 m step by design: its excursion is the overshoot beyond it
+    step = load_flight_record(6, "step", 0, json.dumps({"outcome": "ok", "altitude": {"max_abs_m": 0.5,
+                                                                                      "overshoot_pct": 1.2}}), "")
+    assert step["max_excursion_m"] == pytest.approx(0.006)
 
 
 def test_load_totals_and_table():
