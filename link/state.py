@@ -49,6 +49,9 @@ class TelemetryLimits:
                 raise ValueError(f"TelemetryLimits.{name} must be a finite positive number, got {v!r}")
 
 
+FOREIGN_STREAM_MIN = 5  # setpoints in a row that make another source a controller (PX4 wants > 2 Hz)
+
+
 @dataclass
 class VehicleState:
     """What the session knows about its vehicle; updated in place by the one reader.
@@ -95,20 +98,30 @@ class VehicleState:
     # ATTITUDE_TARGET: the setpoint the autopilot is following (PX4 echoes the thrust it was sent)
     attitude_target_thrust: float = math.nan
     attitude_target_count: int = 0
-    # Other controllers on this link: (sysid, compid) -> monotonic time last seen. Setpoints
+    # Other controllers on this link: (sysid, compid) -> (monotonic time last seen, how many in a
+    # row, none more than 1 s apart) for setpoints
     # (SET_ATTITUDE_TARGET, SET_POSITION_TARGET_*, SET_ACTUATOR_CONTROL_TARGET) addressed to our vehicle
     # from a source that is not us, and HEARTBEATs of other ground stations (MAV_TYPE_GCS).
     foreign_setpoint_sources: dict = field(default_factory=dict)
     other_gcs: dict = field(default_factory=dict)
 
     def foreign_setpoints_since(self, t_monotonic: float) -> tuple[int, int] | None:
-        """The (sysid, compid) of another source that sent our vehicle setpoints at or after
-        ``t_monotonic`` (the most recent one), or None."""
+        """The (sysid, compid) of another source that streams our vehicle setpoints (at least
+        FOREIGN_STREAM_MIN of them, none more than 1 s apart) and sent one at or after
+        ``t_monotonic`` (the most recent such source), or None. A stray frame is not a controller."""
         best = None
-        for src, t in self.foreign_setpoint_sources.items():
-            if t >= t_monotonic and (best is None or t > best[1]):
+        for src, (t, n) in self.foreign_setpoint_sources.items():
+            if n >= FOREIGN_STREAM_MIN and t >= t_monotonic and (best is None or t > best[1]):
                 best = (src, t)
         return None if best is None else best[0]
+
+    def note_foreign_setpoint(self, src: tuple[int, int], now: float) -> bool:
+        """Count a setpoint from another source (``foreign_setpoint_sources[src] = (last time,
+        run length)``, the run restarting after a 1 s gap); True when it is new."""
+        last = self.foreign_setpoint_sources.get(src)
+        n = 1 if last is None or now - last[0] > 1.0 else last[1] + 1
+        self.foreign_setpoint_sources[src] = (now, n)
+        return last is None
 
     def heartbeat_age_s(self, now: float) -> float:
         """Seconds since the last HEARTBEAT at monotonic time ``now``; inf if none was ever seen."""

@@ -56,9 +56,9 @@ def _opts(url: str) -> FlightOptions:
 
 
 async def test_the_session_records_another_sources_setpoints_to_its_vehicle_and_other_ground_stations():
-    """Via a router (MAVProxy, mavlink-router) every GCS sees the others' traffic: setpoints from
-    another source to our vehicle (or to all) are another controller; ours echoed back, and setpoints
-    for another vehicle, are not. Another GCS's HEARTBEAT is noted."""
+    """Via a router (MAVProxy, mavlink-router) every GCS sees the others' traffic: a stream of
+    setpoints from another source to our vehicle (or to all) is another controller; one stray frame,
+    ours echoed back, and setpoints for another vehicle are not. Another GCS's HEARTBEAT is noted."""
     vehicle = MavEndpoint("udpin:127.0.0.1:0", source_system=1, source_component=1)
     vehicle.open()
     got: list = []
@@ -83,6 +83,10 @@ async def test_the_session_records_another_sources_setpoints_to_its_vehicle_and_
         assert list(s.state.other_gcs) == [(77, 190)]
         t0 = time.monotonic()
         router[77].send(router[77].mav.set_attitude_target_encode(target_system=1, target_component=1, **sp))
+        await _when(lambda: (77, 190) in s.state.foreign_setpoint_sources, 5.0)
+        assert s.state.foreign_setpoints_since(t0) is None  # one stray frame (a fuzzer's) is no controller
+        for _ in range(5):  # a stream is
+            router[77].send(router[77].mav.set_attitude_target_encode(target_system=1, target_component=1, **sp))
         await _when(lambda: s.state.foreign_setpoints_since(t0) is not None, 5.0)
         assert s.state.foreign_setpoints_since(t0) == (77, 190)
         assert s.state.foreign_setpoints_since(time.monotonic() + 1.0) is None

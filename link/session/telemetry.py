@@ -266,11 +266,8 @@ class Telemetry:
         if target is not None and tsys not in (0, target):
             return
         others = s.state.foreign_setpoint_sources
-        if src in others or len(others) < MAX_OTHER_SOURCES:
-            if src not in others:
-                log.warning("setpoints from another source %d/%d on %s: another controller of the vehicle",
-                            src[0], src[1], s.url)
-            others[src] = now
+        if (src in others or len(others) < MAX_OTHER_SOURCES) and s.state.note_foreign_setpoint(src, now):
+            log.warning("setpoints from another source %d/%d on %s", src[0], src[1], s.url)
 
     def _on_statustext(self, msg, now: float) -> None:
         text = msg.text
