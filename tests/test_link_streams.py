@@ -11,7 +11,8 @@ import math
 import pytest
 
 from link.transport import mavlink
-from sim_vehicle.mavlink_server import SimServer, SimServerConfig, _Link
+from offline_server import FakeMsg, offline_server
+from sim_vehicle.mavlink_server import SimServer, SimServerConfig
 from sim_vehicle.personality.common import CommandResult
 from sim_vehicle.px4_streams import PX4_NORMAL_RATES_HZ
 from sim_vehicle.server_config import DEFAULT_STREAM_RATES_HZ
@@ -19,37 +20,10 @@ from sim_vehicle.server_config import DEFAULT_STREAM_RATES_HZ
 DT = 0.005
 
 
-class _Capture:
-    stats = None
-
-    def __init__(self) -> None:
-        self.sent: list = []
-
-    def send(self, msg) -> bool:
-        self.sent.append(msg)
-        return True
-
-
-class _Msg:
-    def get_srcSystem(self) -> int:
-        return 255
-
-    def get_srcComponent(self) -> int:
-        return 230
 
 
 def _server(**cfg) -> SimServer:
-    cfg.setdefault("mavlink_url", "udpin:127.0.0.1:0")
-    server = SimServer(SimServerConfig(**cfg))
-    links = []
-    for name in ("mavlink", "gcs"):
-        lk = _Link.__new__(_Link)
-        lk.name, lk.ep, lk.every, lk.param_queue, lk.n_peers, lk.listening = (
-            name, _Capture(), server._default_every(name), [], 0, False)
-        lk.px4 = server._px4_schedules(name)
-        links.append(lk)
-    server.links = links
-    return server
+    return offline_server(per_link_rates=True, **cfg)
 
 
 def _rates(server, link: int, seconds: float) -> dict[str, float]:
@@ -142,7 +116,7 @@ def test_request_message_answers_every_streamed_message(personality):
         if mid == mavlink.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED:
             continue  # only while the position controller flies (test_position_targets.py)
         n = len(api.ep.sent)
-        server._command(api, _Msg(), 512, (float(mid),) + (math.nan,) * 6)
+        server._command(api, FakeMsg(), 512, (float(mid),) + (math.nan,) * 6)
         out = api.ep.sent[n:]
         assert out[0].get_type() == "COMMAND_ACK" and out[0].result == 0, mid
         assert out[1].get_msgId() == mid

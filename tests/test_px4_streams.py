@@ -5,37 +5,16 @@ from __future__ import annotations
 import pytest
 
 from link.transport import mavlink
-from sim_vehicle.mavlink_server import SimServer, SimServerConfig, _Link
+from offline_server import offline_server
 from sim_vehicle.personality.common import CommandResult
 from sim_vehicle.px4_streams import Px4StreamSchedule
 
 ATT, LPOS = mavlink.MAVLINK_MSG_ID_ATTITUDE, mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
 
 
-class _Capture:
-    stats = None
-
-    def __init__(self) -> None:
-        self.sent: list = []
-
-    def send(self, msg) -> bool:
-        self.sent.append(msg)
-        return True
-
 
 def _server(**cfg):
-    cfg.setdefault("strict_streams", False)  # the lenient model unless a test asks for PX4's
-    server = SimServer(SimServerConfig(**cfg))
-    links = []
-    for name in ("mavlink", "gcs"):
-        ep = _Capture()
-        links.append(_Link.__new__(_Link))
-        lk = links[-1]
-        lk.name, lk.ep, lk.every, lk.param_queue, lk.n_peers, lk.listening = (
-            name, ep, server._default_every(), [], 0, False)
-        lk.px4 = server._px4_schedules(name)
-    server.links = links
-    return server
+    return offline_server(**{"strict_streams": False, **cfg})
 
 
 def _rate(link, kind: str, seconds: float) -> float:

@@ -14,54 +14,25 @@ from link.transport import mavlink
 from link.wire.modes import CopterMode
 from sim_vehicle.battery import Battery, BatteryParams, cell_ocv_v
 from sim_vehicle.gps import EARTH_RADIUS_M, GpsParams
-from sim_vehicle.mavlink_server import SimServer, SimServerConfig, _Link
+from offline_server import FakeMsg, offline_server
+from sim_vehicle.mavlink_server import SimServer, SimServerConfig
 from sim_vehicle.personality.common import CommandResult, FlightMode
 
 DT = 0.005
 GPS, VFR, ALT, BAT = 24, 74, 141, 147
 
 
-class _Capture:
-    stats = None
-
-    def __init__(self) -> None:
-        self.sent: list = []
-
-    def send(self, msg) -> bool:
-        self.sent.append(msg)
-        return True
-
-
-class _Msg:
-    def get_srcSystem(self) -> int:
-        return 255
-
-    def get_srcComponent(self) -> int:
-        return 190
 
 
 def _server(**cfg) -> SimServer:
-    cfg.setdefault("mavlink_url", "udpin:127.0.0.1:0")
-    cfg.setdefault("strict_streams", False)
-    server = SimServer(SimServerConfig(**cfg))
-    links = []
-    for name in ("mavlink", "gcs"):
-        lk = _Link.__new__(_Link)
-        lk.name, lk.ep, lk.every, lk.param_queue, lk.n_peers, lk.listening = (
-            name, _Capture(), server._default_every(), [], 0, False)
-        lk.px4 = server._px4_schedules(name)
-        links.append(lk)
-    server.links = links
-    server.events = []  # type: ignore[attr-defined]
-    server.on_event = server.events.append
-    return server
+    return offline_server(record_events=True, **{"strict_streams": False, **cfg})
 
 
 def _cmd(server, command, *p, link=0):
     lk = server.links[link]
     params = tuple(p) + (math.nan,) * (7 - len(p))
     n = len(lk.ep.sent)
-    server._command(lk, _Msg(), command, params)
+    server._command(lk, FakeMsg(), command, params)
     out = lk.ep.sent[n:]
     ack = next(m for m in out if m.get_type() == "COMMAND_ACK")
     return CommandResult(ack.result), out
