@@ -188,6 +188,9 @@ def format_table(results: dict) -> str:
             lines.append(format_load_flights(value))
         elif isinstance(value, float):
             lines.append(f"{key:34s} {value:12.3f}")
+        elif isinstance(value, dict):  # e.g. per-scenario figures
+            inner = ", ".join(f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}" for k, v in value.items())
+            lines.append(f"{key:34s} {inner}")
         else:
             lines.append(f"{key:34s} {value!s:>12}")
     return "\n".join(lines)
@@ -200,7 +203,8 @@ LOAD_SCENARIOS = ("paper-30g", "step")  # alternating, flight 1 first
 HOG_CODE = "while 1: pass"
 
 
-def load_flight_record(index: int, scenario: str, returncode: int | None, stdout: str, stderr: str) -> dict:
+def load_flight_record(index: int, scenario: str, returncode: int | None, stdout: str, stderr: str,
+                       hogs: int = 0) -> dict:
     """One load flight's figures from its ``fxt fly --sim --json`` run: outcome (ok / crashed / diverged /
     failed from the JSON; "refused" when no JSON came: the flight never started; "timeout"), the abort reason
     (the last "error:" line on stderr), the altitude's max |error| (altitude.max_abs_m, m)."""
@@ -223,7 +227,7 @@ def load_flight_record(index: int, scenario: str, returncode: int | None, stdout
         # the error of a step scenario is the step itself by design: its excursion is the overshoot
         over = altitude.get("overshoot_pct")
         excursion = abs(step) * over / 100.0 if isinstance(over, (int, float)) else excursion
-    return {"flight": index, "scenario": scenario, "outcome": outcome, "exit": returncode,
+    return {"flight": index, "scenario": scenario, "hogs": hogs, "outcome": outcome, "exit": returncode,
             "reason": errors[-1] if errors and outcome != "ok" else "",
             "max_excursion_m": float(excursion) if isinstance(excursion, (int, float)) else None}
 
@@ -246,25 +250,41 @@ def _altitude_step_m(scenario: str) -> float | None:
 
 
 def aggregate_load(records: list[dict]) -> dict:
-    """Totals of load flights: counts per kind, and the largest altitude excursion (m) of any flight."""
-    excursions = [r["max_excursion_m"] for r in records if r["max_excursion_m"] is not None]
+    """Totals of the loaded flights (hogs > 0): counts per kind, the largest altitude excursion (m) of any,
+    and the load's own cost: the largest excursion beyond the idle baseline flight of the same scenario
+    (hogs == 0, flown first in the same run; None without one). The step scenario's overshoot is ~60 mm
+    by design, idle; the cost says what the load added to it."""
+    loaded = [r for r in records if r.get("hogs", 1) > 0]
+    excursions = [r["max_excursion_m"] for r in loaded if r["max_excursion_m"] is not None]
+    idle = {r["scenario"]: r["max_excursion_m"] for r in records
+            if r.get("hogs", 1) == 0 and r["outcome"] == "ok" and r["max_excursion_m"] is not None}
+    costs = [r["max_excursion_m"] - idle[r["scenario"]] for r in loaded
+             if r["max_excursion_m"] is not None and r["scenario"] in idle]
     return {
-        "load_flights": len(records),
-        "load_ok": sum(r["outcome"] == "ok" for r in records),
-        "load_crashes": sum(r["outcome"] == "crashed" for r in records),
-        "load_aborts": sum(r["outcome"] in ("failed", "diverged", "timeout") for r in records),
-        "load_refused": sum(r["outcome"] == "refused" for r in records),
+        "load_flights": len(loaded),
+        "load_ok": sum(r["outcome"] == "ok" for r in loaded),
+        "load_crashes": sum(r["outcome"] == "crashed" for r in loaded),
+        "load_aborts": sum(r["outcome"] in ("failed", "diverged", "timeout") for r in loaded),
+        "load_refused": sum(r["outcome"] == "refused" for r in loaded),
         "load_max_excursion_m": max(excursions) if excursions else None,
+        "load_idle_excursion_m": idle or None,
+        "load_cost_max_m": max(costs) if costs else None,
     }
 
 
 def format_load_flights(records: list[dict]) -> str:
-    """The per-flight table of the load benchmark."""
-    lines = [f"{'flight':>6s}  {'scenario':10s} {'outcome':9s} {'max exc. mm':>11s}  abort reason"
-             "   (a step scenario's excursion: its overshoot beyond the step)"]
+    """The per-flight table of the load benchmark (the idle baseline flights first, hogs 0)."""
+    idle = {r["scenario"]: r["max_excursion_m"] for r in records
+            if r.get("hogs", 1) == 0 and r["outcome"] == "ok" and r["max_excursion_m"] is not None}
+    lines = [f"{'flight':>6s}  {'scenario':10s} {'hogs':>4s} {'outcome':9s} {'max exc. mm':>11s} {'vs idle mm':>10s}"
+             "  abort reason   (a step scenario's excursion: its overshoot beyond the step)"]
     for r in records:
         exc = "-" if r["max_excursion_m"] is None else f"{r['max_excursion_m'] * 1e3:11.0f}"
-        lines.append(f"{r['flight']:6d}  {r['scenario']:10s} {r['outcome']:9s} {exc:>11s}  {r['reason'] or '-'}")
+        base = idle.get(r["scenario"])
+        cost = ("-" if r["max_excursion_m"] is None or base is None or r.get("hogs", 1) == 0
+                else f"{(r['max_excursion_m'] - base) * 1e3:+10.0f}")
+        lines.append(f"{r['flight']:6d}  {r['scenario']:10s} {r.get('hogs', '?')!s:>4s} {r['outcome']:9s} {exc:>11s} "
+                     f"{cost:>10s}  {r['reason'] or '-'}")
     return "\n".join(lines)
 
 
@@ -282,32 +302,47 @@ def _stop_group(proc: subprocess.Popen, grace_s: float) -> None:
         proc.wait()
 
 
-def fly_under_load(flights: int, hogs: int, say: Callable[[str], None] | None = None) -> list[dict]:
+def _fly_load_flight(index: int, scenario: str, hogs: int) -> dict:
+    """One real-time ``fxt fly --sim --json`` flight in its own session, bounded in time."""
+    timeout_s = load_scenario(scenario).duration_s + 120.0
+    proc = subprocess.Popen([sys.executable, "-m", "gcs", "fly", "--sim", "--scenario", scenario, "--json"],
+                            stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, start_new_session=True)
+    try:
+        out, err = proc.communicate(timeout=timeout_s)
+        code: int | None = proc.returncode
+    except subprocess.TimeoutExpired:
+        _stop_group(proc, 30.0)
+        out, err = proc.communicate()
+        code = None
+    finally:
+        _stop_group(proc, 30.0)
+    return load_flight_record(index, scenario, code, out, err, hogs=hogs)
+
+
+def fly_under_load(flights: int, hogs: int, say: Callable[[str], None] | None = None,
+                   baseline: bool = True) -> list[dict]:
     """Fly ``flights`` real-time ``fxt fly --sim --json`` flights one after the other (scenarios
-    LOAD_SCENARIOS alternating) while ``hogs`` busy-loop processes run; the hogs are started here and
+    LOAD_SCENARIOS alternating) while ``hogs`` busy-loop processes run; with ``baseline``, first one idle
+    flight of each scenario (hogs 0) to measure the load's cost against. The hogs are started here and
     ended here, by PID, whatever happens."""
-    hog_procs: list[subprocess.Popen] = []
     records = []
+    index = 0
+    if baseline and hogs > 0:
+        for scenario in LOAD_SCENARIOS[:flights]:
+            index += 1
+            records.append(_fly_load_flight(index, scenario, 0))
+            if say:
+                say(f"idle baseline flight {index} ({scenario}): {records[-1]['outcome']}")
+    hog_procs: list[subprocess.Popen] = []
     try:
         for _ in range(hogs):
             hog_procs.append(subprocess.Popen([sys.executable, "-c", HOG_CODE], stdin=subprocess.DEVNULL,
                                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
         for i in range(flights):
             scenario = LOAD_SCENARIOS[i % len(LOAD_SCENARIOS)]
-            timeout_s = load_scenario(scenario).duration_s + 120.0
-            proc = subprocess.Popen([sys.executable, "-m", "gcs", "fly", "--sim", "--scenario", scenario, "--json"],
-                                    stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                    text=True, start_new_session=True)
-            try:
-                out, err = proc.communicate(timeout=timeout_s)
-                code: int | None = proc.returncode
-            except subprocess.TimeoutExpired:
-                _stop_group(proc, 30.0)
-                out, err = proc.communicate()
-                code = None
-            finally:
-                _stop_group(proc, 30.0)
-            records.append(load_flight_record(i + 1, scenario, code, out, err))
+            index += 1
+            records.append(_fly_load_flight(index, scenario, hogs))
             if say:
                 r = records[-1]
                 say(f"load flight {i + 1}/{flights} ({scenario}, {hogs} hogs): {r['outcome']}")
@@ -318,8 +353,9 @@ def fly_under_load(flights: int, hogs: int, say: Callable[[str], None] | None = 
     return records
 
 
-def bench_load(quick: bool, flights: int | None = None, hogs: int = 3) -> dict:
-    """``--only load``: real-time flights with CPU hogs; per-flight records and totals."""
+def bench_load(quick: bool, flights: int | None = None, hogs: int = 3, baseline: bool = True) -> dict:
+    """``--only load``: real-time flights with CPU hogs (after an idle baseline flight per scenario);
+    per-flight records and totals."""
     n = flights if flights is not None else (2 if quick else 4)
-    records = fly_under_load(n, hogs, say=lambda text: print(text, file=sys.stderr, flush=True))
+    records = fly_under_load(n, hogs, say=lambda text: print(text, file=sys.stderr, flush=True), baseline=baseline)
     return {"load_per_flight": records, "load_hogs": hogs, **aggregate_load(records)}

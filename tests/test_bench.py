@@ -35,7 +35,7 @@ def test_load_records_classify_outcomes_and_take_the_altitude_excursion():
     from gcs.bench import load_flight_record
 
     ok = load_flight_record(1, "paper-30g", 0, _fly_json("ok", 0.0421), "fxt fly: landing\n")
-    assert ok == {"flight": 1, "scenario": "paper-30g", "outcome": "ok", "exit": 0, "reason": "",
+    assert ok == {"flight": 1, "scenario": "paper-30g", "hogs": 0, "outcome": "ok", "exit": 0, "reason": "",
                   "max_excursion_m": 0.0421}
     crash = load_flight_record(2, "step", 1, _fly_json("crashed", 0.9),
                                "fxt fly: error: vehicle reported a crash\n")
@@ -57,22 +57,43 @@ def test_load_records_classify_outcomes_and_take_the_altitude_excursion():
 def test_load_totals_and_table():
     from gcs.bench import aggregate_load, format_load_flights, format_table, load_flight_record
 
-    records = [load_flight_record(1, "paper-30g", 0, _fly_json("ok", 0.03), ""),
-               load_flight_record(2, "step", 1, _fly_json("crashed", 0.7), "fxt fly: error: vehicle reported a crash"),
-               load_flight_record(3, "paper-30g", 1, _fly_json("failed", 0.2), "fxt fly: error: link lost"),
-               load_flight_record(4, "step", 1, "", "fxt fly: error: no thrust scale"),
-               load_flight_record(5, "step", None, "", "")]
+    records = [load_flight_record(1, "paper-30g", 0, _fly_json("ok", 0.03), "", hogs=3),
+               load_flight_record(2, "step", 1, _fly_json("crashed", 0.7), "fxt fly: error: vehicle reported a crash",
+                                  hogs=3),
+               load_flight_record(3, "paper-30g", 1, _fly_json("failed", 0.2), "fxt fly: error: link lost", hogs=3),
+               load_flight_record(4, "step", 1, "", "fxt fly: error: no thrust scale", hogs=3),
+               load_flight_record(5, "step", None, "", "", hogs=3)]
     totals = aggregate_load(records)
     assert totals == {"load_flights": 5, "load_ok": 1, "load_crashes": 1, "load_aborts": 2, "load_refused": 1,
-                      "load_max_excursion_m": 0.7}
+                      "load_max_excursion_m": 0.7, "load_idle_excursion_m": None, "load_cost_max_m": None}
     assert aggregate_load([])["load_max_excursion_m"] is None
     table = format_load_flights(records)
     lines = table.splitlines()
     assert len(lines) == 6 and "abort reason" in lines[0]
-    assert lines[2].split()[:4] == ["2", "step", "crashed", "700"] and lines[2].endswith("vehicle reported a crash")
-    assert lines[4].split()[3] == "-"  # no excursion from a refused flight
+    assert lines[2].split()[:5] == ["2", "step", "3", "crashed", "700"] and lines[2].endswith("vehicle reported a crash")
+    assert lines[4].split()[4] == "-"  # no excursion from a refused flight
     full = format_table({"load_per_flight": records, "load_hogs": 3, **totals})
     assert table in full and "load_crashes" in full
+
+
+def test_load_cost_is_measured_against_the_idle_flight_of_the_same_scenario():
+    from gcs.bench import aggregate_load, format_load_flights, load_flight_record
+
+    def step_json(overshoot_pct):
+        return json.dumps({"outcome": "ok", "altitude": {"max_abs_m": 0.5, "overshoot_pct": overshoot_pct}})
+
+    records = [load_flight_record(1, "paper-30g", 0, _fly_json("ok", 0.004), ""),
+               load_flight_record(2, "step", 0, step_json(12.0), ""),  # 60 mm idle: the step's own overshoot
+               load_flight_record(3, "paper-30g", 0, _fly_json("ok", 0.009), "", hogs=3),
+               load_flight_record(4, "step", 0, step_json(12.4), "", hogs=3)]
+    totals = aggregate_load(records)
+    assert totals["load_flights"] == 2 and totals["load_ok"] == 2  # the idle flights are not load flights
+    assert totals["load_max_excursion_m"] == pytest.approx(0.062)
+    assert totals["load_idle_excursion_m"] == pytest.approx({"paper-30g": 0.004, "step": 0.060})
+    assert totals["load_cost_max_m"] == pytest.approx(0.005)  # paper-30g: 9 - 4 mm; step: 62 - 60 mm
+    lines = format_load_flights(records).splitlines()
+    assert lines[1].split()[2] == "0" and lines[1].split()[5] == "-"  # an idle flight has no cost
+    assert lines[4].split()[5] == "+2"
 
 
 def test_load_flags_are_checked():

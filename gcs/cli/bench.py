@@ -23,6 +23,9 @@ def add_bench_arguments(p: argparse.ArgumentParser) -> None:
                         "the other (default 4; 2 with --quick)")
     p.add_argument("--load-hogs", type=nonnegative_int, default=3, metavar="K",
                    help="load: CPU busy-loop processes running during the flights (default 3)")
+    p.add_argument("--no-load-baseline", dest="load_baseline", action="store_false",
+                   help="load: skip the idle flight of each scenario flown first (the baseline the load's "
+                        "cost is measured against)")
 
 
 def run_bench(args: argparse.Namespace) -> int:
@@ -35,7 +38,8 @@ def run_bench(args: argparse.Namespace) -> int:
     results: dict = {}
     for name in selected:
         if name == "load":
-            results.update(bench_load(args.quick, flights=args.load_flights, hogs=args.load_hogs))
+            results.update(bench_load(args.quick, flights=args.load_flights, hogs=args.load_hogs,
+                                      baseline=args.load_baseline))
         else:
             results.update(BENCHES[name](args.quick))
     results["machine"] = f"{platform.processor() or platform.machine()}, {os.cpu_count()} cpu, Python {platform.python_version()}"
