@@ -15,7 +15,7 @@ Aldana-Lopez et al. (2019) for the k2/k3 terms alone; and the paper's eq. 13, 1/
 boundary layer the time to enter |s| <= eps is int_eps^inf(...) < T* ("practical" fixed time).
 The bounds hold only while the actuator is unsaturated; sampling and lag add ~tau_m + 2 Ts.
 
-Nothing here runs on the hot path (scipy is fine).
+Nothing here runs on the hot path.
 """
 
 from __future__ import annotations
@@ -25,6 +25,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 from controllers.fixed_time import FixedTimeGains, SwitchingFunction
+from controllers.quadrature import integrate_half_line
 
 __all__ = [
     "ReachingBounds",
@@ -67,18 +68,14 @@ def _inv(x: float) -> float:
 
 
 def _t_star(kappa: float, k4: float, k2: float, alpha: float, k3: float, gamma: float) -> float:
-    from scipy.integrate import quad
-
     if kappa < 0.0 or k2 <= 0.0 or (kappa == 0.0 and k3 <= 0.0):
         return math.inf
 
     def f(sig: float) -> float:
         return 1.0 / (kappa + k4 * sig + k2 * sig**alpha + k3 * sig**gamma)
 
-    # Split at 1: near 0 the integrand may be sig^-gamma (kappa = 0), at infinity sig^-alpha.
-    a, _ = quad(f, 0.0, 1.0, limit=200, epsabs=1e-12, epsrel=1e-10)
-    b, _ = quad(f, 1.0, math.inf, limit=200, epsabs=1e-12, epsrel=1e-10)
-    return a + b
+    # Near 0 the integrand may be sig^-gamma (kappa = 0), at infinity sig^-alpha: tanh-sinh on each half.
+    return integrate_half_line(f)
 
 
 def _split(kappa: float, k2: float, alpha: float, k3: float, gamma: float) -> float:
