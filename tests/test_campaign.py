@@ -264,3 +264,27 @@ def test_fixed_time_evidence_plateaus_below_the_bound_while_the_linear_control_g
     assert lin["reach_s"] > 4.0 * near["t_star_s"]
     huge = comparison_reaching("fxt", "sgn", 1000.0)
     assert huge["lag_limited"]  # arrives by overshoot through the lag: flagged, not counted
+
+
+def test_progress_lines_for_logs_say_count_elapsed_and_eta():
+    import io
+
+    from gcs.campaign.outputs import ProgressLines
+
+    now = [100.0]
+    out = io.StringIO()
+    lines = ProgressLines(25, "paper: 25 tasks", stream=out, clock=lambda: now[0])
+    for _ in range(25):
+        now[0] += 2.0  # 2 s per task
+        lines.advance(1)
+    printed = out.getvalue().splitlines()
+    assert len(printed) == 9  # every 3 tasks (ceil(25/10)), and the last
+    assert printed[0] == "paper: 25 tasks: 3/25 (12 %), 6 s, eta 44 s"
+    assert printed[-1] == "paper: 25 tasks: 25/25 (100 %), 50 s, done"
+
+
+def test_campaign_not_on_a_terminal_prints_progress_lines(tmp_path, capsys):
+    code = run_campaign(_args("--preset", "smoke", "--out", str(tmp_path), "--workers", "1", "--no-figures"))
+    assert code == 0
+    err = capsys.readouterr().err  # stderr is captured here: not a terminal
+    assert "eta" in err and err.rstrip().endswith("done")

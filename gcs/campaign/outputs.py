@@ -27,12 +27,43 @@ def prepare_out(path: str | None, preset: str) -> Path:
     return out
 
 
-class ProgressBar:
-    """A rich progress bar on stderr (or nothing)."""
+class ProgressLines:
+    """Progress as plain lines on a stream that is not a terminal (CI logs, ``| tee``): one line per
+    tenth of the tasks (and the last), each with the count, the elapsed time and an ETA from the mean
+    rate so far. ``clock`` returns seconds (injected by tests)."""
 
-    def __init__(self, enabled: bool, total: int, description: str) -> None:
+    def __init__(self, total: int, description: str, stream=None, clock=time.monotonic, parts: int = 10) -> None:
+        import sys
+
+        self._stream = stream if stream is not None else sys.stderr
+        self._clock = clock
+        self._total = max(0, int(total))
+        self._description = description
+        self._every = max(1, -(-self._total // max(1, parts)))  # ceil(total / parts)
+        self._done = 0
+        self._t0 = clock()
+
+    def advance(self, n: int = 1) -> None:
+        before, self._done = self._done, self._done + n
+        if self._done // self._every == before // self._every and self._done < self._total:
+            return
+        elapsed = self._clock() - self._t0
+        left = self._total - self._done
+        eta = f"eta {elapsed / self._done * left:.0f} s" if self._done and left > 0 else "done"
+        print(f"{self._description}: {self._done}/{self._total} ({100.0 * self._done / max(1, self._total):.0f} %), "
+              f"{elapsed:.0f} s, {eta}", file=self._stream, flush=True)
+
+
+class ProgressBar:
+    """A rich progress bar on stderr (``mode`` "bar"), plain lines (``"lines"``, for logs), or nothing."""
+
+    def __init__(self, mode: str | bool, total: int, description: str) -> None:
         self._bar = None
-        if enabled:
+        self._lines = None
+        mode = {True: "bar", False: "off"}.get(mode, mode)  # the old boolean form
+        if mode == "lines":
+            self._lines = ProgressLines(total, description)
+        elif mode == "bar":
             from rich.console import Console
             from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, \
                 TimeRemainingColumn
@@ -41,6 +72,8 @@ class ProgressBar:
                                  TimeElapsedColumn(), TextColumn("eta"), TimeRemainingColumn(),
                                  console=Console(stderr=True), transient=False)
             self._task = self._bar.add_task(description, total=total)
+        elif mode != "off":
+            raise ValueError(f"progress mode {mode!r}: bar, lines or off")
 
     def __enter__(self):
         if self._bar is not None:
@@ -50,6 +83,8 @@ class ProgressBar:
     def advance(self, n: int = 1) -> None:
         if self._bar is not None:
             self._bar.advance(self._task, n)
+        elif self._lines is not None:
+            self._lines.advance(n)
 
     def __exit__(self, *exc) -> None:
         if self._bar is not None:

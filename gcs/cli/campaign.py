@@ -47,7 +47,8 @@ def add_campaign_arguments(p: argparse.ArgumentParser) -> None:
                         "(gcs.flight.headless.fly_scenario) instead of in process; nominal plant only")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures (report and metrics only)")
     p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
-                   help="progress bar on stderr (default: when stderr is a terminal)")
+                   help="progress bar on stderr (default: a bar on a terminal, otherwise a line per "
+                        "tenth of the tasks with an ETA)")
     p.add_argument("--json", action="store_true", help="print one JSON object with the outputs and timings")
 
 
@@ -64,7 +65,9 @@ def run_campaign(args: argparse.Namespace) -> int:
         print(f"fxt campaign: error: {exc}", file=sys.stderr)
         return exit_codes.USAGE
     tasks = list(preset.tasks)
-    show = sys.stderr.isatty() if args.progress is None else bool(args.progress)
+    # a bar on a terminal, a line per tenth of the tasks elsewhere (CI logs), none with --no-progress
+    show = ("bar" if sys.stderr.isatty() else "lines") if args.progress is None else \
+        ("bar" if args.progress else "off")
     try:
         with ProgressBar(show, len(tasks), f"{preset.name}: {len(tasks)} tasks") as bar:
             results = executor.run(tasks, bar.advance)
