@@ -278,3 +278,28 @@ async def test_phase_lock_slides_deadlines_to_just_after_the_sample_arrivals():
     assert all(abs(p - 0.0005) < 0.0002 for p in phase), phase[:5]
     gaps = [b - a for a, b in zip(calls, calls[1:])]
     assert max(abs(g - period) for g in gaps) <= 5e-5 + 2e-6  # the lock never jerks the period
+
+
+@pytest.mark.parametrize("stall_s,survives", [(0.6, True), (1.2, True), (1.6, False)])
+async def test_a_stall_inside_a_period_is_judged_like_one_between_periods(stall_s, survives):
+    """The flight's streamer (gcs.flight.core) on PX4's COM_OF_LOSS_T: a 0.6 s SIGSTOP that lands inside
+    a control period is survived, as one between two periods is (it stopped flights at a 0.5 s limit);
+    only a period that took 1.5 x the vehicle's timeout stops the stream."""
+    from gcs.flight.core import STALL_SHARE_OF_FAILSAFE
+    from link.profiles import PX4
+
+    ft = FakeTime()
+    n = 0
+
+    def produce(t: float) -> bool:
+        nonlocal n
+        n += 1
+        if n == 50:
+            ft.now += stall_s  # the process was stopped inside this call
+        return True
+
+    s = make(produce, ft, stall_timeout_s=STALL_SHARE_OF_FAILSAFE * PX4.setpoint_timeout_s)
+    st = await s.run(duration_s=3.0)
+    assert (st.failed is None) is survives, st.failed
+    if survives:
+        assert st.stalls >= 1 and st.max_stall_ms >= stall_s * 1e3 and n > 50

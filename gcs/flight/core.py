@@ -58,10 +58,13 @@ LAND_CLIMB_UNTIL_DROP_M = 0.2  # the climb after LAND is measured until the vehi
 # someone else's, if a later HEARTBEAT still says the offboard mode (a failsafe echoes its own
 # thrust before its mode shows: that is a mode change, handed over as such).
 ECHO_WINDOW, ECHO_TOLERANCE, ECHO_LEARN, ECHO_MISS_WINDOW, ECHO_MISSES = 64, 1e-4, 5, 20, 8
-# A stall of our own loop longer than this share of the vehicle's setpoint timeout (PX4
-# COM_OF_LOSS_T 1 s, ArduPilot GUID_TIMEOUT 3 s) stops the flight; shorter ones are survived,
-# counted and reported (loop.stalls), and the next period acts on a fresh sample.
-STALL_SHARE_OF_FAILSAFE = 0.5
+# A stall of our own loop is survived, counted and reported (loop.stalls), and the next period acts on
+# a fresh sample, whether it fell between two control periods or inside one (a SIGSTOP or a VM hiccup
+# lands in either): the vehicle's mode says whether its failsafe acted meanwhile (PX4 COM_OF_LOSS_T
+# 1 s, ArduPilot GUID_TIMEOUT 3 s), and a mode change is a hand-over. A period that itself took this
+# share of the setpoint timeout stops the flight: the failsafe has acted beyond doubt by then. (At 0.5
+# a 0.6 s stall stopped the flight when it hit inside a period and was survived between two.)
+STALL_SHARE_OF_FAILSAFE = 1.5
 MAX_SAMPLE_DT_S = 0.1  # the laws integrate at most this much time between two samples
 _NAN = math.nan
 
