@@ -432,12 +432,12 @@ class SimVehicle:
             self._rotor_cmd = self.mixer.mix(thrust_norm * self._max_thrust, c0 * lx, c1 * ly, c2 * lz)
             return
         body = self.body
-        if body._on_ground:
+        if body.on_ground:
             self._reset_loops()  # no integrator wind-up against the ground
         # The loops read the true state straight off the body (RigidBody.fill_state's formulas,
         # only the angles they use): no StateEstimate to fill at 500 Hz.
+        qw, qx, qy, qz, bp, bq, br = body.onboard_view()
         if mode is _ATTITUDE:
-            qw, qx, qy, qz = body._qw, body._qx, body._qy, body._qz
             sp = 2.0 * (qw * qy - qz * qx)
             if sp > 1.0:
                 sp = 1.0
@@ -448,18 +448,18 @@ class SimVehicle:
             yr = self._yaw_tracking.update(c2, self._yaw_rate_cmd, yaw, self._onboard_dt)
             tx, ty, tz = att.update_values(
                 c0, c1, yr, _atan2(2.0 * (qw * qx + qy * qz), 1.0 - 2.0 * (qx * qx + qy * qy)),
-                _asin(sp), body._p, body._q, body._r, self._onboard_dt, self._tlim)
+                _asin(sp), bp, bq, br, self._onboard_dt, self._tlim)
             if self._yaw_rate_loop is not None:
                 lz = self._tlim[2]
-                tz = self._yaw_rate_loop.update(yr, body._r, self._onboard_dt)
+                tz = self._yaw_rate_loop.update(yr, br, self._onboard_dt)
                 tz = lz if tz > lz else (-lz if tz < -lz else tz)
         else:  # rate mode, e = measured - reference
             dt = self._onboard_dt
             lx, ly, lz = self._tlim
             jxx, jyy, jzz = self._jnom
-            tx = jxx * self._rate_p.update(body._p - c0, 0.0, 0.0, dt, -lx / jxx, lx / jxx)
-            ty = jyy * self._rate_q.update(body._q - c1, 0.0, 0.0, dt, -ly / jyy, ly / jyy)
-            tz = jzz * self._rate_r.update(body._r - c2, 0.0, 0.0, dt, -lz / jzz, lz / jzz)
+            tx = jxx * self._rate_p.update(bp - c0, 0.0, 0.0, dt, -lx / jxx, lx / jxx)
+            ty = jyy * self._rate_q.update(bq - c1, 0.0, 0.0, dt, -ly / jyy, ly / jyy)
+            tz = jzz * self._rate_r.update(br - c2, 0.0, 0.0, dt, -lz / jzz, lz / jzz)
         self._rotor_cmd = self.mixer.mix(thrust_norm * self._max_thrust, tx, ty, tz)
 
     # ---- measurements -------------------------------------------------------------------

@@ -1,0 +1,71 @@
+"""Compiled kernels: numba's ``njit`` with the machine code cached on disk, or plain Python.
+
+A kernel is written once, as a plain function on floats and float64 arrays; ``kernel(signature)``
+compiles it with numba (issue 14) so that the real-time loops, ``fxt simulate`` and the campaign
+all run that one implementation, compiled. ``kernel.py_func`` is the same source, interpreted:
+``fxt bench`` times both side by side.
+
+Cache (``cache=True``): numba writes next to the source (``__pycache__``); where the install is
+not writable it uses ``NUMBA_CACHE_DIR`` or the user's cache directory, and where none of these is
+writable, a directory under the system temporary directory. If even that fails the kernel is
+compiled at every start (slower start, same results). Without numba installed, or with
+``NUMBA_DISABLE_JIT=1``, the kernels run interpreted (same results, ~50x slower).
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+import warnings
+
+__all__ = ["kernel", "COMPILED", "numba_version"]
+
+try:  # numba is a dependency; tolerate its absence (interpreted kernels) rather than fail
+    import numba as _numba
+except ImportError:  # pragma: no cover - numba is installed with fxt
+    _numba = None
+
+COMPILED = _numba is not None and os.environ.get("NUMBA_DISABLE_JIT", "0") in ("", "0")
+numba_version = None if _numba is None else _numba.__version__
+
+_fallback_dir_set = False
+
+
+def _use_temp_cache_dir() -> None:
+    """Point numba's user-wide cache at a per-user directory under the temporary directory."""
+    global _fallback_dir_set
+    from numba.core import config
+
+    path = os.path.join(tempfile.gettempdir(), f"fxt-numba-cache-{os.getuid() if hasattr(os, 'getuid') else 0}")
+    os.makedirs(path, exist_ok=True)
+    config.CACHE_DIR = path
+    _fallback_dir_set = True
+
+
+def kernel(signature):
+    """Decorator: compile ``fn`` eagerly for ``signature`` (arguments converted to its types,
+    e.g. an int where a float64 is declared), cached on disk; the interpreted function stays at
+    ``.py_func``."""
+
+    def deco(fn):
+        if _numba is None:
+            fn.py_func = fn
+            return fn
+        if not COMPILED:
+            fn.py_func = fn
+            return fn
+        try:
+            return _numba.njit(signature, cache=True, nogil=True)(fn)
+        except RuntimeError:  # "cannot cache function ...: no locator available" (nothing writable)
+            pass
+        if not _fallback_dir_set:
+            try:
+                _use_temp_cache_dir()
+                return _numba.njit(signature, cache=True, nogil=True)(fn)
+            except (RuntimeError, OSError):
+                pass
+        warnings.warn(f"fxt: no writable cache directory for compiled kernels; {fn.__name__} is compiled at every "
+                      "start (set NUMBA_CACHE_DIR)", RuntimeWarning, stacklevel=2)
+        return _numba.njit(signature, nogil=True)(fn)
+
+    return deco
