@@ -22,7 +22,6 @@ from controllers.fixed_time import FixedTimeGains
 from controllers.pid import PidGains
 from gcs.campaign.evidence import comparison_reaching
 from gcs.campaign.presets import CONTROLLER_LABELS, FlightTask, ReachingTask
-from gcs.flight import headless
 from gcs.scenarios import load_scenario, scenario_from_dict
 from gcs.simulate import run_simulation
 from sim_vehicle.params import NoiseConfig, SimConfig, VehicleParams
@@ -143,6 +142,8 @@ def _gains(task: FlightTask):
 
 def _fly(task: FlightTask, scenario):
     if task.transport == "mavlink":
+        from gcs.flight import headless  # the MAVLink stack and the emulator's server: only for --mavlink
+
         return headless.fly_scenario(scenario, controller=task.controller, setpoint=task.setpoint, seed=task.seed,
                             lockstep=True)
     params, config, model = build_plant(task)

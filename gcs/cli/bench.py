@@ -8,7 +8,6 @@ import os
 import platform
 
 from gcs import exit_codes
-from gcs.bench import BENCHES, DEFAULT_BENCHES, bench_load, format_table
 from gcs.cli.common import UsageError, nonnegative_int, positive_int
 
 
@@ -26,6 +25,10 @@ def add_bench_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run_bench(args: argparse.Namespace) -> int:
+    # imported here: the benchmarks pull in the emulator, the MAVLink stack and every path they time,
+    # which `fxt simulate` and the other commands need not load (their start-up is measured)
+    from gcs.bench import BENCHES, DEFAULT_BENCHES, bench_load, format_table
+
     selected = list(DEFAULT_BENCHES)
     if args.only:
         selected = [s.strip() for s in args.only.split(",") if s.strip()]
