@@ -25,12 +25,21 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+import numpy as np
+
+from controllers import laws as L
+from controllers.jit import kernel
+from controllers.laws import law_update
 from controllers.pid import PidAxis, PidGains
 from controllers.types import StateEstimate
 
 __all__ = ["AttitudeGains", "AttitudeController"]
 
 _INF = math.inf
+
+# constants of the compiled attitude loop (attitude_update's c)
+A_MAX_TILT, A_MAX_RATE, A_LO_X, A_HI_X, A_LO_Y, A_HI_Y, A_LO_Z, A_HI_Z, A_JXX, A_JYY, A_JZZ = range(11)
+A_LEN = 11
 
 
 def _default_tilt_pid() -> PidGains:
@@ -97,7 +106,7 @@ class AttitudeController:
 
     __slots__ = (
         "gains", "jxx", "jyy", "jzz", "roll_axis", "pitch_axis", "yaw_rate_axis",
-        "_max_tilt", "_max_rate", "_kpsi", "saturated", "_tl_key", "_acc_lims",
+        "_max_tilt", "_max_rate", "_kpsi", "_tl_key", "_ag", "_ast", "_c",
     )
 
     def __init__(self, gains: AttitudeGains, jxx: float, jyy: float, jzz: float) -> None:
@@ -117,15 +126,28 @@ class AttitudeController:
         self._max_tilt = float(gains.max_tilt_rad)
         self._max_rate = float(gains.max_yaw_rate_rad_s)
         self._kpsi = float(gains.yaw_angle_kp)
-        self.saturated = (False, False, False)
-        self._tl_key: tuple | None = None  # the torque_limits that _acc_lims was computed for
-        self._acc_lims = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+        # the compiled loop's arrays: the three axes' constants and states as rows (the PidAxis
+        # objects read and write them), and the loop's own constants (A_*)
+        self._ag = np.zeros((3, L.G_LEN))
+        self._ast = np.zeros((3, L.L_LEN))
+        for row, axis in enumerate((self.roll_axis, self.pitch_axis, self.yaw_rate_axis)):
+            axis.bind(self._ag[row], self._ast[row])
+        self._c = np.zeros(A_LEN)
+        self._c[A_MAX_TILT] = self._max_tilt
+        self._c[A_MAX_RATE] = self._max_rate
+        self._c[A_JXX], self._c[A_JYY], self._c[A_JZZ] = self.jxx, self.jyy, self.jzz
+        self._tl_key: tuple | None = None  # the torque_limits that the A_LO_X.. window was computed for
+
+    @property
+    def saturated(self) -> tuple[bool, bool, bool]:
+        """(roll, pitch, yaw) clamped in the last update."""
+        sat = self._ast[:, L.L_SATURATED].tolist()
+        return (sat[0] != 0.0, sat[1] != 0.0, sat[2] != 0.0)
 
     def reset(self) -> None:
         self.roll_axis.reset()
         self.pitch_axis.reset()
         self.yaw_rate_axis.reset()
-        self.saturated = (False, False, False)
 
     def yaw_rate_from_angle(self, yaw_r: float, yaw: float) -> float:
         """Yaw-rate command (rad/s) to track the yaw angle yaw_r: kp_psi * wrap(yaw_r - yaw), clamped."""
@@ -165,7 +187,7 @@ class AttitudeController:
             v_min, v_max = -lim / j, lim / j
             out.append(v_min if v_min > axis._omin else axis._omin)
             out.append(v_max if v_max < axis._omax else axis._omax)
-        self._acc_lims = tuple(out)
+        self._c[A_LO_X:A_HI_Z + 1] = out
         self._tl_key = tuple(torque_limits)
 
     def update_values(
@@ -185,100 +207,28 @@ class AttitudeController:
         (rad/s) instead of a StateEstimate (the onboard loop calls this at 500 Hz)."""
         if not dt > 0.0:
             raise ValueError(f"dt must be > 0, got {dt!r}")
-        mt = self._max_tilt
-        roll_r = mt if roll_r > mt else (-mt if roll_r < -mt else roll_r)
-        pitch_r = mt if pitch_r > mt else (-mt if pitch_r < -mt else pitch_r)
-        mr = self._max_rate
-        yaw_rate_r = mr if yaw_rate_r > mr else (-mr if yaw_rate_r < -mr else yaw_rate_r)
         key = self._tl_key
         if torque_limits is not key and torque_limits != key:
             self._set_limits(torque_limits)
-        lo_x, hi_x, lo_y, hi_y, lo_z, hi_z = self._acc_lims
-        # The three PidAxis.update(e, e_dot, 0.0, dt, lo, hi) calls, inlined (this runs at the
-        # onboard rate on every simulated vehicle): the same arithmetic in the same order, and
-        # the same state left in each axis (integral, s, saturated, v_unclamped, e_dot).
-        # Small-angle Euler rates: phi' ~ p, theta' ~ q (see the module docstring).
-        ex = roll - roll_r
-        if ex > math.pi or ex <= -math.pi:  # roll near +/-pi (inverted): keep the short way round
-            ex = math.atan2(math.sin(ex), math.cos(ex))
-        ax = self.roll_axis
-        ax._prev_e = ex
-        ax.e_dot = p
-        i = ax.integral
-        kd = ax._kd
-        vu = 0.0 - ax._kp * ex - kd * p - ax._ki * i
-        ax.v_unclamped = vu
-        if vu > hi_x:
-            vx = hi_x
-            sat_x = True
-            integrate = ex >= 0.0  # clamped high: e < 0 would raise v further (deepen)
-        elif vu < lo_x:
-            vx = lo_x
-            sat_x = True
-            integrate = ex <= 0.0
-        else:
-            vx = vu
-            sat_x = False
-            integrate = True
-        ax.saturated = sat_x
-        ax.s = p + ax._kp_kd * ex + ax._ki_kd * i if kd > 0.0 else ex
-        if integrate:
-            i += ex * dt
-            lim = ax._ilim
-            ax.integral = lim if i > lim else (-lim if i < -lim else i)
+        return attitude_update(self._ag, self._ast, self._c, roll_r, pitch_r, yaw_rate_r, roll, pitch, p, q, r, dt)
 
-        ey = pitch - pitch_r
-        ay = self.pitch_axis
-        ay._prev_e = ey
-        ay.e_dot = q
-        i = ay.integral
-        kd = ay._kd
-        vu = 0.0 - ay._kp * ey - kd * q - ay._ki * i
-        ay.v_unclamped = vu
-        if vu > hi_y:
-            vy = hi_y
-            sat_y = True
-            integrate = ey >= 0.0
-        elif vu < lo_y:
-            vy = lo_y
-            sat_y = True
-            integrate = ey <= 0.0
-        else:
-            vy = vu
-            sat_y = False
-            integrate = True
-        ay.saturated = sat_y
-        ay.s = q + ay._kp_kd * ey + ay._ki_kd * i if kd > 0.0 else ey
-        if integrate:
-            i += ey * dt
-            lim = ay._ilim
-            ay.integral = lim if i > lim else (-lim if i < -lim else i)
 
-        # yaw rate: e = r - r_r, e_dot = 0 and kd = 0 by construction (so no D term and s = e)
-        ez = r - yaw_rate_r
-        az = self.yaw_rate_axis
-        az._prev_e = ez
-        az.e_dot = 0.0
-        i = az.integral
-        vu = 0.0 - az._kp * ez - az._ki * i
-        az.v_unclamped = vu
-        if vu > hi_z:
-            vz = hi_z
-            sat_z = True
-            integrate = ez >= 0.0
-        elif vu < lo_z:
-            vz = lo_z
-            sat_z = True
-            integrate = ez <= 0.0
-        else:
-            vz = vu
-            sat_z = False
-            integrate = True
-        az.saturated = sat_z
-        az.s = ez
-        if integrate:
-            i += ez * dt
-            lim = az._ilim
-            az.integral = lim if i > lim else (-lim if i < -lim else i)
-        self.saturated = (sat_x, sat_y, sat_z)
-        return (self.jxx * vx, self.jyy * vy, self.jzz * vz)
+@kernel("UniTuple(float64, 3)(float64[:, ::1], float64[:, ::1], float64[::1], float64, float64, float64, float64, "
+        "float64, float64, float64, float64, float64)")
+def attitude_update(g, st, c, roll_r, pitch_r, yaw_rate_r, roll, pitch, p, q, r, dt):
+    """AttitudeController.update_values, compiled: the three axes' laws (rows of ``g``/``st``,
+    controllers.laws.law_update) with the loop's constants ``c`` (A_*) -> torques (N m)."""
+    mt = c[A_MAX_TILT]
+    roll_r = mt if roll_r > mt else (-mt if roll_r < -mt else roll_r)
+    pitch_r = mt if pitch_r > mt else (-mt if pitch_r < -mt else pitch_r)
+    mr = c[A_MAX_RATE]
+    yaw_rate_r = mr if yaw_rate_r > mr else (-mr if yaw_rate_r < -mr else yaw_rate_r)
+    # Small-angle Euler rates: phi' ~ p, theta' ~ q (see the module docstring); e_dot from the gyro.
+    ex = roll - roll_r
+    if ex > math.pi or ex <= -math.pi:  # roll near +/-pi (inverted): keep the short way round
+        ex = math.atan2(math.sin(ex), math.cos(ex))
+    vx = law_update(g[0], st[0], ex, p, 1.0, 0.0, dt, c[A_LO_X], c[A_HI_X], 0.0)
+    vy = law_update(g[1], st[1], pitch - pitch_r, q, 1.0, 0.0, dt, c[A_LO_Y], c[A_HI_Y], 0.0)
+    # yaw rate: e = r - r_r, e_dot = 0 and kd = 0 by construction (so no D term and s = e)
+    vz = law_update(g[2], st[2], r - yaw_rate_r, 0.0, 1.0, 0.0, dt, c[A_LO_Z], c[A_HI_Z], 0.0)
+    return (c[A_JXX] * vx, c[A_JYY] * vy, c[A_JZZ] * vz)

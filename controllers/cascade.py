@@ -18,10 +18,15 @@ import enum
 import math
 from dataclasses import dataclass, field
 
-from controllers.attitude import AttitudeController, AttitudeGains
+import numpy as np
+
+from controllers import laws as L
+from controllers.attitude import AttitudeController, AttitudeGains, attitude_update
 from controllers.fixed_time import FixedTimeGains, FixedTimeSMC, SwitchingFunction
+from controllers.jit import kernel
+from controllers.laws import law_update
 from controllers.model import NominalModel
-from controllers.outer_loop import tilt_from_acceleration_unchecked
+from controllers.outer_loop import tilt_kernel
 from controllers.pid import PidAxis, PidGains
 from controllers.types import Reference, Setpoint, SetpointMode, StateEstimate
 
@@ -127,20 +132,33 @@ def make_laws(kind: ControllerKind, gains: CascadeGains) -> tuple[FixedTimeSMC |
     return PidAxis(gains.altitude_pid), PidAxis(gains.yaw_pid)
 
 
+# ---- the compiled step's arrays ----------------------------------------------------------------
+# constants (C_*), read once from the model and gains
+(C_G, C_MASS, C_TMAX, C_TCAP, C_COS_FLOOR, C_TAN_MAX_TILT, C_JZZ, C_JXX_JYY, C_R_MAX, C_R_BAND, C_A_LIM,
+ C_YAW_TLIM, C_KR, C_TQ_ROLL, C_TQ_PITCH, C_TQ_YAW, C_YAW_Q_INT, C_YAW_Q_BAND, C_TORQUE_MODE) = range(19)
+C_LEN = 19
+# state (CS_*): the integrated yaw-rate command, and the yaw carried in q (YawQ.INTEGRATED)
+CS_YAW_RATE_CMD, CS_YAW_INT, CS_HAS_YAW_INT = 0, 1, 2
+CS_LEN = 3
+# law rows of the (4, G_LEN) constants and (4, L_LEN) states
+ROW_ALTITUDE, ROW_YAW, ROW_POS_X, ROW_POS_Y = 0, 1, 2, 3
+# outputs (O_*): Setpoint's fields after ``mode``, in its order
+O_LEN = 22
+O_THRUST_SAT, O_YAW_SAT = 20, 21
+
+
 class Cascade:
     """Position PID -> tilt, altitude law -> thrust, yaw law -> yaw command (DESIGN.md data flow).
 
     ``model`` is the controller's nominal copy of the vehicle: it never sees the payload.
     ``model`` and ``gains`` are fixed at construction (``step`` uses figures derived from them).
+    The step is the compiled kernel ``cascade_step`` on this object's arrays; the law objects
+    (``altitude``, ``yaw``, ``pos_x``, ``pos_y``, ``attitude``) keep their state in them.
     """
 
     __slots__ = (
         "model", "gains", "kind", "mode", "altitude", "yaw", "pos_x", "pos_y", "attitude",
-        "yaw_rate_cmd", "_cos_floor", "_last",
-        # constants of step(), read from model and gains once (attribute chains cost on the hot path)
-        "_g", "_mass", "_tmax", "_jzz", "_jxx_jyy", "_tan_max_tilt", "_r_max", "_r_band", "_a_lim",
-        "_yaw_tlim", "_kr", "_tq_lims", "_tq_roll", "_tq_pitch", "_tq_yaw",
-        "_yaw_q_integrated", "_yaw_q_band", "yaw_int", "_tcap",
+        "_last", "_c", "_cs", "_lg", "_ls", "_out", "_tq_lims",
     )
 
     def __init__(
@@ -154,36 +172,68 @@ class Cascade:
         self.gains = gains or CascadeGains()
         self.kind = ControllerKind(kind)
         self.mode = SetpointMode(mode)
-        self.altitude, self.yaw = make_laws(self.kind, self.gains)
+        self._lg = np.zeros((4, L.G_LEN))
+        self._ls = np.zeros((4, L.L_LEN))
+        self._cs = np.zeros(CS_LEN)
+        self._out = np.zeros(O_LEN)
+        self._set_laws(*make_laws(self.kind, self.gains))
         self.pos_x = PidAxis(self.gains.position)
         self.pos_y = PidAxis(self.gains.position)
+        self.pos_x.bind(self._lg[ROW_POS_X], self._ls[ROW_POS_X])
+        self.pos_y.bind(self._lg[ROW_POS_Y], self._ls[ROW_POS_Y])
         self.attitude = AttitudeController(
             self.gains.attitude, self.model.jxx_kg_m2, self.model.jyy_kg_m2, self.model.jzz_kg_m2
         )
         m = self.model
-        self._cos_floor = math.cos(m.tilt_floor_rad)
-        self._g = m.gravity_m_s2
-        self._mass = m.mass_kg
-        self._tmax = m.max_thrust_n
-        self._tcap = m.max_thrust_n * self.gains.thrust_ceiling_norm
-        self._jzz = m.jzz_kg_m2
-        self._jxx_jyy = m.jxx_kg_m2 - m.jyy_kg_m2
-        self._tan_max_tilt = math.tan(self.gains.max_tilt_rad)
-        self._r_max = self.gains.max_yaw_rate_rad_s
-        self._r_band = self.gains.yaw_rate_track_band_rad_s
-        self._yaw_tlim = m.yaw_torque_limit_nm
-        a_lim = self.gains.yaw_accel_limit_rad_s2
-        self._a_lim = m.yaw_torque_limit_nm / m.jzz_kg_m2 if a_lim is None else a_lim  # attitude mode's bound
-        self._yaw_q_integrated = self.gains.yaw_q is _INTEGRATED
-        self._yaw_q_band = self.gains.yaw_q_band_rad
-        self.yaw_int: float | None = None  # the integrated yaw-rate command carried in q (rad)
-        self._kr = self.gains.yaw_rate_loop_kp
-        self._tq_roll = m.max_torque_roll_nm
-        self._tq_pitch = m.max_torque_pitch_nm
-        self._tq_yaw = m.max_torque_yaw_nm
+        gn = self.gains
         self._tq_lims = (m.max_torque_roll_nm, m.max_torque_pitch_nm, m.max_torque_yaw_nm)
-        self.yaw_rate_cmd = 0.0
+        self.attitude._set_limits(self._tq_lims)  # the torque mode's window, once
+        c = self._c = np.zeros(C_LEN)
+        c[C_G] = m.gravity_m_s2
+        c[C_MASS] = m.mass_kg
+        c[C_TMAX] = m.max_thrust_n
+        c[C_TCAP] = m.max_thrust_n * gn.thrust_ceiling_norm
+        c[C_COS_FLOOR] = math.cos(m.tilt_floor_rad)
+        c[C_TAN_MAX_TILT] = math.tan(gn.max_tilt_rad)
+        c[C_JZZ] = m.jzz_kg_m2
+        c[C_JXX_JYY] = m.jxx_kg_m2 - m.jyy_kg_m2
+        c[C_R_MAX] = gn.max_yaw_rate_rad_s
+        c[C_R_BAND] = gn.yaw_rate_track_band_rad_s
+        a_lim = gn.yaw_accel_limit_rad_s2
+        c[C_A_LIM] = m.yaw_torque_limit_nm / m.jzz_kg_m2 if a_lim is None else a_lim  # attitude mode's bound
+        c[C_YAW_TLIM] = m.yaw_torque_limit_nm
+        c[C_KR] = gn.yaw_rate_loop_kp
+        c[C_TQ_ROLL], c[C_TQ_PITCH], c[C_TQ_YAW] = self._tq_lims
+        c[C_YAW_Q_INT] = 1.0 if gn.yaw_q is _INTEGRATED else 0.0
+        c[C_YAW_Q_BAND] = gn.yaw_q_band_rad
+        c[C_TORQUE_MODE] = 0.0 if self.mode is _ATTITUDE else 1.0
         self._last: Setpoint | None = None
+
+    def _set_laws(self, altitude, yaw) -> None:
+        altitude.bind(self._lg[ROW_ALTITUDE], self._ls[ROW_ALTITUDE])
+        yaw.bind(self._lg[ROW_YAW], self._ls[ROW_YAW])
+        self.altitude, self.yaw = altitude, yaw
+
+    @property
+    def yaw_rate_cmd(self) -> float:
+        """The integrated yaw-rate command (rad/s) of the attitude mode."""
+        return self._cs.item(CS_YAW_RATE_CMD)
+
+    @yaw_rate_cmd.setter
+    def yaw_rate_cmd(self, value: float) -> None:
+        self._cs[CS_YAW_RATE_CMD] = value
+
+    @property
+    def yaw_int(self) -> float | None:
+        """The integrated yaw-rate command carried in q (rad; YawQ.INTEGRATED), None before the first step."""
+        cs = self._cs
+        return cs.item(CS_YAW_INT) if cs.item(CS_HAS_YAW_INT) != 0.0 else None
+
+    @yaw_int.setter
+    def yaw_int(self, value: float | None) -> None:
+        cs = self._cs
+        cs[CS_HAS_YAW_INT] = 0.0 if value is None else 1.0
+        cs[CS_YAW_INT] = 0.0 if value is None else value
 
     def reset(self, yaw_rate_rad_s: float = 0.0) -> None:
         """Forget integrators and the integrated yaw-rate command."""
@@ -211,7 +261,8 @@ class Cascade:
             altitude.bumpless_init(last.v_h_m_s2, state.h_m - ref.h.pos, state.vh_m_s - ref.h.vel, ref.h.acc)
             e_yaw, e_yaw_dot, f1 = self._yaw_errors(state, ref)
             yaw.bumpless_init(last.v_yaw_rad_s2, e_yaw, e_yaw_dot, ref.yaw.acc, f1)
-        self.kind, self.altitude, self.yaw = kind, altitude, yaw
+        self.kind = kind
+        self._set_laws(altitude, yaw)
 
     def _yaw_errors(self, st: StateEstimate, ref: Reference) -> tuple[float, float, float]:
         cr, sr = math.cos(st.roll_rad), math.sin(st.roll_rad)
@@ -222,130 +273,153 @@ class Cascade:
         f1 = (m.jxx_kg_m2 - m.jyy_kg_m2) * st.p_rad_s * st.q_rad_s / m.jzz_kg_m2  # phi_psi1 (§2.2)
         return e, yaw_rate - ref.yaw.vel, f1
 
-    def _integrate_yaw_q(self, yaw: float, r_cmd: float, dt: float) -> float:
-        """q's yaw for YawQ.INTEGRATED: the integral of the yaw-rate command from the measured yaw,
-        kept within the band of the measured yaw (wrapped, rad)."""
-        yi = self.yaw_int
-        yi = yaw if yi is None else yi + r_cmd * dt
-        d = yi - yaw
-        if d > math.pi or d <= -math.pi:
-            d = math.atan2(math.sin(d), math.cos(d))
-        band = self._yaw_q_band
-        if d > band:
-            d = band
-        elif d < -band:
-            d = -band
-        yi = yaw + d
-        if yi > math.pi or yi <= -math.pi:
-            yi = math.atan2(math.sin(yi), math.cos(yi))
-        self.yaw_int = yi
-        return yi
-
     def step(self, st: StateEstimate, ref: Reference, dt: float) -> Setpoint:
         """One control period: state estimate, references, dt (s) -> the setpoint (a new object).
 
-        Hot path (200 Hz and up): constants are cached in __init__, the roll/pitch cosines are
-        shared by the altitude and yaw laws, and min/max are written as comparisons (same
-        results, NaN included).
+        The computation is the compiled kernel ``cascade_step`` (one call per period).
         """
-        g = self._g
-        mass = self._mass
-        tmax = self._tmax
-        tcap = self._tcap
-        roll = st.roll_rad
-        pitch = st.pitch_rad
-        cr = math.cos(roll)
-        cpitch = math.cos(pitch)
+        if not dt > 0.0:
+            raise ValueError(f"dt must be > 0, got {dt!r}")
         h_pos, h_vel, h_acc = ref.h
         yaw_pos, yaw_vel, yaw_acc = ref.yaw
-
-        # Altitude (control-spec §2.1): v is the commanded vertical acceleration (up); the thrust
-        # that produces it is m0 (g + v) / max(cos phi cos theta, cos floor), saturated to [0, Tmax].
-        tilt_cos = cr * cpitch
-        if self._cos_floor > tilt_cos:
-            tilt_cos = self._cos_floor
-        altitude = self.altitude
-        e_h = -st.z_m - h_pos  # h = -z (NED)
-        v_h = altitude.update(e_h, -st.vz_m_s - h_vel, h_acc, dt, -g, tcap * tilt_cos / mass - g)
-        thrust_n = mass * (g + v_h) / tilt_cos
-        if 0.0 > thrust_n:
-            thrust_n = 0.0
-        if tcap < thrust_n:
-            thrust_n = tcap
-
-        # Position (eq. 3 corrected, E3) -> desired horizontal acceleration -> tilt (eqs. 4-5, E4/E5),
-        # limited so altitude keeps priority.
         x_pos, x_vel, x_acc = ref.x
         y_pos, y_vel, y_acc = ref.y
-        e_x = st.x_m - x_pos
-        e_y = st.y_m - y_pos
-        ax = self.pos_x.update(e_x, st.vx_m_s - x_vel, x_acc, dt)
-        ay = self.pos_y.update(e_y, st.vy_m_s - y_vel, y_acc, dt)
-        roll_r, pitch_r, _tilt_limited = tilt_from_acceleration_unchecked(
-            ax, ay, v_h, st.yaw_rad, g, self._tan_max_tilt)
-
-        # Yaw (§2.2): the law computes a yaw angular acceleration command (errors as _yaw_errors).
-        sr = math.sin(roll)
-        cp = 1e-3 if 1e-3 > cpitch else cpitch
-        e_yaw_dot = (st.q_rad_s * sr + st.r_rad_s * cr) / cp - yaw_vel  # psi' from body rates (E2)
-        d = st.yaw_rad - yaw_pos
-        e_yaw = math.atan2(math.sin(d), math.cos(d))
-        f1 = self._jxx_jyy * st.p_rad_s * st.q_rad_s / self._jzz  # phi_psi1 (§2.2)
-        yaw = self.yaw
-        mode = self.mode
-        if mode is _ATTITUDE:
-            # Integrate the acceleration into the body yaw-rate command that the vehicle's fast
-            # yaw-rate loop tracks (DESIGN.md): the fixed-time law, not an onboard yaw-angle loop,
-            # closes the yaw loop. Clamp the rate and stop pushing the law further into the clamp.
-            r_max = self._r_max
-            a_lim = self._a_lim
-            r_cmd = self.yaw_rate_cmd
-            band = self._r_band
-            lo = st.r_rad_s - band
-            hi = st.r_rad_s + band
-            if lo < -r_max:
-                lo = -r_max
-            if r_max < hi:
-                hi = r_max
-            v_yaw = yaw.update(e_yaw, e_yaw_dot, yaw_acc, dt,
-                               0.0 if r_cmd <= lo else -a_lim, 0.0 if r_cmd >= hi else a_lim, f1)
-            r_cmd = r_cmd + v_yaw * dt
-            if r_cmd < lo:
-                r_cmd = lo
-            if hi < r_cmd:
-                r_cmd = hi
-            self.yaw_rate_cmd = r_cmd
-            kr = self._kr
-            r_sp = r_cmd + (v_yaw / kr if kr > 0.0 else 0.0)
-            if r_sp < -r_max:
-                r_sp = -r_max
-            if r_max < r_sp:
-                r_sp = r_max
-            tau_z = self._jzz * v_yaw
-            yaw_q = st.yaw_rad
-            if self._yaw_q_integrated:
-                yaw_q = self._integrate_yaw_q(st.yaw_rad, r_cmd, dt)
-            sp = Setpoint(mode, thrust_n, thrust_n / tmax, roll_r, pitch_r, yaw_q, r_sp,
-                          0.0, 0.0, tau_z, 0.0, 0.0, 0.0)
-        else:
-            # tau_psi = Jzz0 cos(theta)/cos(phi) v (§2.2, E9 without the stray k_psi1 bias).
-            gain = self._jzz * cp / (1e-3 if 1e-3 > cr else cr)
-            a_lim = self._yaw_tlim / gain
-            v_yaw = yaw.update(e_yaw, e_yaw_dot, yaw_acc, dt, -a_lim, a_lim, f1)
-            tau_x, tau_y, _ = self.attitude.update(roll_r, pitch_r, 0.0, st, dt, self._tq_lims)
-            tau_z = gain * v_yaw
-            sp = Setpoint(mode, thrust_n, thrust_n / tmax, roll_r, pitch_r, st.yaw_rad, 0.0,
-                          tau_x, tau_y, tau_z,
-                          tau_x / self._tq_roll, tau_y / self._tq_pitch, tau_z / self._tq_yaw)
-        sp.e_h_m = e_h
-        sp.e_yaw_rad = e_yaw
-        sp.e_x_m = e_x
-        sp.e_y_m = e_y
-        sp.s_h = altitude.s
-        sp.s_yaw = yaw.s
-        sp.v_h_m_s2 = v_h
-        sp.v_yaw_rad_s2 = v_yaw
-        sp.thrust_saturated = altitude.saturated
-        sp.yaw_saturated = yaw.saturated
+        att = self.attitude
+        out = self._out
+        cascade_step(self._c, self._cs, self._lg, self._ls, att._ag, att._ast, att._c, out,
+                     st.x_m, st.y_m, st.z_m, st.vx_m_s, st.vy_m_s, st.vz_m_s, st.roll_rad, st.pitch_rad, st.yaw_rad,
+                     st.p_rad_s, st.q_rad_s, st.r_rad_s, h_pos, h_vel, h_acc, yaw_pos, yaw_vel, yaw_acc,
+                     x_pos, x_vel, x_acc, y_pos, y_vel, y_acc, dt)
+        o = out.tolist()
+        sp = Setpoint(self.mode, *o[:O_THRUST_SAT], o[O_THRUST_SAT] != 0.0, o[O_YAW_SAT] != 0.0)
         self._last = sp
         return sp
+
+
+@kernel("void(float64[::1], float64[::1], float64[:, ::1], float64[:, ::1], float64[:, ::1], float64[:, ::1], "
+        "float64[::1], float64[::1], " + ", ".join(["float64"] * 25) + ")")
+def cascade_step(c, cs, lg, ls, ag, ast, ac, out, x, y, z, vx, vy, vz, roll, pitch, yaw, p, q, r,
+                 h_pos, h_vel, h_acc, yaw_pos, yaw_vel, yaw_acc, x_pos, x_vel, x_acc, y_pos, y_vel, y_acc, dt):
+    """Cascade.step, compiled: constants ``c`` (C_*), state ``cs`` (CS_*), the laws' rows
+    ``lg``/``ls`` (ROW_*), the attitude loop's arrays (torque mode), the state estimate and the
+    references -> ``out`` (O_*: the Setpoint's fields after its mode)."""
+    g = c[C_G]
+    mass = c[C_MASS]
+    tmax = c[C_TMAX]
+    tcap = c[C_TCAP]
+    cr = math.cos(roll)
+    cpitch = math.cos(pitch)
+
+    # Altitude (control-spec §2.1): v is the commanded vertical acceleration (up); the thrust
+    # that produces it is m0 (g + v) / max(cos phi cos theta, cos floor), saturated to [0, Tmax].
+    tilt_cos = cr * cpitch
+    if c[C_COS_FLOOR] > tilt_cos:
+        tilt_cos = c[C_COS_FLOOR]
+    e_h = -z - h_pos  # h = -z (NED)
+    v_h = law_update(lg[ROW_ALTITUDE], ls[ROW_ALTITUDE], e_h, -vz - h_vel, 1.0, h_acc, dt, -g,
+                     tcap * tilt_cos / mass - g, 0.0)
+    thrust_n = mass * (g + v_h) / tilt_cos
+    if 0.0 > thrust_n:
+        thrust_n = 0.0
+    if tcap < thrust_n:
+        thrust_n = tcap
+
+    # Position (eq. 3 corrected, E3) -> desired horizontal acceleration -> tilt (eqs. 4-5, E4/E5),
+    # limited so altitude keeps priority.
+    e_x = x - x_pos
+    e_y = y - y_pos
+    ax = law_update(lg[ROW_POS_X], ls[ROW_POS_X], e_x, vx - x_vel, 1.0, x_acc, dt, -math.inf, math.inf, 0.0)
+    ay = law_update(lg[ROW_POS_Y], ls[ROW_POS_Y], e_y, vy - y_vel, 1.0, y_acc, dt, -math.inf, math.inf, 0.0)
+    roll_r, pitch_r, _limited = tilt_kernel(ax, ay, v_h, yaw, g, c[C_TAN_MAX_TILT])
+
+    # Yaw (§2.2): the law computes a yaw angular acceleration command.
+    sr = math.sin(roll)
+    cp = 1e-3 if 1e-3 > cpitch else cpitch
+    e_yaw_dot = (q * sr + r * cr) / cp - yaw_vel  # psi' from body rates (E2)
+    d = yaw - yaw_pos
+    e_yaw = math.atan2(math.sin(d), math.cos(d))
+    f1 = c[C_JXX_JYY] * p * q / c[C_JZZ]  # phi_psi1 (§2.2)
+    if c[C_TORQUE_MODE] == 0.0:
+        # Integrate the acceleration into the body yaw-rate command that the vehicle's fast
+        # yaw-rate loop tracks (DESIGN.md): the fixed-time law, not an onboard yaw-angle loop,
+        # closes the yaw loop. Clamp the rate and stop pushing the law further into the clamp.
+        r_max = c[C_R_MAX]
+        a_lim = c[C_A_LIM]
+        r_cmd = cs[CS_YAW_RATE_CMD]
+        band = c[C_R_BAND]
+        lo = r - band
+        hi = r + band
+        if lo < -r_max:
+            lo = -r_max
+        if r_max < hi:
+            hi = r_max
+        v_yaw = law_update(lg[ROW_YAW], ls[ROW_YAW], e_yaw, e_yaw_dot, 1.0, yaw_acc, dt,
+                           0.0 if r_cmd <= lo else -a_lim, 0.0 if r_cmd >= hi else a_lim, f1)
+        r_cmd = r_cmd + v_yaw * dt
+        if r_cmd < lo:
+            r_cmd = lo
+        if hi < r_cmd:
+            r_cmd = hi
+        cs[CS_YAW_RATE_CMD] = r_cmd
+        kr = c[C_KR]
+        r_sp = r_cmd + (v_yaw / kr if kr > 0.0 else 0.0)
+        if r_sp < -r_max:
+            r_sp = -r_max
+        if r_max < r_sp:
+            r_sp = r_max
+        tau_z = c[C_JZZ] * v_yaw
+        yaw_q = yaw
+        if c[C_YAW_Q_INT] != 0.0:
+            # q's yaw for YawQ.INTEGRATED: the integral of the yaw-rate command from the measured
+            # yaw, kept within the band of the measured yaw (wrapped, rad)
+            yi = yaw if cs[CS_HAS_YAW_INT] == 0.0 else cs[CS_YAW_INT] + r_cmd * dt
+            d = yi - yaw
+            if d > math.pi or d <= -math.pi:
+                d = math.atan2(math.sin(d), math.cos(d))
+            qb = c[C_YAW_Q_BAND]
+            if d > qb:
+                d = qb
+            elif d < -qb:
+                d = -qb
+            yi = yaw + d
+            if yi > math.pi or yi <= -math.pi:
+                yi = math.atan2(math.sin(yi), math.cos(yi))
+            cs[CS_YAW_INT] = yi
+            cs[CS_HAS_YAW_INT] = 1.0
+            yaw_q = yi
+        tau_x = 0.0
+        tau_y = 0.0
+        out[4] = yaw_q
+        out[5] = r_sp
+        out[9] = 0.0
+        out[10] = 0.0
+        out[11] = 0.0
+    else:
+        # tau_psi = Jzz0 cos(theta)/cos(phi) v (§2.2, E9 without the stray k_psi1 bias).
+        gain = c[C_JZZ] * cp / (1e-3 if 1e-3 > cr else cr)
+        a_lim = c[C_YAW_TLIM] / gain
+        v_yaw = law_update(lg[ROW_YAW], ls[ROW_YAW], e_yaw, e_yaw_dot, 1.0, yaw_acc, dt, -a_lim, a_lim, f1)
+        tau_x, tau_y, _tz = attitude_update(ag, ast, ac, roll_r, pitch_r, 0.0, roll, pitch, p, q, r, dt)
+        tau_z = gain * v_yaw
+        out[4] = yaw
+        out[5] = 0.0
+        out[9] = tau_x / c[C_TQ_ROLL]
+        out[10] = tau_y / c[C_TQ_PITCH]
+        out[11] = tau_z / c[C_TQ_YAW]
+    out[0] = thrust_n
+    out[1] = thrust_n / tmax
+    out[2] = roll_r
+    out[3] = pitch_r
+    out[6] = tau_x
+    out[7] = tau_y
+    out[8] = tau_z
+    out[12] = e_h
+    out[13] = e_yaw
+    out[14] = e_x
+    out[15] = e_y
+    out[16] = ls[ROW_ALTITUDE, L.L_S]
+    out[17] = ls[ROW_YAW, L.L_S]
+    out[18] = v_h
+    out[19] = v_yaw
+    out[O_THRUST_SAT] = ls[ROW_ALTITUDE, L.L_SATURATED]
+    out[O_YAW_SAT] = ls[ROW_YAW, L.L_SATURATED]

@@ -22,6 +22,10 @@ import enum
 import math
 from dataclasses import dataclass, replace
 
+from controllers import laws as L
+
+_law_update = L.law_update
+
 __all__ = ["SwitchingFunction", "FixedTimeGains", "FixedTimeSMC"]
 
 _INF = math.inf
@@ -140,7 +144,7 @@ class FixedTimeSMC:
 
     __slots__ = (
         "gains", "_kp", "_ki", "_k1", "_k2", "_alpha", "_k3", "_gamma", "_k4", "_eps", "_inv_eps",
-        "_sw", "integral", "s", "saturated", "v_unclamped",
+        "_sw", "_g", "_st",
     )
 
     def __init__(self, gains: FixedTimeGains, integral0: float = 0.0) -> None:
@@ -158,17 +162,62 @@ class FixedTimeSMC:
         self._eps = float(gains.epsilon)
         self._inv_eps = 1.0 / self._eps
         self._sw = _SW_CODE[gains.switching]
+        # the compiled law's constants and state (controllers.laws): update() runs law_update
+        self._g, self._st = L.new_law_arrays()
+        g = self._g
+        g[L.G_KIND] = L.LAW_FXT
+        g[L.G_F_KP], g[L.G_F_KI], g[L.G_F_K1], g[L.G_F_K2] = self._kp, self._ki, self._k1, self._k2
+        g[L.G_F_ALPHA], g[L.G_F_K3], g[L.G_F_GAMMA], g[L.G_F_K4] = self._alpha, self._k3, self._gamma, self._k4
+        g[L.G_F_EPS], g[L.G_F_INV_EPS], g[L.G_F_SW] = self._eps, self._inv_eps, float(self._sw)
         self.reset(integral0)
+
+    def bind(self, g_row, st_row) -> None:
+        """Move this law's constants and state into ``g_row``/``st_row`` (rows of a cascade's
+        arrays, which its compiled step updates in place) and use them from now on."""
+        g_row[:] = self._g
+        st_row[:] = self._st
+        self._g, self._st = g_row, st_row
+
+    # state, kept in the compiled law's array
+    @property
+    def integral(self) -> float:
+        return self._st.item(L.L_INTEGRAL)
+
+    @integral.setter
+    def integral(self, value: float) -> None:
+        self._st[L.L_INTEGRAL] = value
+
+    @property
+    def s(self) -> float:
+        return self._st.item(L.L_S)
+
+    @s.setter
+    def s(self, value: float) -> None:
+        self._st[L.L_S] = value
+
+    @property
+    def saturated(self) -> bool:
+        return self._st.item(L.L_SATURATED) != 0.0
+
+    @saturated.setter
+    def saturated(self, value: bool) -> None:
+        self._st[L.L_SATURATED] = 1.0 if value else 0.0
+
+    @property
+    def v_unclamped(self) -> float:
+        return self._st.item(L.L_V_UNCLAMPED)
+
+    @v_unclamped.setter
+    def v_unclamped(self, value: float) -> None:
+        self._st[L.L_V_UNCLAMPED] = value
 
     def reset(self, integral0: float = 0.0) -> None:
         """Clear the state and start the integral at ``integral0`` (report it: I(0) =
         -(kp e0 + e0')/ki removes the reaching phase, control-spec §2.1)."""
         if not math.isfinite(integral0):
             raise ValueError(f"integral0 must be finite, got {integral0!r}")
+        self._st[:] = 0.0
         self.integral = float(integral0)
-        self.s = 0.0
-        self.saturated = False
-        self.v_unclamped = 0.0
 
     def switching_term(self, s: float) -> float:
         """k1 phi(s) + k4 s + k2 |s|^alpha sgn s + k3 |s|^gamma sgn s (acceleration units)."""
@@ -200,50 +249,13 @@ class FixedTimeSMC:
 
         e = y - y_r, e_dot = y' - y_r' (from the estimator's velocity: never differentiate the
         measurement), ref_acc = y_r'', dt > 0 (s), f1 the known drift of the channel. Inputs must
-        be finite.
+        be finite. The law itself is the compiled kernel ``controllers.laws.law_update``:
+        s = kp e + e' + ki I, v = ref_acc - f1 - kp e' - ki e - switching_term(s), clamped, and
+        I integrates e unless the clamp is active and integrating would deepen it.
         """
         if not dt > 0.0:
             raise ValueError(f"dt must be > 0, got {dt!r}")
-        i = self.integral
-        s = self._kp * e + e_dot + self._ki * i
-        self.s = s
-        # Switching term, inlined from switching_term() (this is the hot path).
-        if s > 0.0:
-            a = s
-        elif s < 0.0:
-            a = -s
-        else:
-            a = 0.0
-        if a > 0.0:
-            code = self._sw
-            if code == 0:
-                ph = s * self._inv_eps
-                ph = 1.0 if ph > 1.0 else (-1.0 if ph < -1.0 else ph)
-            elif code == 1:
-                ph = 1.0 if s > 0.0 else -1.0
-            else:
-                ph = s / (a + self._eps)
-            mag = self._k2 * a ** self._alpha + self._k3 * a ** self._gamma
-            sw = self._k1 * ph + self._k4 * s + (mag if s > 0.0 else -mag)
-        else:
-            sw = 0.0
-        vu = ref_acc - f1 - self._kp * e_dot - self._ki * e - sw
-        self.v_unclamped = vu
-        if vu > v_max:
-            v = v_max
-            self.saturated = True
-            if e >= 0.0:  # clamped high: integrating e < 0 would raise v further
-                self.integral = i + e * dt
-        elif vu < v_min:
-            v = v_min
-            self.saturated = True
-            if e <= 0.0:  # clamped low: integrating e > 0 would lower v further
-                self.integral = i + e * dt
-        else:
-            v = vu
-            self.saturated = False
-            self.integral = i + e * dt
-        return v
+        return _law_update(self._g, self._st, e, e_dot, 1.0, ref_acc, dt, v_min, v_max, f1)
 
     def bumpless_init(self, v_target: float, e: float, e_dot: float, ref_acc: float, f1: float = 0.0) -> None:
         """Set the integral so that the next ``update`` with these inputs returns ``v_target``.

@@ -19,6 +19,8 @@ from __future__ import annotations
 
 import math
 
+from controllers.jit import kernel
+
 __all__ = ["tilt_from_acceleration", "tilt_from_acceleration_unchecked", "MIN_VERTICAL_FRACTION"]
 
 # Below this fraction of g of commanded vertical specific force the command is (near) free
@@ -63,19 +65,27 @@ def tilt_from_acceleration_unchecked(
     """``tilt_from_acceleration`` without its argument checks, given ``tan(max_tilt_rad)``.
 
     For a caller that validated gravity and max_tilt_rad once (the cascade, at the control rate).
+    The computation is the compiled kernel ``tilt_kernel`` (which the cascade's kernel calls).
     """
+    roll, pitch, limited = tilt_kernel(ax_n, ay_e, v_up, yaw, gravity, tan_max_tilt)
+    return roll, pitch, limited != 0.0
+
+
+@kernel("UniTuple(float64, 3)(float64, float64, float64, float64, float64, float64)")
+def tilt_kernel(ax_n, ay_e, v_up, yaw, gravity, tan_max_tilt):
+    """(roll_r, pitch_r, limited 1.0/0.0): tilt_from_acceleration's computation."""
     az = gravity + v_up
     if not az >= MIN_VERTICAL_FRACTION * gravity:  # also catches NaN
-        return 0.0, 0.0, True
+        return 0.0, 0.0, 1.0
     h2 = ax_n * ax_n + ay_e * ay_e
     hmax = az * tan_max_tilt
-    limited = False
+    limited = 0.0
     if h2 > hmax * hmax:
         k = hmax / math.sqrt(h2)
         ax_n *= k
         ay_e *= k
         h2 = hmax * hmax
-        limited = True
+        limited = 1.0
     c = math.cos(yaw)
     sn = math.sin(yaw)
     forward = ax_n * c + ay_e * sn

@@ -21,6 +21,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, replace
 
+from controllers import laws as L
+
+_law_update = L.law_update
+
 __all__ = ["PidGains", "PidAxis"]
 
 _INF = math.inf
@@ -162,8 +166,7 @@ class PidAxis:
     """
 
     __slots__ = (
-        "gains", "_kp", "_ki", "_kd", "_ilim", "_omin", "_omax", "_tau_d", "_kp_kd", "_ki_kd",
-        "integral", "s", "saturated", "v_unclamped", "e_dot", "_prev_e", "_d_filt",
+        "gains", "_kp", "_ki", "_kd", "_ilim", "_omin", "_omax", "_tau_d", "_kp_kd", "_ki_kd", "_g", "_st",
     )
 
     def __init__(self, gains: PidGains, integral0: float = 0.0) -> None:
@@ -180,19 +183,92 @@ class PidAxis:
         self._tau_d = 0.0 if f is None else 1.0 / (2.0 * math.pi * f)
         self._kp_kd = self._kp / self._kd if self._kd > 0 else 0.0
         self._ki_kd = self._ki / self._kd if self._kd > 0 else 0.0
+        # the compiled law's constants and state (controllers.laws): update() runs law_update
+        self._g, self._st = L.new_law_arrays()
+        g = self._g
+        g[L.G_KIND] = L.LAW_PID
+        g[L.G_P_KP], g[L.G_P_KI], g[L.G_P_KD] = self._kp, self._ki, self._kd
+        g[L.G_P_ILIM], g[L.G_P_OMIN], g[L.G_P_OMAX] = self._ilim, self._omin, self._omax
+        g[L.G_P_TAU_D], g[L.G_P_KP_KD], g[L.G_P_KI_KD] = self._tau_d, self._kp_kd, self._ki_kd
         self.reset(integral0)
+
+    def bind(self, g_row, st_row) -> None:
+        """Move this law's constants and state into ``g_row``/``st_row`` (rows of a cascade's
+        arrays, which its compiled step updates in place) and use them from now on."""
+        g_row[:] = self._g
+        st_row[:] = self._st
+        self._g, self._st = g_row, st_row
+
+    # state, kept in the compiled law's array
+    @property
+    def integral(self) -> float:
+        return self._st.item(L.L_INTEGRAL)
+
+    @integral.setter
+    def integral(self, value: float) -> None:
+        self._st[L.L_INTEGRAL] = value
+
+    @property
+    def s(self) -> float:
+        return self._st.item(L.L_S)
+
+    @s.setter
+    def s(self, value: float) -> None:
+        self._st[L.L_S] = value
+
+    @property
+    def saturated(self) -> bool:
+        return self._st.item(L.L_SATURATED) != 0.0
+
+    @saturated.setter
+    def saturated(self, value: bool) -> None:
+        self._st[L.L_SATURATED] = 1.0 if value else 0.0
+
+    @property
+    def v_unclamped(self) -> float:
+        return self._st.item(L.L_V_UNCLAMPED)
+
+    @v_unclamped.setter
+    def v_unclamped(self, value: float) -> None:
+        self._st[L.L_V_UNCLAMPED] = value
+
+    @property
+    def e_dot(self) -> float:
+        return self._st.item(L.L_E_DOT)
+
+    @e_dot.setter
+    def e_dot(self, value: float) -> None:
+        self._st[L.L_E_DOT] = value
+
+    @property
+    def _prev_e(self) -> float | None:
+        st = self._st
+        return st.item(L.L_PREV_E) if st.item(L.L_HAS_PREV) != 0.0 else None
+
+    @_prev_e.setter
+    def _prev_e(self, value: float | None) -> None:
+        st = self._st
+        if value is None:
+            st[L.L_HAS_PREV] = 0.0
+            st[L.L_PREV_E] = 0.0
+        else:
+            st[L.L_HAS_PREV] = 1.0
+            st[L.L_PREV_E] = value
+
+    @property
+    def _d_filt(self) -> float:
+        return self._st.item(L.L_D_FILT)
+
+    @_d_filt.setter
+    def _d_filt(self, value: float) -> None:
+        self._st[L.L_D_FILT] = value
 
     def reset(self, integral0: float = 0.0) -> None:
         """Clear the state; start the integral at ``integral0`` (clipped to the integral limit)."""
         if not math.isfinite(integral0):
             raise ValueError(f"integral0 must be finite, got {integral0!r}")
+        self._st[:] = 0.0
         self.integral = max(-self._ilim, min(self._ilim, float(integral0)))
-        self.s = 0.0
-        self.saturated = False
-        self.v_unclamped = 0.0
-        self.e_dot = 0.0
-        self._prev_e: float | None = None
-        self._d_filt = 0.0
 
     def update(
         self,
@@ -208,51 +284,15 @@ class PidAxis:
 
         e = y - y_r, e_dot = y' - y_r' (pass the estimator's rate; None = differentiate e with
         the first-order filter of ``derivative_filter_hz``), ref_acc = y_r'', dt > 0 (s), f1 the
-        known drift of the channel. Inputs must be finite.
+        known drift of the channel. Inputs must be finite. The law is the compiled kernel
+        ``controllers.laws.law_update``: v = ref_acc - f1 - kp e - kd e' - ki I clamped to the
+        limits and [output_min, output_max], conditional integration, I clipped to integral_limit.
         """
         if not dt > 0.0:
             raise ValueError(f"dt must be > 0, got {dt!r}")
         if e_dot is None:
-            prev = self._prev_e
-            raw = 0.0 if prev is None else (e - prev) / dt
-            tau = self._tau_d
-            if tau > 0.0:
-                self._d_filt += (raw - self._d_filt) * (dt / (tau + dt))
-                e_dot = self._d_filt
-            else:
-                e_dot = raw
-        self._prev_e = e
-        self.e_dot = e_dot
-        i = self.integral
-        vu = ref_acc - f1 - self._kp * e - self._kd * e_dot - self._ki * i
-        self.v_unclamped = vu
-        hi = v_max if v_max < self._omax else self._omax
-        lo = v_min if v_min > self._omin else self._omin
-        if vu > hi:
-            v = hi
-            self.saturated = True
-            integrate = e >= 0.0  # clamped high: e < 0 would raise v further (deepen)
-        elif vu < lo:
-            v = lo
-            self.saturated = True
-            integrate = e <= 0.0  # clamped low: e > 0 would lower v further
-        else:
-            v = vu
-            self.saturated = False
-            integrate = True
-        if self._kd > 0.0:
-            self.s = e_dot + self._kp_kd * e + self._ki_kd * i
-        else:
-            self.s = e
-        if integrate:
-            i += e * dt
-            lim = self._ilim
-            if i > lim:
-                i = lim
-            elif i < -lim:
-                i = -lim
-            self.integral = i
-        return v
+            return _law_update(self._g, self._st, e, 0.0, 0.0, ref_acc, dt, v_min, v_max, f1)
+        return _law_update(self._g, self._st, e, e_dot, 1.0, ref_acc, dt, v_min, v_max, f1)
 
     def bumpless_init(
         self, v_target: float, e: float, e_dot: float | None, ref_acc: float, f1: float = 0.0

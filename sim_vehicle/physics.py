@@ -499,6 +499,13 @@ class RigidBody:
             self._lag_dt = dt
         self._kstep(self._s, self._k, dt, c1, c2, c3, c4)
 
+    def _prepare(self, dt: float) -> None:
+        """Make the constants array hold the step constants of ``dt`` (before a compiled caller
+        runs rigid_body_step itself)."""
+        if dt != self._lag_dt:
+            set_step_constants(self._k, dt, self._tau)
+            self._lag_dt = dt
+
     def advance(self, dt: float, n: int, rotor_cmd_n: tuple[float, float, float, float]) -> None:
         """``n`` steps of ``dt`` s with the same rotor commands (one kernel call)."""
         c1, c2, c3, c4 = rotor_cmd_n

@@ -32,14 +32,17 @@ import math
 import numbers
 import random
 
-from controllers.attitude import AttitudeController, AttitudeGains
+import numpy as np
+
+from controllers.attitude import AttitudeController, AttitudeGains, attitude_update
+from controllers.jit import kernel
 from controllers.pid import PidAxis, PidGains
 from controllers.types import StateEstimate
-from sim_vehicle.mixer import Mixer
+from sim_vehicle.mixer import Mixer, mixer_mix
 from sim_vehicle.params import SimConfig, VehicleParams
-from sim_vehicle.physics import RigidBody
+from sim_vehicle.physics import S_ON_GROUND, S_P, S_Q, S_QW, S_QX, S_QY, S_QZ, S_R, RigidBody, rigid_body_step
 from sim_vehicle.sensors import Sensors
-from sim_vehicle.yaw_tracking import BodyRateYaw
+from sim_vehicle.yaw_tracking import BodyRateYaw, body_rate_yaw
 
 __all__ = ["SimVehicle", "CommandMode"]
 
@@ -94,7 +97,8 @@ class SimVehicle:
         "_cmd", "_yaw_rate_cmd", "_rotor_cmd", "_steps", "_phys_dt", "_onboard_dt", "_ratio",
         "_rate_hz", "_tlim", "_max_thrust", "_idle_cmd", "_zero_cmd",
         "_rate_p", "_rate_q", "_rate_r", "_wind_rng", "_gust", "_gust_a", "_gust_b",
-        "_wind_mean", "_gusty", "_jnom", "_step_dt", "_step_n", "_yaw_tracking", "_yaw_rate_loop",
+        "_wind_mean", "_gusty", "_jnom", "_step_dt", "_step_n", "_yaw_tracking", "_yaw_rate_loop", "_v", "_rotor",
+        "compiled_step",
     )
 
     def __init__(self, params: VehicleParams = VehicleParams.mambo(), config: SimConfig = SimConfig(),
@@ -132,6 +136,17 @@ class SimVehicle:
         self._jnom = (params.jxx_kg_m2, params.jyy_kg_m2, params.jzz_kg_m2)
         self._idle_cmd = (params.rotor_min_thrust_n,) * 4
         self._zero_cmd = (0.0, 0.0, 0.0, 0.0)
+        # the compiled step (vehicle_advance): its command vector (V_*), the rotor commands it
+        # carries between calls (+ the mixer's saturation), and the attitude loop's torque window
+        self._v = np.zeros(V_LEN)
+        self._v[V_YT_KP], self._v[V_YT_MAX] = gains.yaw_angle_kp, gains.max_yaw_rate_rad_s
+        self._v[V_MAX_THRUST] = params.max_thrust_n
+        self._v[V_LX], self._v[V_LY], self._v[V_LZ] = self._tlim
+        self._v[V_IDLE] = params.rotor_min_thrust_n
+        self._rotor = np.zeros(5)
+        self.attitude._set_limits(self._tlim)
+        # False: always the interpreted loop (the agreement test flies both)
+        self.compiled_step = True
         # wind: mean + first-order Gauss-Markov gust per axis, exact discretisation at the
         # onboard rate: g <- a g + b N(0, 1), a = exp(-dt/tau), b = std sqrt(1 - a^2)
         w = config.wind
@@ -393,6 +408,13 @@ class SimVehicle:
                     f"dt_s must be a positive multiple of the physics step {self._phys_dt!r} s, got {dt_s!r}")
             self._step_dt = dt_s
             self._step_n = n
+        mode = self._mode
+        if (self.compiled_step and not self._gusty and self._yaw_rate_loop is None
+                and type(self._yaw_tracking) is BodyRateYaw and mode is not _RATE):
+            # the default vehicle (no personality, no gusts, not in rate mode): the whole period in
+            # one call of the compiled kernel, which runs the same onboard loop as _onboard
+            self._advance_compiled(n, mode)
+            return
         bstep = self.body.step
         onboard = self._onboard
         dt = self._phys_dt
@@ -407,6 +429,26 @@ class SimVehicle:
             bstep(dt, self._rotor_cmd)
             k += 1
         self._steps = k
+
+    def _advance_compiled(self, n: int, mode: CommandMode) -> None:
+        body = self.body
+        body._prepare(self._phys_dt)
+        v = self._v
+        rotor = self._rotor
+        c0, c1, c2, thrust_norm = self._cmd
+        yr = self._yaw_rate_cmd
+        code = _OB_OFF if not self._armed else _OB_CODE[mode]
+        v[:V_HAS_YAW_RATE + 1] = (code, c0, c1, c2, thrust_norm, 0.0 if yr is None else yr, 0.0 if yr is None else 1.0)
+        rotor[:4] = self._rotor_cmd
+        k0 = self._steps
+        self._steps = vehicle_advance(body._s, body._k, self.attitude._ag, self.attitude._ast, self.attitude._c,
+                                      self.mixer.constants, v, rotor, k0, n, self._ratio, self._phys_dt,
+                                      self._onboard_dt)
+        if (-k0) % self._ratio < n:  # the onboard loop ran: its rotor commands and mixer flag
+            r = rotor.tolist()
+            self._rotor_cmd = (r[0], r[1], r[2], r[3])
+            if code >= _OB_ATTITUDE:
+                self.mixer.saturated = r[4] != 0.0
 
     def _update_gust(self) -> None:
         gauss = self._wind_rng.gauss
@@ -471,3 +513,60 @@ class SimVehicle:
     def truth(self) -> StateEstimate:
         """The true state now (a new object)."""
         return self.body.state()
+
+
+# ---- the compiled step -------------------------------------------------------------------------
+# command vector of vehicle_advance (V_*)
+(V_MODE, V_C0, V_C1, V_C2, V_THRUST, V_YAW_RATE, V_HAS_YAW_RATE, V_YT_KP, V_YT_MAX, V_MAX_THRUST,
+ V_LX, V_LY, V_LZ, V_IDLE) = range(14)
+V_LEN = 14
+_OB_OFF, _OB_IDLE, _OB_ATTITUDE, _OB_TORQUE = 0.0, 1.0, 2.0, 3.0
+_OB_CODE = {_IDLE: _OB_IDLE, _ATTITUDE: _OB_ATTITUDE, _TORQUE: _OB_TORQUE}
+
+
+@kernel("int64(float64[::1], float64[::1], float64[:, ::1], float64[:, ::1], float64[::1], float64[::1], "
+        "float64[::1], float64[::1], int64, int64, int64, float64, float64)")
+def vehicle_advance(s, k, ag, ast, ac, mx, v, rotor, steps, n, ratio, dt, onboard_dt):
+    """SimVehicle.step for the default vehicle (BodyRateYaw, the attitude controller's own yaw-rate
+    loop, no gusts; off, idle, attitude or torque command): ``n`` physics steps of ``dt`` with the
+    onboard loop every ``ratio`` steps (as _onboard: attitude_update, body_rate_yaw, mixer_mix),
+    on the body's arrays ``s``/``k``, the attitude loop's ``ag``/``ast``/``ac``, the mixer's ``mx``
+    and the command ``v`` (V_*); ``rotor`` carries the rotor commands (and [4] the mixer's
+    saturation). Returns the new step count."""
+    mode = v[V_MODE]
+    for _ in range(n):
+        if steps % ratio == 0:
+            if mode == _OB_OFF:
+                rotor[0] = rotor[1] = rotor[2] = rotor[3] = 0.0
+            elif mode == _OB_IDLE:
+                rotor[0] = rotor[1] = rotor[2] = rotor[3] = v[V_IDLE]
+            elif mode == _OB_TORQUE:
+                u1, u2, u3, u4, sat = mixer_mix(mx, v[V_THRUST] * v[V_MAX_THRUST], v[V_C0] * v[V_LX],
+                                                v[V_C1] * v[V_LY], v[V_C2] * v[V_LZ])
+                rotor[0], rotor[1], rotor[2], rotor[3], rotor[4] = u1, u2, u3, u4, sat
+            else:
+                if s[S_ON_GROUND] != 0.0:
+                    ast[:, :] = 0.0  # no integrator wind-up against the ground (AttitudeController.reset)
+                qw = s[S_QW]
+                qx = s[S_QX]
+                qy = s[S_QY]
+                qz = s[S_QZ]
+                sp = 2.0 * (qw * qy - qz * qx)
+                if sp > 1.0:
+                    sp = 1.0
+                elif sp < -1.0:
+                    sp = -1.0
+                yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+                if v[V_HAS_YAW_RATE] != 0.0:
+                    yr = v[V_YAW_RATE]
+                else:
+                    yr = body_rate_yaw(v[V_YT_KP], v[V_YT_MAX], v[V_C2], yaw)
+                tx, ty, tz = attitude_update(
+                    ag, ast, ac, v[V_C0], v[V_C1], yr,
+                    math.atan2(2.0 * (qw * qx + qy * qz), 1.0 - 2.0 * (qx * qx + qy * qy)), math.asin(sp),
+                    s[S_P], s[S_Q], s[S_R], onboard_dt)
+                u1, u2, u3, u4, sat = mixer_mix(mx, v[V_THRUST] * v[V_MAX_THRUST], tx, ty, tz)
+                rotor[0], rotor[1], rotor[2], rotor[3], rotor[4] = u1, u2, u3, u4, sat
+        rigid_body_step(s, k, dt, rotor[0], rotor[1], rotor[2], rotor[3])
+        steps += 1
+    return steps

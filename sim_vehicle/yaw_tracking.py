@@ -18,6 +18,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from controllers.jit import kernel
 from controllers.model import require_nonnegative, require_positive
 
 __all__ = ["BodyRateYaw", "Px4YawParams", "Px4Yaw", "ArduPilotYawParams", "ArduPilotYaw", "sqrt_controller"]
@@ -54,7 +55,18 @@ class BodyRateYaw:
     def update(self, yaw_sp: float, yaw_rate_ff: float | None, yaw: float, dt: float) -> float:
         if yaw_rate_ff is not None:
             return yaw_rate_ff
-        return _clamp(self.kp * _wrap(yaw_sp - yaw), self.max_rate)
+        return body_rate_yaw(self.kp, self.max_rate, yaw_sp, yaw)
+
+
+@kernel("float64(float64, float64, float64, float64)")
+def body_rate_yaw(kp, max_rate, yaw_sp, yaw):
+    """BodyRateYaw's rate reference without a feed-forward: kp * wrap(yaw_sp - yaw), clamped
+    to +-max_rate (compiled: the vehicle's compiled step calls it too)."""
+    e = yaw_sp - yaw
+    if e > math.pi or e <= -math.pi:
+        e = math.atan2(math.sin(e), math.cos(e))
+    r = kp * e
+    return -max_rate if r < -max_rate else (max_rate if r > max_rate else r)
 
 
 @dataclass(frozen=True, slots=True)

@@ -138,3 +138,76 @@ def test_read_only_install_without_a_writable_cache_still_runs(tmp_path):
     ref.reset(z_m=-1.0, rotor_thrusts_n=(0.2,) * 4)
     ref.step(0.001, (0.3, 0.3, 0.3, 0.3))
     assert float(z) == ref.position_ned_m[2]
+
+
+# ---- the controllers' kernels: compiled == interpreted ------------------------------------------
+
+def _interpreted(monkeypatch):
+    """Swap every compiled kernel the controllers and the vehicle call for its interpreted source
+    (module globals are what the Python wrappers and, interpreted, the kernels themselves look up)."""
+    import controllers.attitude as A
+    import controllers.cascade as C
+    import controllers.fixed_time as F
+    import controllers.laws as Lw
+    import controllers.outer_loop as O
+    import controllers.pid as Pd
+    import sim_vehicle.mixer as Mx
+    import sim_vehicle.vehicle as V
+    import sim_vehicle.yaw_tracking as Y
+
+    names = {
+        Lw: ["law_update"], F: ["_law_update"], Pd: ["_law_update"], A: ["attitude_update", "law_update"],
+        O: ["tilt_kernel"], C: ["cascade_step", "law_update", "attitude_update", "tilt_kernel"],
+        Mx: ["mixer_mix"], Y: ["body_rate_yaw"],
+        V: ["vehicle_advance", "attitude_update", "mixer_mix", "body_rate_yaw", "rigid_body_step"],
+        P: ["rigid_body_step"],
+    }
+    for mod, ns in names.items():
+        for n in ns:
+            f = getattr(mod, n)
+            monkeypatch.setattr(mod, n, getattr(f, "py_func", f))
+
+
+def _fly(kind, mode, steps=1200, *, compiled_vehicle=True, payload=0.02):
+    """A short closed loop (take-off, a yaw and altitude step) -> the log of setpoints and states."""
+    from controllers.cascade import Cascade
+    from controllers.types import AxisRef, Reference
+    from gcs.simulate import apply_setpoint
+    from sim_vehicle.vehicle import SimVehicle
+
+    cascade = Cascade(kind=kind, mode=mode)
+    v = SimVehicle(payload_kg=payload)
+    v.compiled_step = compiled_vehicle
+    v.armed = True
+    rows = []
+    for k in range(steps):
+        t = k * 0.005
+        ref = Reference(h=AxisRef(min(1.0, 0.5 * t), 0.5 if t < 2 else 0.0, 0.0),
+                        yaw=AxisRef(0.4 if t > 3 else 0.0, 0.0, 0.0), x=AxisRef(0.1 if t > 4 else 0.0, 0.0, 0.0))
+        st = v.truth()
+        sp = cascade.step(st, ref, 0.005)
+        apply_setpoint(v, sp)
+        v.step(0.005)
+        rows.append([sp.thrust_n, sp.roll_rad, sp.pitch_rad, sp.yaw_rate_rad_s, sp.torque_yaw_nm, sp.s_h, sp.s_yaw,
+                     st.z_m, st.yaw_rad, st.x_m, *v.rotor_commands_n])
+    return np.array(rows)
+
+
+@pytest.mark.parametrize("kind", ["fxt", "fxt-sgn", "pid", "pid-matched"])
+@pytest.mark.parametrize("mode", ["attitude", "torque"])
+def test_cascade_and_vehicle_compiled_equal_interpreted(kind, mode, monkeypatch):
+    if not jit.COMPILED:
+        pytest.skip("numba not compiling here")
+    compiled = _fly(kind, mode, 600)
+    _interpreted(monkeypatch)
+    interpreted = _fly(kind, mode, 600)
+    assert _close(compiled, interpreted)
+
+
+@pytest.mark.parametrize("mode", ["attitude", "torque"])
+def test_vehicle_compiled_period_equals_the_interpreted_loop(mode):
+    """SimVehicle.step's compiled period (vehicle_advance) and its interpreted per-step loop
+    (_onboard + RigidBody.step) give the same flight."""
+    a = _fly("fxt", mode, compiled_vehicle=True)
+    b = _fly("fxt", mode, compiled_vehicle=False)
+    assert _close(a, b)
