@@ -42,10 +42,14 @@ def _use_temp_cache_dir() -> None:
     _fallback_dir_set = True
 
 
-def kernel(signature):
+def kernel(signature, lazy: bool = False):
     """Decorator: compile ``fn`` eagerly for ``signature`` (arguments converted to its types,
     e.g. an int where a float64 is declared), cached on disk; the interpreted function stays at
-    ``.py_func``."""
+    ``.py_func``. ``lazy``: compile (or load from the cache) at the first call instead, for the
+    argument types of that call (``signature`` then documents them): kernels that the common
+    paths do not call cost nothing at start-up (fxt simulate's first start compiles only its own)."""
+    if lazy:
+        signature = None
 
     def deco(fn):
         if _numba is None:
@@ -55,17 +59,23 @@ def kernel(signature):
             fn.py_func = fn
             return fn
         try:
-            return _numba.njit(signature, cache=True, nogil=True)(fn)
+            return _jit(signature, fn, cache=True)
         except RuntimeError:  # "cannot cache function ...: no locator available" (nothing writable)
             pass
         if not _fallback_dir_set:
             try:
                 _use_temp_cache_dir()
-                return _numba.njit(signature, cache=True, nogil=True)(fn)
+                return _jit(signature, fn, cache=True)
             except (RuntimeError, OSError):
                 pass
         warnings.warn(f"fxt: no writable cache directory for compiled kernels; {fn.__name__} is compiled at every "
                       "start (set NUMBA_CACHE_DIR)", RuntimeWarning, stacklevel=2)
-        return _numba.njit(signature, nogil=True)(fn)
+        return _jit(signature, fn, cache=False)
 
     return deco
+
+
+def _jit(signature, fn, cache: bool):
+    if signature is None:
+        return _numba.njit(cache=cache, nogil=True)(fn)
+    return _numba.njit(signature, cache=cache, nogil=True)(fn)

@@ -146,6 +146,49 @@ def bench_sim(quick: bool) -> dict:
     }
 
 
+def _run_core(quick: bool, *, env_changes: dict, pythonpath: str | None, campaign: bool) -> dict:
+    """gcs/bench_core.py in a fresh interpreter (its own imports, JIT state and caches), in a
+    scratch directory so that ``-m gcs`` finds the tree under test, not the current directory's."""
+    import tempfile
+
+    script = os.path.join(os.path.dirname(os.path.abspath(__file__)), "bench_core.py")
+    env = dict(os.environ, **env_changes)
+    if pythonpath is not None:
+        env["PYTHONPATH"] = pythonpath
+    argv = [a for a, on in (("--quick", quick), ("--campaign", campaign), ("--start", True)) if on]
+    code = f"import runpy, sys; sys.argv = [{script!r}, *{argv!r}]; runpy.run_path({script!r}, run_name='__main__')"
+    with tempfile.TemporaryDirectory(prefix="fxt-bench-core-") as cwd:
+        proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=cwd,
+                              timeout=3600)
+    if proc.returncode != 0:
+        raise RuntimeError(f"bench_core failed: {proc.stderr[-800:]}")
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def bench_core(quick: bool, baseline: str | None = None, campaign: bool | None = None) -> dict:
+    """The compiled core beside a reference, in the same run (issue 14): physics step, cascade step,
+    in-process real-time factor, batch vehicle-steps/s, fxt simulate's first and cached start and,
+    unless quick, the paper campaign and robustness Monte Carlo. The reference (``_before``) is
+    ``baseline`` (another fxt checkout, e.g. the pure-Python core before issue 14; campaign included)
+    or else the same kernels interpreted (NUMBA_DISABLE_JIT=1; no campaign: it would take an hour)."""
+    campaign = (not quick) if campaign is None else campaign
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    now = _run_core(quick, env_changes={}, pythonpath=root + os.pathsep + os.environ.get("PYTHONPATH", ""),
+                    campaign=campaign)
+    if baseline:
+        before = _run_core(quick, env_changes={}, pythonpath=os.path.abspath(baseline), campaign=campaign)
+        label = f"baseline {os.path.abspath(baseline)}"
+    else:
+        before = _run_core(quick, env_changes={"NUMBA_DISABLE_JIT": "1"}, pythonpath=root, campaign=False)
+        label = "the same kernels interpreted (NUMBA_DISABLE_JIT=1)"
+    out: dict = {"core_reference": label}
+    for key, value in now.items():
+        out[f"core_{key}"] = value
+        if key in before:
+            out[f"core_{key}_before"] = before[key]
+    return out
+
+
 def _bench_codec(quick: bool) -> dict:
     return bench_codec(quick)
 
@@ -177,13 +220,39 @@ BENCHES: dict[str, Callable[[bool], dict]] = {
     "memory": _bench_memory,
     "tui": _bench_tui,
     "load": lambda quick: bench_load(quick),  # the CLI passes --load-flights / --load-hogs
+    "core": lambda quick: bench_core(quick),  # the CLI passes --baseline
 }
-DEFAULT_BENCHES = ("cascade", "sim", "codec", "loop", "lockstep", "memory")  # tui, load: on request (--only)
+DEFAULT_BENCHES = ("cascade", "sim", "codec", "loop", "lockstep", "memory")  # tui, load, core: on request (--only)
+
+
+def format_core(results: dict) -> list[str]:
+    """The core figures side by side: now, the reference, and now/reference or reference/now
+    (whichever is the speed-up: times shrink, rates grow)."""
+    lines = [f"core: now beside {results.get('core_reference')}",
+             f"  {'figure':32s} {'now':>12s} {'before':>12s} {'speed-up':>9s}"]
+    for key, value in results.items():
+        if not key.startswith("core_") or key.endswith("_before") or key == "core_reference":
+            continue
+        before = results.get(f"{key}_before")
+        name = key[len("core_"):]
+        if isinstance(value, (int, float)) and isinstance(before, (int, float)) and value and before:
+            rate = name.endswith(("_per_s", "_rtf")) or name == "sim_rtf"
+            speed = value / before if rate else before / value
+            lines.append(f"  {name:32s} {value:12.3f} {before:12.3f} {speed:8.1f}x")
+        elif isinstance(value, float):
+            lines.append(f"  {name:32s} {value:12.3f} {'-':>12s}")
+        else:
+            lines.append(f"  {name:32s} {value!s:>12} {before if before is not None else '-'!s:>12}")
+    return lines
 
 
 def format_table(results: dict) -> str:
     lines = [f"{'figure':34s} value"]
+    if "core_reference" in results:
+        lines.extend(format_core(results))
     for key, value in results.items():
+        if key.startswith("core_"):
+            continue
         if key == "load_per_flight":
             lines.append(format_load_flights(value))
         elif isinstance(value, float):

@@ -292,14 +292,14 @@ def rigid_body_step(s, k, dt, c1, c2, c3, c4):
     s[S_ON_GROUND] = 1.0
 
 
-@kernel("void(float64[::1], float64[::1], float64, int64, float64, float64, float64, float64)")
+@kernel("void(float64[::1], float64[::1], float64, int64, float64, float64, float64, float64)", lazy=True)
 def rigid_body_advance(s, k, dt, n, c1, c2, c3, c4):
     """``n`` steps of ``rigid_body_step`` with the same rotor commands."""
     for _ in range(n):
         rigid_body_step(s, k, dt, c1, c2, c3, c4)
 
 
-@kernel("void(float64[:, ::1], float64[:, ::1], float64, float64[:, ::1])")
+@kernel("void(float64[:, ::1], float64[:, ::1], float64, float64[:, ::1])", lazy=True)
 def rigid_body_step_batch(s, k, dt, cmd):
     """One step of ``dt`` s for each of N vehicles: row i of ``s`` (N, S_LEN) and ``k`` (N, K_LEN)
     with the rotor commands ``cmd[i]`` (N, 4); the very kernel ``RigidBody.step`` calls."""
@@ -512,7 +512,7 @@ class RigidBody:
         if dt != self._lag_dt:
             set_step_constants(self._k, dt, self._tau)
             self._lag_dt = dt
-        rigid_body_advance(self._s, self._k, dt, int(n), c1, c2, c3, c4)
+        rigid_body_advance(self._s, self._k, float(dt), int(n), float(c1), float(c2), float(c3), float(c4))
 
     # ---- read-only truth ----------------------------------------------------------------
     def onboard_view(self) -> tuple:

@@ -79,3 +79,15 @@ def test_load_flags_are_checked():
     proc = subprocess.run([sys.executable, "-m", "gcs", "bench", "--only", "load", "--load-flights", "0"],
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2 and "--load-flights" in proc.stderr
+
+
+def test_core_figures_are_printed_side_by_side_with_the_speed_up():
+    from gcs.bench import format_table
+
+    table = format_table({"core_reference": "the same kernels interpreted", "core_physics_step_us": 0.5,
+                          "core_physics_step_us_before": 10.0, "core_sim_rtf": 200.0, "core_sim_rtf_before": 50.0,
+                          "core_batch_vehicles": 1024, "machine": "x"})
+    lines = table.splitlines()
+    assert "now beside the same kernels interpreted" in lines[1]
+    assert any(line.split()[:1] == ["physics_step_us"] and line.endswith("20.0x") for line in lines)
+    assert any(line.split()[:1] == ["sim_rtf"] and line.endswith("4.0x") for line in lines)

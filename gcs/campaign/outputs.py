@@ -81,29 +81,58 @@ def write_outputs(out: Path, preset, tasks, results, info: dict, figures: bool =
     return {"csv": str(csv_path), "json": str(json_path), "report": str(md_path), "figures": names, "info": info}
 
 
-def make_figures(out: Path, rows: list[dict], traces: dict, setpoint: str = "attitude") -> list[str]:
-    names: list[str] = []
+def figure_jobs(out: Path, rows: list[dict], traces: dict, setpoint: str = "attitude") -> list[tuple]:
+    """The report's figures as (function name in gcs.campaign.figures, args) jobs, in report order;
+    each job gets only the rows and traces its figure draws."""
+    jobs: list[tuple] = []
     matrix = [r for r in rows if r.get("group") == "matrix"]
     controllers = list(dict.fromkeys(r["controller"] for r in matrix))
     payloads = sorted({r["payload_g"] for r in matrix})
     for p in payloads:
         paper = {c: traces[("paper", c, p)] for c in controllers if ("paper", c, p) in traces}
         if paper and ("fxt" in paper or "pid" in paper):
-            names.append(F.paper_figure(out, p, paper, setpoint))
+            jobs.append(("paper_figure", (out, p, paper, setpoint)))
     if matrix:
-        names.append(F.summary_figure(out, rows, controllers, payloads))
-        names.append(F.steps_figure(out, traces, controllers, payloads))
+        jobs.append(("summary_figure", (out, rows, controllers, payloads)))
+        steps = {k: v for k, v in traces.items() if k[0] != "paper"}
+        jobs.append(("steps_figure", (out, steps, controllers, payloads)))
         heavy = max(payloads)
         chatter = {c: traces[("paper", c, heavy)] for c in controllers if ("paper", c, heavy) in traces}
-        names.append(F.chattering_figure(out, rows, chatter, controllers))
+        jobs.append(("chattering_figure", (out, rows, chatter, controllers)))
     if any(r.get("group") == "evidence" for r in rows):
-        names.append(F.evidence_figure(out, rows))
+        jobs.append(("evidence_figure", (out, rows)))
     costs = R.tuning_costs(rows)
     if costs:
-        names.append(F.tuning_figure(out, costs))
+        jobs.append(("tuning_figure", (out, costs)))
     robust_controllers = list(dict.fromkeys(r["controller"] for r in rows if r.get("group") in ("sweep", "montecarlo")))
-    for fn in (F.robustness_figure, F.monte_carlo_figure):
-        name = fn(out, rows, robust_controllers)
-        if name:
-            names.append(name)
-    return names
+    if robust_controllers:
+        for name in ("robustness_figure", "monte_carlo_figure"):
+            jobs.append((name, (out, rows, robust_controllers)))
+    return jobs
+
+
+def run_figure_job(job: tuple) -> str | None:
+    name, args = job
+    return getattr(F, name)(*args)
+
+
+def make_figures(out: Path, rows: list[dict], traces: dict, setpoint: str = "attitude",
+                 workers: int | None = None) -> list[str]:
+    """Draw the report's figures, ``workers`` processes at a time (default: the CPUs available;
+    1 = in this process). Each figure is independent, so they render side by side on a pool
+    (matplotlib's drawing is the cost: ~1-2 s a figure) and the names come back in report order."""
+    from gcs.campaign.executors import default_workers
+
+    jobs = figure_jobs(out, rows, traces, setpoint)
+    workers = default_workers() if workers is None else workers
+    workers = max(1, min(workers, len(jobs)))
+    if workers == 1:
+        names = [run_figure_job(j) for j in jobs]
+    else:
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+
+        # spawn, as the task pool: no fork of a process that holds threads; longest (paper) first
+        with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+            names = list(pool.map(run_figure_job, jobs))
+    return [n for n in names if n]

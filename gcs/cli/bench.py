@@ -15,8 +15,12 @@ def add_bench_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quick", action="store_true", help="shorter runs (about 20 s in all)")
     p.add_argument("--json", action="store_true", help="print one JSON object with every figure")
     p.add_argument("--only", default=None,
-                   help="comma-separated subset of cascade,sim,codec,loop,lockstep,memory,tui,load "
-                        "(default: all but tui, which adds a headless dashboard run, and load)")
+                   help="comma-separated subset of cascade,sim,codec,loop,lockstep,memory,tui,load,core "
+                        "(default: all but tui, which adds a headless dashboard run, load and core; core: the "
+                        "compiled core beside a reference, with the paper campaign unless --quick)")
+    p.add_argument("--baseline", default=None, metavar="DIR",
+                   help="core: the reference is this fxt checkout (e.g. the pure-Python core before issue 14) "
+                        "instead of the same kernels interpreted")
     p.add_argument("--load-flights", type=positive_int, default=None, metavar="N",
                    help="load: real-time `fxt fly --sim` flights, paper-30g and step alternating, one after "
                         "the other (default 4; 2 with --quick)")
@@ -27,7 +31,7 @@ def add_bench_arguments(p: argparse.ArgumentParser) -> None:
 def run_bench(args: argparse.Namespace) -> int:
     # imported here: the benchmarks pull in the emulator, the MAVLink stack and every path they time,
     # which `fxt simulate` and the other commands need not load (their start-up is measured)
-    from gcs.bench import BENCHES, DEFAULT_BENCHES, bench_load, format_table
+    from gcs.bench import BENCHES, DEFAULT_BENCHES, bench_core, bench_load, format_table
 
     selected = list(DEFAULT_BENCHES)
     if args.only:
@@ -39,6 +43,8 @@ def run_bench(args: argparse.Namespace) -> int:
     for name in selected:
         if name == "load":
             results.update(bench_load(args.quick, flights=args.load_flights, hogs=args.load_hogs))
+        elif name == "core":
+            results.update(bench_core(args.quick, baseline=args.baseline))
         else:
             results.update(BENCHES[name](args.quick))
     results["machine"] = f"{platform.processor() or platform.machine()}, {os.cpu_count()} cpu, Python {platform.python_version()}"
