@@ -25,6 +25,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 from controllers.fixed_time import FixedTimeGains, SwitchingFunction
+from controllers.jit import kernel
 
 __all__ = [
     "ReachingBounds",
@@ -234,60 +235,67 @@ def simulate_reaching(
     gains: FixedTimeGains,
     s0: float,
     rho: float = 1.0,
-    d: float | Callable[[float, float], float] = 0.0,
+    d: float = 0.0,
     dt: float = 1e-4,
     law: str = "fxt",
     *,
+    d_opposing: float = 0.0,
     s_target: float | None = None,
     t_max: float = 60.0,
 ) -> float:
-    """Reaching time (s) of the reduced dynamics s' = rho v_sw(s) + d(t, s) from s(0) = s0.
+    """Reaching time (s) of the reduced dynamics s' = rho v_sw(s) + d + d_opposing sgn(s) from s(0) = s0.
 
     v_sw = -(switching terms): "fxt" all of them, "linear" only k1 phi(s) + k4 s, "finite" only
     k1 phi(s) + k3 |s|^gamma sgn s (the controls of control-spec §5.6); phi per gains.switching.
-    d: a constant or a function d(t, s) (worst case: lambda t, s: d_sup * sgn(s), opposing).
+    d: a constant disturbance; d_opposing: one that always pushes away from s = 0 (the worst case
+    for a bound d_sup: ``d_opposing=d_sup``).
     Reached when |s| <= s_target (default: eps for SAT/SIGMOID, 0 for SGN: the first zero
     crossing), with linear interpolation inside the step. Explicit Euler at dt, with the step
     shortened to a 1 % relative change of s when |s| > 1 (so huge |s0| stay accurate).
-    Returns inf if not reached within t_max.
+    Returns inf if not reached within t_max. The integration is the compiled kernel ``reaching_time``.
     """
     if law not in _LAWS:
         raise ValueError(f"law must be one of {_LAWS}, got {law!r}")
+    if callable(d):
+        raise TypeError("d must be a number (a disturbance opposing s is d_opposing=...)")
     if not (math.isfinite(s0) and dt > 0 and t_max > 0 and math.isfinite(rho) and rho > 0):
         raise ValueError("s0 must be finite; dt, t_max and rho > 0")
     g = gains
     if s_target is None:
         s_target = 0.0 if g.switching is SwitchingFunction.SGN else g.epsilon
-    k1, eps = g.k1, g.epsilon
     k2 = g.k2 if law == "fxt" else 0.0
     k3 = g.k3 if law in ("fxt", "finite") else 0.0
     k4 = g.k4 if law in ("fxt", "linear") else 0.0
-    alpha, gamma = g.alpha, g.gamma
-    sw = g.switching
-    dfun = d if callable(d) else (lambda _t, _s, _c=float(d): _c)
+    sw = {SwitchingFunction.SAT: 0.0, SwitchingFunction.SGN: 1.0}.get(g.switching, 2.0)
+    return reaching_time(float(g.k1), float(k2), float(k3), float(k4), float(g.alpha), float(g.gamma),
+                         float(g.epsilon), sw, float(rho), float(d), float(d_opposing), float(s0), float(dt),
+                         float(s_target), float(t_max))
 
-    def rate(t: float, s: float) -> float:
-        a = abs(s)
-        if a == 0.0:
-            term = 0.0
-        else:
-            if sw is SwitchingFunction.SAT:
-                ph = max(-1.0, min(1.0, s / eps))
-            elif sw is SwitchingFunction.SGN:
-                ph = math.copysign(1.0, s)
-            else:
-                ph = s / (a + eps)
-            term = k1 * ph + k4 * s + math.copysign(k2 * a**alpha + k3 * a**gamma, s)
-        return -rho * term + dfun(t, s)
 
-    t, s = 0.0, float(s0)
+@kernel("float64(" + ", ".join(["float64"] * 15) + ")")
+def reaching_time(k1, k2, k3, k4, alpha, gamma, eps, sw, rho, d, d_opposing, s0, dt, s_target, t_max):
+    """simulate_reaching's integration (sw: 0 SAT, 1 SGN, 2 SIGMOID)."""
+    t = 0.0
+    s = s0
     if abs(s) <= s_target:
         return 0.0
     sign0 = 1.0 if s > 0 else -1.0
     while t < t_max:
-        r = rate(t, s)
-        h = dt
         a = abs(s)
+        if a == 0.0:
+            term = 0.0
+        else:
+            if sw == 0.0:
+                ph = s / eps
+                ph = ph if ph < 1.0 else 1.0  # min(1, x) then max(-1, .), as Python's min/max
+                ph = ph if ph > -1.0 else -1.0
+            elif sw == 1.0:
+                ph = math.copysign(1.0, s)
+            else:
+                ph = s / (a + eps)
+            term = k1 * ph + k4 * s + math.copysign(k2 * a ** alpha + k3 * a ** gamma, s)
+        r = -rho * term + (d + d_opposing * math.copysign(1.0, s))
+        h = dt
         if a > 1.0 and abs(r) * h > 0.01 * a:
             h = 0.01 * a / abs(r)
         s_new = s + h * r
@@ -295,7 +303,8 @@ def simulate_reaching(
         if abs(s_new) <= s_target or s_new * sign0 < 0.0:
             boundary = sign0 * s_target
             frac = (s - boundary) / (s - s_new) if s != s_new else 1.0
-            return t + h * min(1.0, max(0.0, frac))
+            frac = frac if frac > 0.0 else 0.0
+            return t + h * (frac if frac < 1.0 else 1.0)
         t += h
         s = s_new
     return math.inf

@@ -220,20 +220,9 @@ class FixedTimeSMC:
         self.integral = float(integral0)
 
     def switching_term(self, s: float) -> float:
-        """k1 phi(s) + k4 s + k2 |s|^alpha sgn s + k3 |s|^gamma sgn s (acceleration units)."""
-        a = s if s >= 0.0 else -s
-        if a == 0.0:
-            return 0.0
-        code = self._sw
-        if code == 0:
-            ph = s * self._inv_eps
-            ph = 1.0 if ph > 1.0 else (-1.0 if ph < -1.0 else ph)
-        elif code == 1:
-            ph = 1.0 if s > 0.0 else -1.0
-        else:
-            ph = s / (a + self._eps)
-        mag = self._k2 * a ** self._alpha + self._k3 * a ** self._gamma
-        return self._k1 * ph + self._k4 * s + (mag if s > 0.0 else -mag)
+        """k1 phi(s) + k4 s + k2 |s|^alpha sgn s + k3 |s|^gamma sgn s (acceleration units): the
+        compiled kernel ``controllers.laws.fxt_switching``, the very term ``update`` uses."""
+        return L.fxt_switching(self._g, s)
 
     def update(
         self,

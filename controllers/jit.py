@@ -5,10 +5,12 @@ compiles it with numba (issue 14) so that the real-time loops, ``fxt simulate`` 
 all run that one implementation, compiled. ``kernel.py_func`` is the same source, interpreted:
 ``fxt bench`` times both side by side.
 
-Cache (``cache=True``): numba writes next to the source (``__pycache__``); where the install is
-not writable it uses ``NUMBA_CACHE_DIR`` or the user's cache directory, and where none of these is
-writable, a directory under the system temporary directory. If even that fails the kernel is
-compiled at every start (slower start, same results). Without numba installed, or with
+Cache (``cache=True``): under ``$XDG_CACHE_HOME/fxt/numba/<fingerprint>`` (``~/.cache``), or
+``NUMBA_CACHE_DIR`` when the user sets it; where neither is writable, a directory under the system
+temporary directory. If even that fails the kernel is compiled at every start (slower start, same
+results). The fingerprint hashes the kernels' source files (controllers/, sim_vehicle/): numba
+checks only a cached function's own file, so a kernel that calls ``law_update`` would otherwise keep
+running the old law after laws.py changed. With ``NUMBA_CACHE_DIR`` set that check is the user's. Without numba installed, or with
 ``NUMBA_DISABLE_JIT=1``, the kernels run interpreted (same results, ~50x slower).
 """
 
@@ -31,12 +33,57 @@ numba_version = None if _numba is None else _numba.__version__
 _fallback_dir_set = False
 
 
+def source_fingerprint() -> str:
+    """A hash of the source files that define or call kernels (controllers/*.py, sim_vehicle/*.py)."""
+    import hashlib
+
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    h = hashlib.sha1()
+    for pkg in ("controllers", "sim_vehicle"):
+        d = os.path.join(root, pkg)
+        for name in sorted(os.listdir(d)):
+            if name.endswith(".py"):
+                with open(os.path.join(d, name), "rb") as f:
+                    h.update(name.encode())
+                    h.update(f.read())
+    return h.hexdigest()[:16]
+
+
+def _writable_dir(path: str) -> bool:
+    try:
+        os.makedirs(path, exist_ok=True)
+        with tempfile.TemporaryFile(dir=path):
+            pass
+        return True
+    except OSError:
+        return False
+
+
+def _choose_cache_dir() -> None:
+    """Point numba's cache at fxt's fingerprinted directory, unless the user chose one."""
+    if _numba is None or os.environ.get("NUMBA_CACHE_DIR"):
+        return
+    from numba.core import config
+
+    fp = source_fingerprint()
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    for root in (os.path.join(base, "fxt", "numba"), _temp_root()):
+        path = os.path.join(root, fp)
+        if _writable_dir(path):
+            config.CACHE_DIR = path
+            return
+
+
+def _temp_root() -> str:
+    return os.path.join(tempfile.gettempdir(), f"fxt-numba-cache-{os.getuid() if hasattr(os, 'getuid') else 0}")
+
+
 def _use_temp_cache_dir() -> None:
     """Point numba's user-wide cache at a per-user directory under the temporary directory."""
     global _fallback_dir_set
     from numba.core import config
 
-    path = os.path.join(tempfile.gettempdir(), f"fxt-numba-cache-{os.getuid() if hasattr(os, 'getuid') else 0}")
+    path = _temp_root()
     os.makedirs(path, exist_ok=True)
     config.CACHE_DIR = path
     _fallback_dir_set = True
@@ -79,3 +126,7 @@ def _jit(signature, fn, cache: bool):
     if signature is None:
         return _numba.njit(cache=cache, nogil=True)(fn)
     return _numba.njit(signature, cache=cache, nogil=True)(fn)
+
+
+if COMPILED:
+    _choose_cache_dir()

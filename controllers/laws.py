@@ -15,7 +15,7 @@ import numpy as np
 
 from controllers.jit import kernel
 
-__all__ = ["law_update", "LAW_FXT", "LAW_PID", "G_LEN", "L_LEN", "new_law_arrays"]
+__all__ = ["law_update", "fxt_switching", "LAW_FXT", "LAW_PID", "G_LEN", "L_LEN", "new_law_arrays"]
 
 LAW_FXT, LAW_PID = 0.0, 1.0
 
@@ -38,6 +38,31 @@ def new_law_arrays() -> tuple[np.ndarray, np.ndarray]:
     return np.zeros(G_LEN), np.zeros(L_LEN)
 
 
+@kernel("float64(float64[::1], float64)")
+def fxt_switching(g, s):
+    """The fixed-time law's switching term k1 phi(s) + k4 s + k2 |s|^alpha sgn s + k3 |s|^gamma sgn s
+    (acceleration units) for the constants ``g`` (G_F_*): FixedTimeSMC.switching_term, and the term
+    law_update subtracts. 0 at s = 0 (and for a NaN s)."""
+    if s > 0.0:
+        a = s
+    elif s < 0.0:
+        a = -s
+    else:
+        a = 0.0
+    if a > 0.0:
+        code = g[G_F_SW]
+        if code == 0.0:
+            ph = s * g[G_F_INV_EPS]
+            ph = 1.0 if ph > 1.0 else (-1.0 if ph < -1.0 else ph)
+        elif code == 1.0:
+            ph = 1.0 if s > 0.0 else -1.0
+        else:
+            ph = s / (a + g[G_F_EPS])
+        mag = g[G_F_K2] * a ** g[G_F_ALPHA] + g[G_F_K3] * a ** g[G_F_GAMMA]
+        return g[G_F_K1] * ph + g[G_F_K4] * s + (mag if s > 0.0 else -mag)
+    return 0.0
+
+
 @kernel("float64(float64[::1], float64[::1], float64, float64, float64, float64, float64, float64, float64, "
         "float64)")
 def law_update(g, st, e, e_dot, has_e_dot, ref_acc, dt, v_min, v_max, f1):
@@ -50,25 +75,7 @@ def law_update(g, st, e, e_dot, has_e_dot, ref_acc, dt, v_min, v_max, f1):
         i = st[L_INTEGRAL]
         s = kp * e + e_dot + ki * i
         st[L_S] = s
-        if s > 0.0:
-            a = s
-        elif s < 0.0:
-            a = -s
-        else:
-            a = 0.0
-        if a > 0.0:
-            code = g[G_F_SW]
-            if code == 0.0:
-                ph = s * g[G_F_INV_EPS]
-                ph = 1.0 if ph > 1.0 else (-1.0 if ph < -1.0 else ph)
-            elif code == 1.0:
-                ph = 1.0 if s > 0.0 else -1.0
-            else:
-                ph = s / (a + g[G_F_EPS])
-            mag = g[G_F_K2] * a ** g[G_F_ALPHA] + g[G_F_K3] * a ** g[G_F_GAMMA]
-            sw = g[G_F_K1] * ph + g[G_F_K4] * s + (mag if s > 0.0 else -mag)
-        else:
-            sw = 0.0
+        sw = fxt_switching(g, s)
         vu = ref_acc - f1 - kp * e_dot - ki * e - sw
         st[L_V_UNCLAMPED] = vu
         if vu > v_max:

@@ -125,10 +125,6 @@ def test_reaching_time_measured():
         reaching_time_measured(t, s[:-1], 0.5)
 
 
-def _worst(d_sup):
-    return lambda t, s: d_sup * math.copysign(1.0, s)  # always pushes away from s = 0
-
-
 def _comparison_time(gains, rho, d, s0):
     """Exact reaching time of |s|' = -(kappa + k4~|s| + k2~|s|^a + k3~|s|^g) from s0 (sgn law)."""
     k = rho * gains.k1 - d
@@ -148,8 +144,8 @@ def test_fixed_time_reaching_is_bounded_by_t_star_over_six_decades():
     times = []
     for s0 in S0S:
         for sign in (1.0, -1.0):
-            t_sgn = simulate_reaching(sgn, sign * s0, rho=RHO_A, d=_worst(D_A))
-            t_sat = simulate_reaching(ALT, sign * s0, rho=RHO_A, d=_worst(D_A))  # to |s| <= eps
+            t_sgn = simulate_reaching(sgn, sign * s0, rho=RHO_A, d_opposing=D_A)
+            t_sat = simulate_reaching(ALT, sign * s0, rho=RHO_A, d_opposing=D_A)  # to |s| <= eps
             assert t_sgn <= b.t_star_s + 2e-3
             assert t_sat <= t_sgn
             # The worst case is the comparison system itself: ODE and quadrature agree.
@@ -160,11 +156,11 @@ def test_fixed_time_reaching_is_bounded_by_t_star_over_six_decades():
 
 
 def test_linear_and_finite_time_controls_grow_with_the_initial_condition():
-    lin = [simulate_reaching(ALT, s0, rho=RHO_A, d=_worst(D_A), law="linear") for s0 in (1e1, 1e2, 1e4)]
+    lin = [simulate_reaching(ALT, s0, rho=RHO_A, d_opposing=D_A, law="linear") for s0 in (1e1, 1e2, 1e4)]
     assert lin[0] < lin[1] < lin[2]
     assert lin[2] > 3.0 * lin[0]
     assert lin[2] > 5.0 * reaching_bounds(ALT, RHO_A, D_A).t_star_s
-    fin = [simulate_reaching(ALT, s0, rho=RHO_A, d=_worst(D_A), law="finite", t_max=200) for s0 in (1.0, 1e2)]
+    fin = [simulate_reaching(ALT, s0, rho=RHO_A, d_opposing=D_A, law="finite", t_max=200) for s0 in (1.0, 1e2)]
     assert fin[1] > 5.0 * fin[0]  # ~ s0^(1-gamma)
 
 
@@ -172,6 +168,6 @@ def test_simulate_reaching_edge_cases():
     assert simulate_reaching(ALT, 0.1) == 0.0  # already inside the layer
     # k1 too small for the disturbance with only a linear law: a ball is reached, not the layer.
     g = FixedTimeGains(kp=12, ki=36, k1=1.0, k2=0.0, alpha=1.5, k3=0.0, gamma=0.5, k4=1.0, epsilon=0.1)
-    assert math.isinf(simulate_reaching(g, 5.0, d=_worst(3.0), t_max=5.0))
+    assert math.isinf(simulate_reaching(g, 5.0, d_opposing=3.0, t_max=5.0))
     with pytest.raises(ValueError, match="law"):
         simulate_reaching(ALT, 1.0, law="quadratic")

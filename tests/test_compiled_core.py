@@ -156,7 +156,7 @@ def _interpreted(monkeypatch):
     import sim_vehicle.yaw_tracking as Y
 
     names = {
-        Lw: ["law_update"], F: ["_law_update"], Pd: ["_law_update"], A: ["attitude_update", "law_update"],
+        Lw: ["law_update", "fxt_switching"], F: ["_law_update"], Pd: ["_law_update"], A: ["attitude_update", "law_update"],
         O: ["tilt_kernel"], C: ["cascade_step", "law_update", "attitude_update", "tilt_kernel"],
         Mx: ["mixer_mix"], Y: ["body_rate_yaw"],
         V: ["vehicle_advance", "attitude_update", "mixer_mix", "body_rate_yaw", "rigid_body_step"],
@@ -211,3 +211,27 @@ def test_vehicle_compiled_period_equals_the_interpreted_loop(mode):
     a = _fly("fxt", mode, compiled_vehicle=True)
     b = _fly("fxt", mode, compiled_vehicle=False)
     assert _close(a, b)
+
+
+def test_the_cache_is_keyed_on_every_kernel_source(tmp_path):
+    """numba checks only a cached function's own file: editing laws.py must still recompile the
+    cascade kernel that calls law_update, so fxt's cache directory is named after all of them."""
+    root = pathlib.Path(__file__).resolve().parents[1]
+    tree = tmp_path / "tree"
+    for pkg in ("controllers", "sim_vehicle"):
+        shutil.copytree(root / pkg, tree / pkg, ignore=shutil.ignore_patterns("__pycache__"))
+    code = "from controllers.jit import source_fingerprint; print(source_fingerprint())"
+    env = dict(os.environ, PYTHONPATH=str(tree))
+
+    def fingerprint():
+        return subprocess.run([sys.executable, "-c", code], env=env, cwd=str(tmp_path), capture_output=True,
+                              text=True, check=True).stdout.strip()
+
+    before = fingerprint()
+    laws = tree / "controllers" / "laws.py"
+    laws.write_text(laws.read_text() + "\n# edited\n")
+    assert fingerprint() != before
+    if jit.COMPILED and not os.environ.get("NUMBA_CACHE_DIR"):
+        from numba.core import config
+
+        assert config.CACHE_DIR.endswith(jit.source_fingerprint())

@@ -25,6 +25,8 @@ from dataclasses import replace
 
 from controllers.bounds import altitude_uncertainty, reaching_bounds, simulate_reaching
 from controllers.fixed_time import FixedTimeGains, FixedTimeSMC, SwitchingFunction
+from controllers.jit import kernel
+from controllers.laws import fxt_switching
 
 
 __all__ = ["comparison_reaching", "law_gains", "sampled_lagged_reaching"]
@@ -51,27 +53,41 @@ def sampled_lagged_reaching(gains, s0: float, rho: float, d_sup: float, *, targe
     system from s(0) = s0 > 0; arrival: s <= target (target 0: the zero crossing). (inf, nan) if
     not reached within t_max_s. Explicit Euler at ts/50 with a backward-Euler lag, as the test."""
     law = FixedTimeSMC(gains)
-    s, u, t = float(s0), 0.0, 0.0
-    h = ts_s / SUBSTEPS
+    return lagged_reaching(law._g, float(s0), float(rho), float(d_sup), float(target), float(ts_s), float(tau_s),
+                           float(t_max_s), SUBSTEPS, POST_ARRIVAL_WINDOW_S)
+
+
+@kernel("UniTuple(float64, 2)(float64[::1], float64, float64, float64, float64, float64, float64, float64, int64, "
+        "float64)")
+def lagged_reaching(g, s0, rho, d_sup, target, ts_s, tau_s, t_max_s, substeps, post_window_s):
+    """sampled_lagged_reaching's simulation, compiled: the law's switching term (fxt_switching on
+    its constants ``g``) held over each period, ``substeps`` Euler steps of the lagged plant."""
+    s = s0
+    u = 0.0
+    t = 0.0
+    h = ts_s / substeps
     a = h / (tau_s + h)
     sign0 = math.copysign(1.0, s0)
     push = d_sup * sign0
-    arrival = None
+    arrived = False
+    arrival = math.inf
     post = 0.0
     while t < t_max_s:
-        u_cmd = -law.switching_term(s)  # held over the period (ZOH)
-        for _ in range(SUBSTEPS):
+        u_cmd = -fxt_switching(g, s)  # held over the period (ZOH)
+        for _ in range(substeps):
             u += a * (u_cmd - u)
             s += h * (rho * u + push)
             t += h
-            if arrival is None:
+            if not arrived:
                 if s * sign0 <= target:
                     arrival = t
+                    arrived = True
             else:
-                post = max(post, abs(s))
-        if arrival is not None and t >= arrival + POST_ARRIVAL_WINDOW_S:
+                x = abs(s)
+                post = x if x > post else post  # max(post, |s|), as Python's max
+        if arrived and t >= arrival + post_window_s:
             return arrival, post
-    return (math.inf, math.nan) if arrival is None else (arrival, post)
+    return (math.inf, math.nan) if not arrived else (arrival, post)
 
 
 def comparison_reaching(law: str, switching: str, s0: float, *, payload_g: float = 30.0, ts_s: float = 0.005,
@@ -85,7 +101,7 @@ def comparison_reaching(law: str, switching: str, s0: float, *, payload_g: float
     reach, post = sampled_lagged_reaching(gains, s0, rho, d_sup, target=target, ts_s=ts_s, tau_s=tau_s,
                                           t_max_s=t_max_s)
     sign0 = math.copysign(1.0, s0)
-    ideal = simulate_reaching(gains, s0, rho, lambda _t, _s: d_sup * sign0, dt=1e-4, law="fxt",
+    ideal = simulate_reaching(gains, s0, rho, d_sup * sign0, dt=1e-4, law="fxt",
                               s_target=target, t_max=t_max_s)
 
     def fin(x):
