@@ -272,7 +272,7 @@ def simulate_reaching(
                          float(s_target), float(t_max))
 
 
-@kernel("float64(" + ", ".join(["float64"] * 15) + ")")
+@kernel("float64(" + ", ".join(["float64"] * 15) + ")", lazy=True)
 def reaching_time(k1, k2, k3, k4, alpha, gamma, eps, sw, rho, d, d_opposing, s0, dt, s_target, t_max):
     """simulate_reaching's integration (sw: 0 SAT, 1 SGN, 2 SIGMOID)."""
     t = 0.0

@@ -58,7 +58,7 @@ def sampled_lagged_reaching(gains, s0: float, rho: float, d_sup: float, *, targe
 
 
 @kernel("UniTuple(float64, 2)(float64[::1], float64, float64, float64, float64, float64, float64, float64, int64, "
-        "float64)")
+        "float64)", lazy=True)
 def lagged_reaching(g, s0, rho, d_sup, target, ts_s, tau_s, t_max_s, substeps, post_window_s):
     """sampled_lagged_reaching's simulation, compiled: the law's switching term (fxt_switching on
     its constants ``g``) held over each period, ``substeps`` Euler steps of the lagged plant."""
