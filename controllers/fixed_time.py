@@ -135,7 +135,7 @@ class FixedTimeGains:
         return self.k1 / self.epsilon + self.k4
 
 
-class FixedTimeSMC:
+class FixedTimeSMC(L.LawState):
     """The FxT law of one channel (module docstring). Plain floats on the hot path.
 
     After ``update``: ``s`` (with the I used in this step's output), ``integral`` (after this
@@ -144,7 +144,7 @@ class FixedTimeSMC:
 
     __slots__ = (
         "gains", "_kp", "_ki", "_k1", "_k2", "_alpha", "_k3", "_gamma", "_k4", "_eps", "_inv_eps",
-        "_sw", "_g", "_st",
+        "_sw",
     )
 
     def __init__(self, gains: FixedTimeGains, integral0: float = 0.0) -> None:
@@ -170,46 +170,6 @@ class FixedTimeSMC:
         g[L.G_F_ALPHA], g[L.G_F_K3], g[L.G_F_GAMMA], g[L.G_F_K4] = self._alpha, self._k3, self._gamma, self._k4
         g[L.G_F_EPS], g[L.G_F_INV_EPS], g[L.G_F_SW] = self._eps, self._inv_eps, float(self._sw)
         self.reset(integral0)
-
-    def bind(self, g_row, st_row) -> None:
-        """Move this law's constants and state into ``g_row``/``st_row`` (rows of a cascade's
-        arrays, which its compiled step updates in place) and use them from now on."""
-        g_row[:] = self._g
-        st_row[:] = self._st
-        self._g, self._st = g_row, st_row
-
-    # state, kept in the compiled law's array
-    @property
-    def integral(self) -> float:
-        return self._st.item(L.L_INTEGRAL)
-
-    @integral.setter
-    def integral(self, value: float) -> None:
-        self._st[L.L_INTEGRAL] = value
-
-    @property
-    def s(self) -> float:
-        return self._st.item(L.L_S)
-
-    @s.setter
-    def s(self, value: float) -> None:
-        self._st[L.L_S] = value
-
-    @property
-    def saturated(self) -> bool:
-        return self._st.item(L.L_SATURATED) != 0.0
-
-    @saturated.setter
-    def saturated(self, value: bool) -> None:
-        self._st[L.L_SATURATED] = 1.0 if value else 0.0
-
-    @property
-    def v_unclamped(self) -> float:
-        return self._st.item(L.L_V_UNCLAMPED)
-
-    @v_unclamped.setter
-    def v_unclamped(self, value: float) -> None:
-        self._st[L.L_V_UNCLAMPED] = value
 
     def reset(self, integral0: float = 0.0) -> None:
         """Clear the state and start the integral at ``integral0`` (report it: I(0) =

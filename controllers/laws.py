@@ -15,7 +15,7 @@ import numpy as np
 
 from controllers.jit import kernel
 
-__all__ = ["law_update", "fxt_switching", "LAW_FXT", "LAW_PID", "G_LEN", "L_LEN", "new_law_arrays"]
+__all__ = ["LawState", "law_update", "fxt_switching", "LAW_FXT", "LAW_PID", "G_LEN", "L_LEN", "new_law_arrays"]
 
 LAW_FXT, LAW_PID = 0.0, 1.0
 
@@ -31,6 +31,53 @@ G_LEN = 12
 L_INTEGRAL, L_S, L_SATURATED, L_V_UNCLAMPED = 0, 1, 2, 3  # both laws (saturated: 1.0 / 0.0)
 L_E_DOT, L_PREV_E, L_HAS_PREV, L_D_FILT = 4, 5, 6, 7  # PID: rate used, last e (if L_HAS_PREV), D filter
 L_LEN = 8
+
+
+class LawState:
+    """The state both law classes keep in their compiled law's arrays (``_g`` constants, ``_st``
+    state): ``integral``, ``s``, ``saturated``, ``v_unclamped``, and ``bind`` to a cascade's rows."""
+
+    __slots__ = ("_g", "_st")
+
+    def bind(self, g_row, st_row) -> None:
+        """Move this law's constants and state into ``g_row``/``st_row`` (rows of a cascade's
+        arrays, which its compiled step updates in place) and use them from now on."""
+        g_row[:] = self._g
+        st_row[:] = self._st
+        self._g, self._st = g_row, st_row
+
+    # state, kept in the compiled law's array
+    @property
+    def integral(self) -> float:
+        return self._st.item(L_INTEGRAL)
+
+    @integral.setter
+    def integral(self, value: float) -> None:
+        self._st[L_INTEGRAL] = value
+
+    @property
+    def s(self) -> float:
+        return self._st.item(L_S)
+
+    @s.setter
+    def s(self, value: float) -> None:
+        self._st[L_S] = value
+
+    @property
+    def saturated(self) -> bool:
+        return self._st.item(L_SATURATED) != 0.0
+
+    @saturated.setter
+    def saturated(self, value: bool) -> None:
+        self._st[L_SATURATED] = 1.0 if value else 0.0
+
+    @property
+    def v_unclamped(self) -> float:
+        return self._st.item(L_V_UNCLAMPED)
+
+    @v_unclamped.setter
+    def v_unclamped(self, value: float) -> None:
+        self._st[L_V_UNCLAMPED] = value
 
 
 def new_law_arrays() -> tuple[np.ndarray, np.ndarray]:

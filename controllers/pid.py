@@ -157,7 +157,7 @@ class PidGains:
         return PidGains(**fields)
 
 
-class PidAxis:
+class PidAxis(L.LawState):
     """One PID channel; same interface as ``FixedTimeSMC`` (see the module docstring).
 
     After ``update``: ``v_unclamped``, ``saturated`` (output was clamped), ``integral`` (after
@@ -166,7 +166,7 @@ class PidAxis:
     """
 
     __slots__ = (
-        "gains", "_kp", "_ki", "_kd", "_ilim", "_omin", "_omax", "_tau_d", "_kp_kd", "_ki_kd", "_g", "_st",
+        "gains", "_kp", "_ki", "_kd", "_ilim", "_omin", "_omax", "_tau_d", "_kp_kd", "_ki_kd",
     )
 
     def __init__(self, gains: PidGains, integral0: float = 0.0) -> None:
@@ -191,46 +191,6 @@ class PidAxis:
         g[L.G_P_ILIM], g[L.G_P_OMIN], g[L.G_P_OMAX] = self._ilim, self._omin, self._omax
         g[L.G_P_TAU_D], g[L.G_P_KP_KD], g[L.G_P_KI_KD] = self._tau_d, self._kp_kd, self._ki_kd
         self.reset(integral0)
-
-    def bind(self, g_row, st_row) -> None:
-        """Move this law's constants and state into ``g_row``/``st_row`` (rows of a cascade's
-        arrays, which its compiled step updates in place) and use them from now on."""
-        g_row[:] = self._g
-        st_row[:] = self._st
-        self._g, self._st = g_row, st_row
-
-    # state, kept in the compiled law's array
-    @property
-    def integral(self) -> float:
-        return self._st.item(L.L_INTEGRAL)
-
-    @integral.setter
-    def integral(self, value: float) -> None:
-        self._st[L.L_INTEGRAL] = value
-
-    @property
-    def s(self) -> float:
-        return self._st.item(L.L_S)
-
-    @s.setter
-    def s(self, value: float) -> None:
-        self._st[L.L_S] = value
-
-    @property
-    def saturated(self) -> bool:
-        return self._st.item(L.L_SATURATED) != 0.0
-
-    @saturated.setter
-    def saturated(self, value: bool) -> None:
-        self._st[L.L_SATURATED] = 1.0 if value else 0.0
-
-    @property
-    def v_unclamped(self) -> float:
-        return self._st.item(L.L_V_UNCLAMPED)
-
-    @v_unclamped.setter
-    def v_unclamped(self, value: float) -> None:
-        self._st[L.L_V_UNCLAMPED] = value
 
     @property
     def e_dot(self) -> float:

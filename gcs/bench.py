@@ -235,14 +235,16 @@ def format_core(results: dict) -> list[str]:
             continue
         before = results.get(f"{key}_before")
         name = key[len("core_"):]
-        if isinstance(value, (int, float)) and isinstance(before, (int, float)) and value and before:
-            rate = name.endswith(("_per_s", "_rtf")) or name == "sim_rtf"
+        timed = name.endswith(("_us", "_s", "_per_s")) or name == "sim_rtf"  # counts get no speed-up
+        if timed and isinstance(value, (int, float)) and isinstance(before, (int, float)) and value and before:
+            rate = name.endswith("_per_s") or name == "sim_rtf"
             speed = value / before if rate else before / value
             lines.append(f"  {name:32s} {value:12.3f} {before:12.3f} {speed:8.1f}x")
-        elif isinstance(value, float):
+        elif isinstance(value, float) and not isinstance(before, (int, float)):
             lines.append(f"  {name:32s} {value:12.3f} {'-':>12s}")
         else:
-            lines.append(f"  {name:32s} {value!s:>12} {before if before is not None else '-'!s:>12}")
+            shown = "-" if before is None else (f"{before:g}" if isinstance(before, float) else before)
+            lines.append(f"  {name:32s} {value if not isinstance(value, float) else f'{value:g}'!s:>12} {shown!s:>12}")
     return lines
 
 
