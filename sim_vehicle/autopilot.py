@@ -348,6 +348,11 @@ class Autopilot:
             if _given(target.z_m):
                 tg[2] = -target.z_m
 
+    def recapture(self) -> None:
+        """Start the next update afresh from the vehicle's state (a mission handing the HOLD it
+        flew to a user's HOLD, which holds where it starts)."""
+        self._active = False
+
     def set_hold_target(self, target: PositionTarget | None) -> None:
         """A position HOLD flies to and holds (PX4's DO_REPOSITION), from now on while in HOLD;
         the next entry into HOLD by any other way forgets it (HOLD holds where it starts)."""

@@ -32,6 +32,8 @@ what reference/mavlink-notes.md ("Checklist for the emulator") asks of a vehicle
   Non-finite or unusable setpoints are counted and never applied. One controller per vehicle:
   in OFFBOARD/GUIDED, setpoints from a second (sysid, compid) are refused (STATUSTEXT once). A setpoint that ignores thrust
   (bit 64) is not a setpoint (PX4 PR #27627).
+- Missions: the mission, fence and rally plans over the mission protocol, AUTO.MISSION / AUTO,
+  the geofence and MAV_CMD_INJECT_FAILURE (sim_vehicle/mission_protocol.py and what it uses).
 - Time: real time paces control periods on absolute monotonic deadlines (period / speed) and
   never replays missed time in bursts: after a stall the owed periods run in one-period sub-steps
   (physics follows real time on the last command) with telemetry for the newest only, counted as
@@ -58,6 +60,7 @@ from link.transport import MavEndpoint, mavlink
 from sim_vehicle import streams
 from sim_vehicle.command_protocol import CommandProtocol
 from sim_vehicle.mavftp import ftp_reply
+from sim_vehicle.mission_protocol import MISSION_HANDLERS, MissionProtocol
 from sim_vehicle.pacing import Pacer
 from sim_vehicle.px4_streams import PX4_NORMAL_RATES_HZ, PX4_ONBOARD_RATES_HZ, Px4StreamSchedule
 from sim_vehicle.param_bindings import build_parameter_table
@@ -119,7 +122,7 @@ class _Link:
 
 # ---- the server -------------------------------------------------------------------------------
 
-class SimServer(CommandProtocol):
+class SimServer(MissionProtocol, CommandProtocol):
     """The emulated vehicle on MAVLink. ``await start()``, then it runs on the event loop until
     ``await stop()`` (or ``request_stop()`` / the configured duration; ``await wait()`` returns
     then). ``tick()`` advances one control period by hand (tests, lockstep).
@@ -339,6 +342,7 @@ class SimServer(CommandProtocol):
             now = time.monotonic()
             if now >= self._next_hb_wall:
                 self._send_heartbeat()
+            self._mission_housekeeping(now)
             for link in self.links:
                 q = link.param_queue
                 for _ in range(min(_PARAMS_PER_BURST, len(q))):
@@ -360,6 +364,7 @@ class SimServer(CommandProtocol):
         self.personality.step(est)
         if telemetry and self.links:
             self._send_streams(t, est)
+        self._mission_tick(t)
         self._flush_events()
         d = self.config.duration_s
         if d is not None and t >= d - 1e-9:
@@ -460,7 +465,8 @@ class SimServer(CommandProtocol):
         p = self.personality
         return streams.sys_status(self._load.permille(), self.links[0].ep.stats if self.links else None,
                                   overruns=self.counters["overruns"], battery=p.battery,
-                                  battery_level=p.battery_level)
+                                  battery_level=p.battery_level, fence=p.fence_status(),
+                                  gps_ok=p.failures.gps_ok)
 
     def _home_position(self) -> Any:
         return streams.home_position(self.config, self.vehicle.t_s)
@@ -655,6 +661,7 @@ _HANDLERS: dict[str, Callable[[SimServer, _Link, object], None]] = {
     "FILE_TRANSFER_PROTOCOL": SimServer._on_ftp,
     "PING": SimServer._on_ping,
     "TIMESYNC": SimServer._on_timesync,
+    **MISSION_HANDLERS,
 }
 
 

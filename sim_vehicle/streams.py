@@ -161,10 +161,14 @@ def home_position(cfg: "SimServerConfig", t_s: float) -> Any:
 
 
 def sys_status(load_permille: int, stats: Any, overruns: int = 0, battery: "Battery | None" = None,
-               battery_level: int = 0) -> Any:
+               battery_level: int = 0, fence: tuple[bool, bool, bool] = (False, False, False),
+               gps_ok: bool = True) -> Any:
     """SYS_STATUS with the CPU load (permille), the battery (voltage mV, current cA, remaining %;
     the battery sensor unhealthy from the critical level on), the first link's drop rate and
-    errors (errors_comm), and the emulator's real-time overruns (errors_count1)."""
+    errors (errors_comm), and the emulator's real-time overruns (errors_count1). ``fence`` =
+    (present, enabled, breached): the GEOFENCE bits (healthy unless breached, as ArduPilot reports
+    them; MAVProxy shows "fence breach" when the health bit is clear); ``gps_ok`` False (an injected
+    GPS failure) clears the GPS health bit."""
     drop = int(min(10000, round(stats.loss_pct() * 100.0))) if stats else 0
     errors = min(65535, stats.bad_frames) if stats else 0
     if battery is None:
@@ -174,7 +178,17 @@ def sys_status(load_permille: int, stats: Any, overruns: int = 0, battery: "Batt
         ca = min(_INT16_MAX, int(round(battery.current_a * 100.0)))
         rem = int(round(battery.remaining * 100.0))
         health = SENSORS & ~_BATTERY_BIT if battery_level >= 2 else SENSORS
-    return mavlink.MAVLink_sys_status_message(SENSORS, SENSORS, health, load_permille,
+    present, enabled = SENSORS, SENSORS
+    gf = mavlink.MAV_SYS_STATUS_GEOFENCE
+    if fence[0]:
+        present |= gf
+    if fence[1]:
+        enabled |= gf
+    if not fence[2]:
+        health |= gf
+    if not gps_ok:
+        health &= ~mavlink.MAV_SYS_STATUS_SENSOR_GPS
+    return mavlink.MAVLink_sys_status_message(present, enabled, health, load_permille,
                                               mv, ca, rem, drop, errors, min(65535, overruns), 0, 0, 0)
 
 

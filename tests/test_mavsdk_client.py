@@ -138,3 +138,74 @@ async def test_mavsdk_discovers_arms_flies_offboard_stops_lands_and_disarms():
         for s in subs:
             await s.close()
         await server.stop()
+
+
+@pytest.mark.realtime
+async def test_mavsdk_uploads_and_flies_a_mission_then_geofence_and_failure_plugins():
+    """MAVSDK's Mission plugin (MISSION_INT protocol, AUTO.MISSION via start_mission): upload,
+    download, fly to the end (a land item), disarm; its Geofence plugin uploads a polygon; its
+    Failure plugin is refused until SYS_FAILURE_EN = 1."""
+    from mavsdk.asyncio.plugins.failure import FailureAsync, FailureType, FailureUnit
+    from mavsdk.asyncio.plugins.geofence import FenceType, GeofenceAsync, GeofenceData, Point, Polygon
+    from mavsdk.asyncio.plugins.mission import MissionAsync, MissionItem, MissionPlan
+
+    from sim_vehicle.gps import ned_to_geodetic
+
+    server = SimServer(SimServerConfig(mavlink_url="udpin:127.0.0.1:0", speed=SPEED))
+    await server.start()
+    port = server.local_addresses[0][1]
+    home = (server.config.home_lat_deg, server.config.home_lon_deg, server.config.home_alt_m)
+    nan = float("nan")
+
+    def wp(x, y, action=MissionItem.VehicleAction.NONE):
+        lat, lon, _ = ned_to_geodetic(x, y, 0.0, *home)
+        return MissionItem(lat, lon, 2.0, 1.0, False, nan, nan, MissionItem.CameraAction.NONE, nan, nan, 0.3,
+                           nan, nan, action)
+
+    subs = []
+    try:
+        cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+        async with Mavsdk(cfg) as m:
+            await m.add_any_connection(f"udpout://127.0.0.1:{port}")
+            system = await m.first_autopilot(timeout_s=10.0)
+            assert system is not None
+            tel, action, mission = TelemetryAsync(system), ActionAsync(system), MissionAsync(system)
+            armed = Latest(tel.subscribe_armed())
+            mode = Latest(tel.subscribe_flight_mode())
+            subs += [armed, mode]
+            await armed.until(lambda v: v is False, what="disarmed")
+            plan = MissionPlan([wp(2.0, 0.0), wp(2.0, 2.0), wp(0.0, 0.0, MissionItem.VehicleAction.LAND)])
+            await mission.set_return_to_launch_after_mission(False)
+            await mission.upload_mission(plan)
+            assert server.personality.missions.count(0) >= 3
+            back = await mission.download_mission()
+            assert len(back.mission_items) == 3
+            assert back.mission_items[1].latitude_deg == pytest.approx(plan.mission_items[1].latitude_deg, abs=1e-6)
+
+            fence = GeofenceAsync(system)
+            corners = ((20, 20), (20, -20), (-20, -20), (-20, 20))
+            pts = [Point(*ned_to_geodetic(a, b, 0.0, *home)[:2]) for a, b in corners]
+            await fence.upload_geofence(GeofenceData([Polygon(pts, FenceType.INCLUSION)], []))
+            assert server.personality.missions.count(1) == 4
+
+            failure = FailureAsync(system)
+            with pytest.raises(Exception):
+                await failure.inject(FailureUnit.SENSOR_GPS, FailureType.OFF, 0)  # SYS_FAILURE_EN = 0
+            assert server.personality.failures.gps_ok
+
+            await action.arm()
+            await armed.until(lambda v: v is True, what="armed")
+            await mission.start_mission()
+            await mode.until(lambda v: v == FlightMode.MISSION, timeout=5.0, what="MISSION")
+            await armed.until(lambda v: v is False, timeout=60.0, what="disarmed after the land item")
+            assert not server.vehicle.crashed and server.vehicle.on_ground
+            items = server.personality.missions.items(0)
+            assert items[-1].command == 21  # MAVSDK's LAND vehicle action: a NAV_LAND item, the last
+            assert server.personality.mission_reached() == len(items) - 1
+            for s in subs:
+                await s.close()
+            subs.clear()
+    finally:
+        for s in subs:
+            await s.close()
+        await server.stop()

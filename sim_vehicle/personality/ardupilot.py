@@ -57,6 +57,9 @@ from link.transport import mavlink
 from link.wire.frames import euler_to_quaternion, quaternion_to_euler
 from link.wire.modes import CopterMode
 from sim_vehicle.autopilot import NO_DESCEND_ALT_M, AutopilotConfig, PositionTarget, ardupilot_return_altitude
+from sim_vehicle.geofence import FenceLimits
+from sim_vehicle.mission_executor import ExecutorConfig
+from sim_vehicle.mission_items import ARDUPILOT_RULES
 from sim_vehicle.param_table import C_CAST, Apply, ParameterTable, ParamSpec, ParamType, ardupilot_parameter_specs
 from sim_vehicle.vehicle import CommandMode
 from sim_vehicle.yaw_tracking import ArduPilotYaw, ArduPilotYawParams
@@ -183,6 +186,8 @@ class ArduPilotPersonality(Personality):
     flight_sw_version = _FLIGHT_SW_VERSION
     param_encoding = C_CAST
     streams_unprompted = False  # ArduPilot streams nothing until asked (its "default rate" is off)
+    mission_rules = ARDUPILOT_RULES
+    failure_injection = False  # ArduPilot has no MAV_CMD_INJECT_FAILURE (its SITL uses SIM_ parameters)
 
     def __init__(self, config: "SimServerConfig", vehicle: "SimVehicle") -> None:
         super().__init__(config, vehicle)
@@ -218,6 +223,14 @@ class ArduPilotPersonality(Personality):
         self.autopilot.targets_take_off = False  # GUIDED leaves the ground only by NAV_TAKEOFF
         self.autopilot.set_config(replace(self.autopilot.config, rtl_descend_alt_m=NO_DESCEND_ALT_M,
                                           rtl_land_delay_s=5.0))
+        # missions and the fence (AC_WPNav, AC_Fence defaults): WPNAV_RADIUS m; FENCE_ENABLE,
+        # FENCE_TYPE bits (1 max alt, 2 circle, 4 polygon), FENCE_ACTION (0 report, 1 RTL or
+        # land, 2 land, 3 SmartRTL -> RTL, 4 brake -> loiter), FENCE_ALT_MAX / FENCE_RADIUS m
+        self.wp_radius_m = 2.0
+        self.fence = {"FENCE_ENABLE": 0, "FENCE_TYPE": 7, "FENCE_ACTION": 1, "FENCE_ALT_MAX": 100.0,
+                      "FENCE_RADIUS": 300.0}
+        self.commander.auto_check = self._auto_check
+        self.reload_limits()
 
     def battery_failsafe(self, t_s: float) -> None:
         """AP_BattMonitor::check_failsafes: low / critical by voltage (held BATT_LOW_TIMER) or by
@@ -269,6 +282,17 @@ class ArduPilotPersonality(Personality):
             ParamSpec("BATT_FS_LOW_ACT", ParamType.INT8, 0, 0, 2, "", "Low battery action: 0 none, 1 Land, 2 RTL"),
             ParamSpec("BATT_FS_CRT_ACT", ParamType.INT8, 0, 0, 2, "", "Critical battery action: 0 none, 1 Land, 2 RTL"),
         ]
+        f = self.fence
+        specs = specs + [  # AC_WPNav / AC_Fence (AP_Float cm / AP_Int8 / AP_Float m)
+            ParamSpec("WPNAV_RADIUS", R, self.wp_radius_m * 100.0, 5.0, 1000.0, "cm", "Waypoint radius"),
+            ParamSpec("FENCE_ENABLE", ParamType.INT8, f["FENCE_ENABLE"], 0, 1, "", "Fence enable"),
+            ParamSpec("FENCE_TYPE", ParamType.INT8, f["FENCE_TYPE"], 0, 15, "",
+                      "Fence types: 1 max altitude, 2 circle, 4 polygon (bits)"),
+            ParamSpec("FENCE_ACTION", ParamType.INT8, f["FENCE_ACTION"], 0, 4, "",
+                      "Fence action: 0 report, 1 RTL or land, 2 land, 3 SmartRTL, 4 brake"),
+            ParamSpec("FENCE_ALT_MAX", R, f["FENCE_ALT_MAX"], 10.0, 1000.0, "m", "Fence max altitude"),
+            ParamSpec("FENCE_RADIUS", R, f["FENCE_RADIUS"], 30.0, 10000.0, "m", "Circular fence radius"),
+        ]
         sr = int(round(self.config.ardupilot_stream_rate_hz))
         specs = specs + [ParamSpec(name, ParamType.INT16, sr, sr, sr, "Hz",
                                    "Stream rate of this group at boot (fxt sim sets it; ArduPilot: reboot required)",
@@ -315,6 +339,9 @@ class ArduPilotPersonality(Personality):
         for name in ("BATT_LOW_VOLT", "BATT_CRT_VOLT", "BATT_LOW_MAH", "BATT_CRT_MAH", "BATT_LOW_TIMER",
                      "BATT_FS_LOW_ACT", "BATT_FS_CRT_ACT"):
             table.bind(name, lambda v, name=name: self.batt.__setitem__(name, v))
+        table.bind("WPNAV_RADIUS", lambda v: (setattr(self, "wp_radius_m", v * 0.01), self.reload_limits()))
+        for name in self.fence:
+            table.bind(name, lambda v, name=name: (self.fence.__setitem__(name, v), self.reload_limits()))
         table.bind("RTL_ALT", lambda v: setattr(self, "rtl_alt_m", v * 0.01))
         table.bind("RTL_CONE_SLOPE", lambda v: setattr(self, "rtl_cone_slope", float(v)))
         table.bind("RTL_CLIMB_MIN", lambda v: setattr(self, "rtl_climb_min_m", v * 0.01))
@@ -339,7 +366,7 @@ class ArduPilotPersonality(Personality):
             int(c.mav_state), 3)
 
     def hidden_streams(self) -> frozenset[int]:
-        return _NEEDS_EKF if not self.commander.ready else frozenset()
+        return (_NEEDS_EKF if not self.commander.ready else frozenset()) | self.hidden_by_failures()
 
     def home_available(self) -> bool:
         return self.commander.ready  # no home before the EKF origin
@@ -406,6 +433,65 @@ class ArduPilotPersonality(Personality):
 
     def offboard_mode_active(self) -> bool:
         return self.commander.mode is CopterMode.GUIDED
+
+    # ---- missions, fence (mission_support.py) --------------------------------------------------
+    def executor_config(self) -> ExecutorConfig:
+        """ArduCopter's AUTO: WPNAV_RADIUS in 3-D (param2 not used), item 0 is home, no implicit
+        take-off, RTL flown inside AUTO, "Mission: N <command>" as each item starts."""
+        return ExecutorConfig(acceptance_radius_m=self.wp_radius_m, item_radius=False, alt_radius_m=None,
+                              takeoff_tol_m=_TAKEOFF_DONE_M, implicit_takeoff_m=None, first_seq=1,
+                              rtl_switches_mode=False, announce=True)
+
+    def fence_limits(self) -> FenceLimits:
+        f = self.fence
+        types = int(f["FENCE_TYPE"])
+        return FenceLimits(max_hor_m=f["FENCE_RADIUS"] if types & 2 else 0.0,
+                           max_ver_m=f["FENCE_ALT_MAX"] if types & 1 else 0.0,
+                           use_plan=bool(types & 4), enabled=bool(int(f["FENCE_ENABLE"])))
+
+    def _auto_check(self) -> str:
+        """ModeAuto::init: a mission to fly; armed on the ground, its first item a take-off."""
+        ex = self.mission
+        if not ex.has_items:
+            return "Auto: no mission"
+        c = self.commander
+        if c.armed and c.landed and ex.items[max(ex.current, 1)].command != 22:
+            return "Auto: Missing Takeoff Cmd"
+        return ""
+
+    def mission_mode_active(self) -> bool:
+        return self.commander.mode is CopterMode.AUTO
+
+    def mission_current_streamed(self) -> bool:
+        return self.config.ardupilot_stream_rate_hz > 0  # MISSION_CURRENT is in SRn_EXT_STAT
+
+    def mission_start_command(self, t_s: float, p: tuple) -> CommandResult:
+        """MAV_CMD_MISSION_START: mode AUTO (FAILED if it cannot be entered)."""
+        out = self.commander.request_mode(t_s, CopterMode.AUTO)
+        self.mode_changed()
+        return CommandResult.ACCEPTED if out.accepted else CommandResult.FAILED
+
+    def needs_position(self) -> bool:
+        return self.commander.mode in (CopterMode.GUIDED, CopterMode.LOITER, CopterMode.RTL, CopterMode.AUTO)
+
+    def position_lost_action(self) -> None:
+        c = self.commander
+        if c.request_mode(self.vehicle.t_s, CopterMode.LAND).accepted:  # the EKF failsafe lands
+            c.failsafe = True
+            self.event(Severity.CRITICAL, "EKF Failsafe: changed to LAND Mode")
+            self.mode_changed()
+
+    def fence_breach_action(self, reason: str) -> None:
+        """FENCE_ACTION: 0 report, 1 RTL (else land), 2 land, 3 SmartRTL (RTL here), 4 brake (LOITER here)."""
+        act, c = int(self.fence["FENCE_ACTION"]), self.commander
+        self.event(Severity.CRITICAL, f"Fence Breached: {reason}")
+        mode = {1: CopterMode.RTL, 2: CopterMode.LAND, 3: CopterMode.RTL, 4: CopterMode.LOITER}.get(act)
+        if mode is None or c.mode is mode or c.mode is CopterMode.LAND:
+            return
+        if not c.request_mode(self.vehicle.t_s, mode).accepted and act == 1:
+            c.request_mode(self.vehicle.t_s, CopterMode.LAND)
+        c.failsafe = True
+        self.mode_changed()
 
     def mode_changed(self) -> None:
         # a new GUIDED starts holding position, without a target; once per actual change (a
@@ -545,6 +631,8 @@ class ArduPilotPersonality(Personality):
                 ap_mode = FlightMode.LAND
             elif mode is CopterMode.RTL:
                 ap_mode = FlightMode.RTL
+            elif mode is CopterMode.AUTO:
+                ap_mode = self.fly_mission(est)  # the mission's item as a TAKEOFF/HOLD/LAND/RTL
             elif mode is CopterMode.GUIDED:
                 if g.state == _G_ANGLE and c.guided_target_stale(v.t_s):
                     g.state = _G_TIMEOUT  # level, keep yaw, zero climb rate: hold altitude from here
@@ -562,6 +650,10 @@ class ArduPilotPersonality(Personality):
                     ap_mode = FlightMode.HOLD
         else:
             g.state = _G_HOLD
+            if mode is CopterMode.AUTO:
+                self.fly_mission(est)  # disarmed: the mission stops (and restarts after a finished one)
+        if mode is not CopterMode.AUTO and self._in_mission:
+            self.leave_mission()
         flying_target = armed and mode is CopterMode.GUIDED and g.state == _G_POS
         want = g.target if flying_target else None
         ap = self.autopilot

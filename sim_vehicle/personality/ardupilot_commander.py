@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Callable
 
 from link.wire.modes import CopterMode
 from sim_vehicle.personality.common import (
@@ -41,9 +42,10 @@ __all__ = ["CopterMode", "CopterConfig", "CopterCommander", "PREARM_NEED_POSITIO
 
 # The modes the emulator flies.
 _COPTER_FLOWN = frozenset({CopterMode.STABILIZE, CopterMode.GUIDED, CopterMode.LOITER, CopterMode.RTL,
-                           CopterMode.LAND})
-_COPTER_NEEDS_POSITION = frozenset({CopterMode.GUIDED, CopterMode.LOITER, CopterMode.RTL})
-_COPTER_NOT_ARMABLE = frozenset({CopterMode.LAND, CopterMode.RTL})
+                           CopterMode.LAND, CopterMode.AUTO})
+_COPTER_NEEDS_POSITION = frozenset({CopterMode.GUIDED, CopterMode.LOITER, CopterMode.RTL, CopterMode.AUTO})
+# AUTO arms only with AUTO_OPTIONS bit 0 (default 0: not armable)
+_COPTER_NOT_ARMABLE = frozenset({CopterMode.LAND, CopterMode.RTL, CopterMode.AUTO})
 PREARM_NEED_POSITION = "PreArm: Need Position Estimate"
 
 
@@ -94,7 +96,7 @@ class CopterCommander(CommanderBase):
     failsafe acted; FS_GCS_ENABLE = 0: no GCS-loss failsafe), ``has_flown``, ``custom_mode``, ``mav_state``, ``events``.
     """
 
-    __slots__ = ("ready",)
+    __slots__ = ("ready", "auto_check")
 
     config_type = CopterConfig
     boot_mode = CopterMode.STABILIZE
@@ -109,6 +111,9 @@ class CopterCommander(CommanderBase):
         """Back to boot: disarmed, STABILIZE, EKF not ready, landed, no events."""
         super().reset()
         self.ready = False
+        # AUTO's entry check (the personality's: a mission to fly, a take-off first when landed
+        # armed): returns "" or the refusal text
+        self.auto_check: "Callable[[], str] | None" = None
 
     @property
     def custom_mode(self) -> int:
@@ -167,6 +172,11 @@ class CopterCommander(CommanderBase):
             reason = f"Mode change to {mode.name} failed: requires position"
             self._event(t_s, Severity.WARNING, reason)
             return CommandOutcome(CommandResult.FAILED, reason)
+        if mode is CopterMode.AUTO and self.auto_check is not None:
+            reason = self.auto_check()
+            if reason:
+                self._event(t_s, Severity.CRITICAL, reason)
+                return CommandOutcome(CommandResult.FAILED, reason)
         self.mode = mode
         self._sp_last = -math.inf  # a new GUIDED starts without an attitude target
         self._event(t_s, Severity.INFO, f"Mode {mode.name}")
@@ -205,7 +215,7 @@ class CopterCommander(CommanderBase):
         low_thrust = finite and thrust_norm <= c.land_low_thrust_frac * c.hover_thrust_norm
         still = finite and abs(vz_m_s) < c.land_vz_max_m_s
         near = self._contact or (finite and alt_m <= c.near_ground_alt_m)
-        raw = near and still and (low_thrust or self.mode is CopterMode.LAND)
+        raw = near and still and (low_thrust or self.mode is CopterMode.LAND or self.auto_descending)
         self.ground_contact = near and still
         self._ld_since, landed = hysteresis(raw, self.landed, self._ld_since, t_s, c.land_detect_s)
         if landed != self.landed:
@@ -217,7 +227,7 @@ class CopterCommander(CommanderBase):
                 self.has_flown = True
         if self.landed:
             since = max(self._t_arm, self._t_landed)
-            if self.mode in (CopterMode.LAND, CopterMode.RTL) and self.has_flown:
+            if (self.mode in (CopterMode.LAND, CopterMode.RTL) or self.auto_descending) and self.has_flown:
                 if t_s - self._t_landed >= c.land_disarm_s - EPS:
                     self._disarm(t_s, "Disarming motors")
                     return
@@ -225,7 +235,7 @@ class CopterCommander(CommanderBase):
                 self._disarm(t_s, "Disarming motors (auto disarm)")
                 return
             self.landed_state = LandedState.ON_GROUND
-        elif self.mode is CopterMode.LAND or self.mode is CopterMode.RTL:
+        elif self.mode is CopterMode.LAND or self.mode is CopterMode.RTL or self.auto_descending:
             self.landed_state = LandedState.LANDING
         else:
             self.landed_state = LandedState.IN_AIR

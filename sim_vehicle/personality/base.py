@@ -25,6 +25,7 @@ from sim_vehicle.battery import Battery
 from sim_vehicle.gps import geodetic_to_ned
 from sim_vehicle.param_table import ParameterTable, ParamSpec
 from sim_vehicle.personality.common import CommandResult, Event, Severity
+from sim_vehicle.personality.mission_support import MissionSupport
 
 if TYPE_CHECKING:
     from controllers.types import StateEstimate
@@ -49,6 +50,8 @@ BASE_CAPABILITIES = (
     | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT | mavlink.MAV_PROTOCOL_CAPABILITY_FLIGHT_TERMINATION
     | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
     | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT
+    | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE
+    | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY
 )
 
 
@@ -66,7 +69,7 @@ class SetpointVerdict(enum.Enum):
         return self.value
 
 
-class Personality(abc.ABC):
+class Personality(MissionSupport, abc.ABC):
     """The base of every personality: the shared parts (the Autopilot, thrust bookkeeping, event
     raising, parameter binding helpers); the subclass answers the rest.
 
@@ -105,6 +108,7 @@ class Personality(abc.ABC):
         # the first control period
         self.est: "StateEstimate | None" = None
         self._warned: set[str] = set()  # setpoint refusals already explained by STATUSTEXT
+        self.init_missions()  # the plans, the mission executor, the geofence, injected failures
 
     # ---- shared helpers -----------------------------------------------------------------
     def event(self, severity: Severity, text: str) -> None:
@@ -151,6 +155,7 @@ class Personality(abc.ABC):
             self._bat_n = 0
             self.battery.update(self._bat_every * self.dt_s, v.thrust_n, self._hover_n, v.armed)
             self.battery_failsafe(v.t_s)
+        self.safety_checks(est)
         self.command_vehicle(est)
 
     def battery_failsafe(self, t_s: float) -> None:
@@ -178,8 +183,9 @@ class Personality(abc.ABC):
         return {}
 
     def hidden_streams(self) -> frozenset[int]:
-        """Message ids not sent now (ArduPilot: no position before the EKF origin)."""
-        return frozenset()
+        """Message ids not sent now (ArduPilot: no position before the EKF origin; no GPS
+        messages while the GPS is failed)."""
+        return self.hidden_by_failures()
 
     def home_available(self) -> bool:
         """Whether HOME_POSITION can be answered now."""

@@ -30,6 +30,7 @@ class FlightMode(enum.Enum):
     LAND = (Px4MainMode.AUTO, Px4AutoSubMode.LAND)
     RTL = (Px4MainMode.AUTO, Px4AutoSubMode.RTL)
     OFFBOARD = (Px4MainMode.OFFBOARD, Px4AutoSubMode.NONE)
+    MISSION = (Px4MainMode.AUTO, Px4AutoSubMode.MISSION)
 
     @property
     def main(self) -> int:
@@ -69,6 +70,7 @@ _AUTO_SUBS = {
     Px4AutoSubMode.TAKEOFF: FlightMode.TAKEOFF,
     Px4AutoSubMode.LAND: FlightMode.LAND,
     Px4AutoSubMode.RTL: FlightMode.RTL,
+    Px4AutoSubMode.MISSION: FlightMode.MISSION,
 }
 
 
@@ -184,7 +186,7 @@ class CommanderBase(abc.ABC):
     defines ``reset()`` (called at construction: back to boot)."""
 
     __slots__ = ("config", "events", "armed", "mode", "landed", "ground_contact", "landed_state", "failsafe",
-                 "has_flown", "_t_arm", "_t_landed", "_ld_since", "_contact", "_crashed", "_sp_last")
+                 "has_flown", "auto_descending", "_t_arm", "_t_landed", "_ld_since", "_contact", "_crashed", "_sp_last")
     config_type: type = object
     boot_mode: Any = None
     # How the autopilot words and answers arming requests (PX4's texts; ArduPilot overrides).
@@ -210,6 +212,9 @@ class CommanderBase(abc.ABC):
         self.landed_state = LandedState.ON_GROUND
         self.failsafe = False
         self.has_flown = False
+        # a mission's LAND / RTL item descends to land: the land detector's "commanded down"
+        # (the mode alone does not say so in PX4 AUTO.MISSION / ArduPilot AUTO)
+        self.auto_descending = False
         self.events.clear()
         self._t_arm = 0.0
         self._t_landed = 0.0

@@ -31,6 +31,8 @@ from typing import TYPE_CHECKING, Any
 from link.transport import mavlink
 from link.wire.frames import euler_to_quaternion, quaternion_to_euler
 from sim_vehicle.autopilot import PositionTarget
+from sim_vehicle.geofence import FenceLimits
+from sim_vehicle.mission_executor import ExecutorConfig
 from sim_vehicle.param_table import BYTEWISE, Apply, ParameterTable, ParamSpec, ParamType
 from sim_vehicle.personality.base import (
     BASE_CAPABILITIES,
@@ -102,6 +104,10 @@ class Px4Personality(Personality):
         # strict attitude: PX4's yaw tracking and yaw-rate loop (px4_attitude.py); else the
         # emulator's own convention (body yaw rate tracked, yaw_tracking.BodyRateYaw)
         self.attitude = Px4Attitude(vehicle) if config.strict_attitude else None
+        # geofence (geofence_params.c): GF_ACTION 0 none, 1 warning, 2 Hold, 3 Return, 4 Terminate,
+        # 5 Land; GF_MAX_HOR_DIST / GF_MAX_VER_DIST m (0 = off)
+        self.gf_action, self.gf_max_hor_m, self.gf_max_ver_m = 2, 0.0, 0.0
+        self.reload_limits()
 
     # ---- parameters -----------------------------------------------------------------------
     def parameter_specs(self, sim_specs: list[ParamSpec]) -> list[ParamSpec]:
@@ -131,7 +137,18 @@ class Px4Personality(Personality):
                       "Low-battery action: 0 warning, 2 land at critical, 3 RTL at critical and land at emergency",
                       choices=(0, 2, 3)),
         ]
-        return sim_specs + rtl + bat + (self.attitude.specs() if self.attitude is not None else [])
+        mis = [  # navigator / geofence / commander (v1.15 defaults)
+            ParamSpec("NAV_ACC_RAD", R, a.nav_acc_rad_m, 0.05, 200.0, "m",
+                      "Mission: waypoint acceptance radius (a waypoint's param2 > 0 replaces it)"),
+            ParamSpec("GF_ACTION", I, self.gf_action, 0, 5, "",
+                      "Geofence breach: 0 none, 1 warning, 2 Hold, 3 Return, 4 Terminate, 5 Land"),
+            ParamSpec("GF_MAX_HOR_DIST", R, self.gf_max_hor_m, 0.0, 10000.0, "m",
+                      "Geofence: max horizontal distance from home (0: off)"),
+            ParamSpec("GF_MAX_VER_DIST", R, self.gf_max_ver_m, 0.0, 10000.0, "m",
+                      "Geofence: max altitude above home (0: off)"),
+            ParamSpec("SYS_FAILURE_EN", I, 0, 0, 1, "", "Allow MAV_CMD_INJECT_FAILURE (1: enabled)"),
+        ]
+        return sim_specs + rtl + bat + mis + (self.attitude.specs() if self.attitude is not None else [])
 
     def bind_parameters(self, table: ParameterTable) -> None:
         if self.attitude is not None:
@@ -146,6 +163,12 @@ class Px4Personality(Personality):
         for k, name in enumerate(("BAT_LOW_THR", "BAT_CRIT_THR", "BAT_EMERGEN_THR")):
             table.bind(name, lambda v, k=k: self._set_bat_thr(k, float(v)))
         table.bind("COM_LOW_BAT_ACT", lambda v: setattr(self, "low_bat_act", int(v)))
+        table.bind("NAV_ACC_RAD", lambda v: (self.autopilot.set_config(
+            replace(self.autopilot.config, nav_acc_rad_m=float(v))), self.reload_limits()))
+        for name, attr, conv in (("GF_ACTION", "gf_action", int), ("GF_MAX_HOR_DIST", "gf_max_hor_m", float),
+                                 ("GF_MAX_VER_DIST", "gf_max_ver_m", float)):
+            table.bind(name, lambda v, attr=attr, conv=conv: (setattr(self, attr, conv(v)), self.reload_limits()))
+        table.bind("SYS_FAILURE_EN", lambda v: setattr(self.failures, "enabled", bool(int(v))))
         for name, fld in (("RTL_RETURN_ALT", "rtl_return_alt_m"), ("RTL_DESCEND_ALT", "rtl_descend_alt_m"),
                           ("RTL_LAND_DELAY", "rtl_land_delay_s"), ("RTL_MIN_DIST", "rtl_min_dist_m")):
             table.bind(name, lambda v, fld=fld: self.autopilot.set_config(
@@ -186,6 +209,57 @@ class Px4Personality(Personality):
     def _set_takeoff_alt(self, alt_m: float) -> None:
         self.commander.set_config(replace(self.commander.config, takeoff_alt_m=alt_m))
         self.autopilot.set_config(replace(self.autopilot.config, takeoff_alt_m=alt_m))
+        self.reload_limits()
+
+    # ---- missions, geofence, failures (mission_support.py) ------------------------------------
+    def executor_config(self) -> ExecutorConfig:
+        """PX4's navigator: NAV_ACC_RAD (a waypoint's param2 > 0 replaces it), NAV_MC_ALT_RAD
+        0.8 m, the implicit take-off to MIS_TAKEOFF_ALT, an RTL item switches to AUTO.RTL."""
+        c = self.commander.config
+        return ExecutorConfig(acceptance_radius_m=self.autopilot.config.nav_acc_rad_m, item_radius=True,
+                              alt_radius_m=0.8, takeoff_tol_m=c.takeoff_tolerance_m,
+                              implicit_takeoff_m=c.takeoff_alt_m, first_seq=0, rtl_switches_mode=True)
+
+    def fence_limits(self) -> FenceLimits:
+        return FenceLimits(max_hor_m=self.gf_max_hor_m, max_ver_m=self.gf_max_ver_m)
+
+    def mission_mode_active(self) -> bool:
+        return self.commander.mode is FlightMode.MISSION
+
+    def mission_available_changed(self) -> None:
+        self.commander.mission_available = self.missions.count(0) > 0
+
+    def mission_start_command(self, t_s: float, p: tuple) -> CommandResult:
+        """MAV_CMD_MISSION_START: AUTO.MISSION (param1, if a valid item, the first one flown)."""
+        first = as_int(p[0]) if math.isfinite(p[0]) else None
+        if first is not None and 0 <= first < self.missions.count(0):
+            self.set_mission_current(first)
+        out = self.commander.request_mode(t_s, FlightMode.MISSION)
+        return out.result
+
+    def mission_mode_request(self, mode: FlightMode) -> None:
+        self.commander.request_mode(self.vehicle.t_s, mode)
+
+    def needs_position(self) -> bool:
+        return self.commander.mode in (FlightMode.HOLD, FlightMode.MISSION, FlightMode.RTL, FlightMode.TAKEOFF)
+
+    def position_lost_action(self) -> None:
+        self.commander.enter_failsafe(self.vehicle.t_s, FlightMode.LAND, "Failsafe: no global position, landing")
+
+    def fence_breach_action(self, reason: str) -> None:
+        """GF_ACTION: 1 warns, 2 Hold, 3 Return, 4 Terminate (motors off), 5 Land."""
+        act, c, t = self.gf_action, self.commander, self.vehicle.t_s
+        if act == 0:
+            return
+        if act == 4:
+            self.event(Severity.CRITICAL, f"Geofence breached ({reason}): terminating")
+            c.request_arm(t, False, force=True)
+            self.sync_armed()
+            return
+        mode = {2: FlightMode.HOLD, 3: FlightMode.RTL, 5: FlightMode.LAND}.get(act)
+        what = {2: "holding", 3: "returning", 5: "landing"}.get(act, "warning only")
+        if mode is None or not c.enter_failsafe(t, mode, f"Geofence breached ({reason}), {what}"):
+            self.event(Severity.CRITICAL, f"Geofence breached ({reason})")
 
     # ---- heartbeat and modes ----------------------------------------------------------------
     def heartbeat(self) -> Any:
@@ -390,7 +464,12 @@ class Px4Personality(Personality):
         sp = self.setpoint
         if mode is FlightMode.OFFBOARD and armed and sp.kind and not self._sp_applied:
             self._apply_setpoint()  # before the Autopilot runs: it may fly the setpoint
-        out = self.autopilot.update(mode, est, self.dt_s, armed=armed, landed=c.landed,
+        ap_mode = mode
+        if mode is FlightMode.MISSION:
+            ap_mode = self.fly_mission(est)  # the mission's item as a TAKEOFF/HOLD/LAND/RTL
+        elif self._in_mission:
+            self.leave_mission()
+        out = self.autopilot.update(ap_mode, est, self.dt_s, armed=armed, landed=c.landed,
                                     ground_contact=c.ground_contact, mass_kg=self.mass_kg)
         if mode is FlightMode.OFFBOARD and sp.kind == "position":
             if armed:

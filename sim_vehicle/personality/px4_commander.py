@@ -142,7 +142,7 @@ class Commander(CommanderBase):
 
     __slots__ = (
         "maybe_landed", "_sp_times", "_sp_n", "_gc_since", "_ml_since", "_t", "_mode_after_disarm",
-        "takeoff_target_m",
+        "takeoff_target_m", "mission_available",
     )
 
     config_type = CommanderConfig
@@ -160,6 +160,8 @@ class Commander(CommanderBase):
         self._mode_after_disarm = self.boot_mode
         # this take-off's altitude above home (m; MAV_CMD_NAV_TAKEOFF param7), None = MIS_TAKEOFF_ALT
         self.takeoff_target_m: float | None = None
+        # a mission is stored (AUTO.MISSION needs one: the personality keeps this up to date)
+        self.mission_available = False
 
     # ---- derived wire values ------------------------------------------------------------
     @property
@@ -211,6 +213,8 @@ class Commander(CommanderBase):
             return f"in {self.mode.name} mode, switch to HOLD"
         if self.mode is FlightMode.OFFBOARD and not self.offboard_signal_ok(t_s):
             return "no offboard setpoint stream"
+        if self.mode is FlightMode.MISSION and not self.mission_available:
+            return "no valid mission"
         return ""
 
     def request_mode(self, t_s: float, mode: FlightMode | None) -> CommandOutcome:
@@ -225,6 +229,9 @@ class Commander(CommanderBase):
             reason = "no offboard setpoint stream"
             self._event(t_s, Severity.WARNING, "Offboard not available: no setpoints")
             return CommandOutcome(CommandResult.TEMPORARILY_REJECTED, reason)
+        if mode is FlightMode.MISSION and not self.mission_available:
+            self._event(t_s, Severity.WARNING, "Mission mode not available: no valid mission")
+            return CommandOutcome(CommandResult.TEMPORARILY_REJECTED, "no valid mission")
         self._set_mode(t_s, mode)
         self.takeoff_target_m = None  # a TAKEOFF by set-mode climbs to MIS_TAKEOFF_ALT
         if mode not in _NOT_AFTER_DISARM:
@@ -357,7 +364,8 @@ class Commander(CommanderBase):
         low_thrust = finite and thrust_norm <= c.land_low_thrust_frac * c.hover_thrust_norm
         still = finite and abs(vz_m_s) < c.land_vz_max_m_s
         near = self._contact or (finite and alt_m <= c.near_ground_alt_m)
-        in_descend = self.mode in (FlightMode.LAND, FlightMode.RTL)  # "hit ground": commanded down, not moving
+        # "hit ground": commanded down, not moving
+        in_descend = self.mode in (FlightMode.LAND, FlightMode.RTL) or self.auto_descending
         gc_raw = near and still and (low_thrust or in_descend)
         self._gc_since, self.ground_contact = hysteresis(
             gc_raw, self.ground_contact, self._gc_since, t_s, c.ground_contact_s)

@@ -1,0 +1,208 @@
+"""Missions flown by the emulator in simulated time (``SimServer.tick()``, no sockets): PX4
+AUTO.MISSION and ArduPilot AUTO take off, fly the waypoints within their acceptance radius, hold,
+land and disarm, with MISSION_ITEM_REACHED and MISSION_CURRENT as they go; the geofence's action
+on a breach; injected GPS and battery failures."""
+
+import math
+
+import pytest
+
+from link.transport import mavlink
+from link.wire.modes import CopterMode
+from sim_vehicle.gps import ned_to_geodetic
+from sim_vehicle.mission_items import MissionResult
+from sim_vehicle.personality.common import CommandResult, FlightMode
+from tests.offline_server import FakeMsg, offline_server
+from tests.test_mission_protocol import Wire, item, upload
+
+HOME = (47.397742, 8.545594, 488.0)
+DT = 0.005
+
+
+def at(x, y):
+    lat, lon, _ = ned_to_geodetic(x, y, 0.0, *HOME)
+    return lat, lon
+
+
+def cmd(server, command, *p):
+    link = server.links[0]
+    n = len(link.ep.sent)
+    server._command(link, FakeMsg(), command, tuple(p) + (math.nan,) * (7 - len(p)))
+    ack = next(m for m in link.ep.sent[n:] if m.get_type() == "COMMAND_ACK")
+    return CommandResult(ack.result)
+
+
+def fly(server, seconds, until=None):
+    track = []
+    for _ in range(int(round(seconds / DT))):
+        server.tick()
+        tr = server.vehicle.truth()
+        track.append((server.vehicle.t_s, tr.x_m, tr.y_m, tr.h_m))
+        if until is not None and until():
+            break
+    return track
+
+
+def reached(server):
+    """The MISSION_ITEM_REACHED seqs in order, repeats (PX4 sends each up to 10 more times) folded."""
+    out = []
+    for m in server.links[0].ep.sent:
+        if m.get_type() == "MISSION_ITEM_REACHED" and (not out or out[-1] != m.seq):
+            out.append(m.seq)
+    return out
+
+
+def waypoints(first_seq=0):
+    """Take off to 2 m, 3 m north, 3 m east of that, back over home, land."""
+    s = first_seq
+    return [item(s, 22, alt=2.0), item(s + 1, 16, 6, *at(3.0, 0.0), 2.0, p2=0.3),
+            item(s + 2, 16, 6, *at(3.0, 3.0), 2.5, p1=1.0, p2=0.3), item(s + 3, 16, 6, *at(0.0, 0.0), 2.0, p2=0.3),
+            item(s + 4, 21, 6, 0.0, 0.0, 0.0)]
+
+
+def near_track(track, x, y, tol):
+    return min(math.hypot(s[1] - x, s[2] - y) for s in track) < tol
+
+
+def test_px4_flies_a_mission_and_lands():
+    server = offline_server(record_events=True)
+    wire = Wire()
+    assert cmd(server, 176, 1, 4, 4) is CommandResult.TEMPORARILY_REJECTED  # no mission yet
+    assert upload(server, wire, waypoints()) == MissionResult.ACCEPTED
+    assert cmd(server, 176, 1, 4, 4) is CommandResult.ACCEPTED
+    assert server.commander.mode is FlightMode.MISSION
+    hb = server.personality.heartbeat()
+    assert hb.custom_mode == (4 << 16) | (4 << 24)
+    assert cmd(server, 400, 1.0) is CommandResult.ACCEPTED
+    track = fly(server, 120.0, until=lambda: not server.commander.armed)
+    assert not server.commander.armed and server.vehicle.on_ground and not server.vehicle.crashed
+    assert reached(server)[:5] == [0, 1, 2, 3, 4]
+    assert max(s[3] for s in track) == pytest.approx(2.5, abs=0.3)
+    assert near_track(track, 3.0, 0.0, 0.3) and near_track(track, 3.0, 3.0, 0.3)
+    assert math.hypot(track[-1][1], track[-1][2]) < 0.5  # landed at home
+    cur = [m for m in server.links[0].ep.sent if m.get_type() == "MISSION_CURRENT"]
+    assert {m.seq for m in cur} >= {0, 1, 2, 3, 4} and all(m.total == 5 for m in cur)
+    assert cur[-1].mission_state in (2, 5)
+
+
+def test_ardupilot_flies_a_mission_in_auto():
+    server = offline_server(personality="ardupilot", record_events=True, arming_delay_s=0.0)
+    wire = Wire()
+    items = [item(0, 16, 0, *HOME)] + waypoints(1)  # item 0: home
+    assert upload(server, wire, items) == MissionResult.ACCEPTED
+    assert cmd(server, 176, 1, int(CopterMode.GUIDED)) is CommandResult.ACCEPTED
+    assert cmd(server, 400, 1.0) is CommandResult.ACCEPTED
+    assert cmd(server, 176, 1, int(CopterMode.AUTO)) is CommandResult.ACCEPTED
+    track = fly(server, 120.0, until=lambda: not server.commander.armed)
+    assert not server.commander.armed and server.vehicle.on_ground and not server.vehicle.crashed
+    assert reached(server)[:5] == [1, 2, 3, 4, 5]
+    # WPNAV_RADIUS 2 m: the waypoints count as reached from 2 m away
+    assert near_track(track, 3.0, 3.0, 2.0)
+    texts = [e.text for e in server.events]
+    assert "Mission: 1 Takeoff" in texts and "Mission: 5 Land" in texts
+
+
+def test_ardupilot_auto_refused_on_the_ground_without_takeoff():
+    server = offline_server(personality="ardupilot", arming_delay_s=0.0)
+    wire = Wire()
+    assert cmd(server, 176, 1, int(CopterMode.AUTO)) is CommandResult.FAILED  # no mission
+    items = [item(0, 16, 0, *HOME), item(1, 16, 6, *at(3.0, 0.0), 2.0)]
+    assert upload(server, wire, items) == MissionResult.ACCEPTED
+    assert cmd(server, 176, 1, int(CopterMode.GUIDED)) is CommandResult.ACCEPTED
+    assert cmd(server, 400, 1.0) is CommandResult.ACCEPTED
+    assert cmd(server, 176, 1, int(CopterMode.AUTO)) is CommandResult.FAILED
+    assert server.commander.mode is CopterMode.GUIDED
+
+
+def test_px4_geofence_breach_holds():
+    server = offline_server(record_events=True)
+    wire = Wire()
+    assert server.params.set("GF_MAX_HOR_DIST", 2.0).ok
+    mission = [item(0, 22, alt=2.0), item(1, 16, 6, *at(5.0, 0.0), 2.0, p2=0.3)]
+    assert upload(server, wire, mission) == MissionResult.ACCEPTED
+    assert cmd(server, 176, 1, 4, 4) is CommandResult.ACCEPTED
+    assert cmd(server, 400, 1.0) is CommandResult.ACCEPTED
+    track = fly(server, 30.0, until=lambda: server.commander.mode is FlightMode.HOLD)
+    assert server.commander.mode is FlightMode.HOLD  # GF_ACTION 2
+    assert any("Geofence breached" in e.text for e in server.events)
+    fly(server, 5.0)
+    tr = server.vehicle.truth()
+    assert 1.9 < math.hypot(tr.x_m, tr.y_m) < 3.0  # stopped just outside, never at 5 m
+    assert max(s[1] for s in track) < 3.0
+
+
+def test_ardupilot_fence_polygon_breach_rtl():
+    server = offline_server(personality="ardupilot", record_events=True, arming_delay_s=0.0)
+    wire = Wire()
+    d = 2.0
+    corners = ((d, d), (d, -d), (-d, -d), (-d, d))
+    poly = [item(i, 5001, 5, *at(a, b), 0.0, 1, p1=4.0) for i, (a, b) in enumerate(corners)]
+    assert upload(server, wire, poly, 1) == MissionResult.ACCEPTED
+    assert server.params.set("FENCE_ENABLE", 1).ok
+    items = [item(0, 16, 0, *HOME), item(1, 22, alt=2.0), item(2, 16, 6, *at(5.0, 0.0), 2.0)]
+    assert upload(server, wire, items) == MissionResult.ACCEPTED
+    assert cmd(server, 176, 1, int(CopterMode.GUIDED)) is CommandResult.ACCEPTED
+    assert cmd(server, 400, 1.0) is CommandResult.ACCEPTED
+    assert cmd(server, 176, 1, int(CopterMode.AUTO)) is CommandResult.ACCEPTED
+    fly(server, 30.0, until=lambda: server.commander.mode is CopterMode.RTL)
+    assert server.commander.mode is CopterMode.RTL  # FENCE_ACTION 1
+    assert any(e.text.startswith("Fence Breached") for e in server.events)
+
+
+def test_px4_failure_injection_needs_sys_failure_en_gps_off_lands():
+    server = offline_server(record_events=True)
+    assert cmd(server, 420, 4, 1, 0) is CommandResult.DENIED  # SYS_FAILURE_EN 0
+    assert server.personality.failures.gps_ok
+    assert server.params.set("SYS_FAILURE_EN", 1).ok
+    assert cmd(server, 420, 31337, 1, 0) is CommandResult.UNSUPPORTED
+    assert cmd(server, 22) is CommandResult.ACCEPTED
+    assert cmd(server, 400, 1.0) is CommandResult.ACCEPTED
+    fly(server, 10.0, until=lambda: server.commander.mode is FlightMode.HOLD)
+    assert cmd(server, 420, 4, 1, 0) is CommandResult.ACCEPTED  # GPS off
+    fly(server, 1.0)
+    assert server.commander.mode is FlightMode.LAND
+    mark = len(server.links[0].ep.sent)
+    fly(server, 1.0)
+    kinds = {m.get_type() for m in server.links[0].ep.sent[mark:]}
+    assert "GPS_RAW_INT" not in kinds and "GLOBAL_POSITION_INT" not in kinds
+    assert cmd(server, 420, 4, 0, 0) is CommandResult.ACCEPTED  # back
+    mark = len(server.links[0].ep.sent)
+    fly(server, 1.0)
+    assert "GLOBAL_POSITION_INT" in {m.get_type() for m in server.links[0].ep.sent[mark:]}
+
+
+def test_px4_battery_failure_empties_the_pack_and_its_failsafe_acts():
+    server = offline_server(record_events=True)
+    assert server.params.set("SYS_FAILURE_EN", 1).ok
+    assert server.params.set("COM_LOW_BAT_ACT", 2).ok
+    assert cmd(server, 22) is CommandResult.ACCEPTED
+    assert cmd(server, 400, 1.0) is CommandResult.ACCEPTED
+    fly(server, 10.0, until=lambda: server.commander.mode is FlightMode.HOLD)
+    assert cmd(server, 420, 100, 1, 0) is CommandResult.ACCEPTED
+    fly(server, 2.0)
+    assert server.personality.battery.remaining == 0.0 or server.personality.battery.remaining < 0.01
+    assert server.commander.mode is FlightMode.LAND
+    assert cmd(server, 420, 100, 0, 0) is CommandResult.ACCEPTED
+    fly(server, 0.5)
+    assert server.personality.battery.remaining > 0.5
+
+
+def test_ardupilot_has_no_inject_failure():
+    server = offline_server(personality="ardupilot")
+    assert cmd(server, 420, 4, 1, 0) is CommandResult.UNSUPPORTED
+
+
+def test_px4_motor_failure_stops_that_rotor_and_the_vehicle_comes_down():
+    server = offline_server(record_events=True)
+    assert server.params.set("SYS_FAILURE_EN", 1).ok
+    assert cmd(server, 22) is CommandResult.ACCEPTED
+    assert cmd(server, 400, 1.0) is CommandResult.ACCEPTED
+    fly(server, 10.0, until=lambda: server.commander.mode is FlightMode.HOLD)
+    assert cmd(server, 420, 101, 1, 7) is CommandResult.DENIED  # no motor 7
+    assert cmd(server, 420, 101, 1, 1) is CommandResult.ACCEPTED  # motor 1 off
+    track = fly(server, 5.0, until=lambda: server.vehicle.on_ground)
+    assert server.vehicle.rotor_commands_n[0] == 0.0
+    assert server.vehicle.on_ground and min(s[3] for s in track) < 0.05  # it could not stay up
+    assert cmd(server, 420, 101, 0, 1) is CommandResult.ACCEPTED
+    server.tick()
+    assert server.vehicle.mixer.__class__.__name__ == "Mixer"

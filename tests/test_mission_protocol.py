@@ -1,0 +1,210 @@
+"""The mission microservice (sim_vehicle/mission_protocol.py) driven message by message on a
+socket-less server: upload / download / clear round trips for the three plans on both
+personalities, the error ACKs of each autopilot, and bad input that changes nothing."""
+
+import math
+
+import pytest
+
+from link.transport import mavlink
+from sim_vehicle.mission_items import MissionResult
+from tests.offline_server import offline_server
+
+GCS = (255, 190)
+LAT0, LON0 = 47.397742, 8.545594
+
+
+class Wire:
+    """Packs messages as a GCS at 255/190 would send them, so the server sees real sources."""
+
+    def __init__(self):
+        self.tx = mavlink.MAVLink(None, srcSystem=GCS[0], srcComponent=GCS[1])
+        self.tx.robust_parsing = True
+        self.rx = mavlink.MAVLink(None)
+
+    def __call__(self, msg):
+        return self.rx.decode(bytearray(msg.pack(self.tx)))
+
+
+def sent(server, link=0, kind=None, since=0):
+    out = server.links[link].ep.sent[since:]
+    return [m for m in out if kind is None or m.get_type() == kind]
+
+
+def send(server, wire, msg, link=0):
+    server.handle_messages(server.links[link], [wire(msg)])
+
+
+def item(seq, cmd=16, frame=6, lat=LAT0, lon=LON0, alt=2.0, mission_type=0, p1=0.0, p2=0.0, p4=math.nan):
+    return mavlink.MAVLink_mission_item_int_message(1, 1, seq, frame, cmd, 0, 1, p1, p2, 0.0, p4,
+                                                    int(round(lat * 1e7)), int(round(lon * 1e7)), alt, mission_type)
+
+
+def upload(server, wire, items, mission_type=0):
+    """Answer the server's requests until its ACK; returns the ACK type."""
+    mark = len(server.links[0].ep.sent)
+    send(server, wire, mavlink.MAVLink_mission_count_message(1, 1, len(items), mission_type))
+    for _ in range(len(items) + 1):
+        new = sent(server, since=mark)
+        mark += len(new)
+        acks = [m for m in new if m.get_type() == "MISSION_ACK"]
+        if acks:
+            return acks[-1].type
+        reqs = [m for m in new if m.get_type() == "MISSION_REQUEST_INT"]
+        assert reqs, f"no request or ACK: {[m.get_type() for m in new]}"
+        assert reqs[-1].mission_type == mission_type and (reqs[-1].target_system, reqs[-1].target_component) == GCS
+        send(server, wire, items[reqs[-1].seq])
+    raise AssertionError("upload did not end")
+
+
+def download(server, wire, mission_type=0, legacy=False):
+    mark = len(server.links[0].ep.sent)
+    send(server, wire, mavlink.MAVLink_mission_request_list_message(1, 1, mission_type))
+    (count,) = sent(server, kind="MISSION_COUNT", since=mark)
+    got = []
+    for seq in range(count.count):
+        mark = len(server.links[0].ep.sent)
+        req = (mavlink.MAVLink_mission_request_message if legacy else mavlink.MAVLink_mission_request_int_message)
+        send(server, wire, req(1, 1, seq, mission_type))
+        (it,) = sent(server, kind="MISSION_ITEM" if legacy else "MISSION_ITEM_INT", since=mark)
+        got.append(it)
+    send(server, wire, mavlink.MAVLink_mission_ack_message(1, 1, 0, mission_type))
+    return got
+
+
+def fence_items():
+    d = 1e-4  # ~11 m
+    poly = [item(i, 5001, 5, LAT0 + a, LON0 + b, 0.0, 1, p1=4.0)
+            for i, (a, b) in enumerate(((d, d), (d, -d), (-d, -d), (-d, d)))]
+    return poly + [item(4, 5004, 5, LAT0 + d / 2, LON0, 0.0, 1, p1=2.0)]
+
+
+@pytest.mark.parametrize("personality", ["px4", "ardupilot"])
+@pytest.mark.parametrize("mission_type", [0, 1, 2])
+def test_upload_download_clear_round_trip(personality, mission_type):
+    server = offline_server(personality=personality)
+    wire = Wire()
+    if mission_type == 0:
+        items = [item(0, 22, alt=2.0), item(1, p2=0.5), item(2, lat=LAT0 + 2e-5), item(3, 21)]
+    elif mission_type == 1:
+        items = fence_items()
+    else:
+        items = [item(0, 5100, 6, mission_type=2), item(1, 5100, 6, LAT0 + 1e-5, mission_type=2)]
+    assert upload(server, wire, items, mission_type) == MissionResult.ACCEPTED
+    assert server.personality.missions.count(mission_type) == len(items)
+    back = download(server, wire, mission_type)
+    assert len(back) == len(items)
+    for a, b in zip(items, back):
+        if personality == "ardupilot" and mission_type == 0 and a.seq == 0:
+            assert (b.x, b.y, b.z, b.frame) == (int(round(LAT0 * 1e7)), int(round(LON0 * 1e7)), 488.0, 0)  # home
+            continue
+        assert (b.seq, b.command, b.frame, b.x, b.y, b.mission_type) == (a.seq, a.command, a.frame, a.x, a.y,
+                                                                         mission_type)
+        assert b.z == pytest.approx(a.z) and b.param1 == pytest.approx(a.param1)
+    legacy = download(server, wire, mission_type, legacy=True)  # MISSION_REQUEST: float MISSION_ITEM
+    assert legacy[-1].x == pytest.approx(items[-1].x * 1e-7, abs=1e-6)
+    mark = len(server.links[0].ep.sent)
+    send(server, wire, mavlink.MAVLink_mission_clear_all_message(1, 1, mission_type))
+    (ack,) = sent(server, kind="MISSION_ACK", since=mark)
+    assert ack.type == MissionResult.ACCEPTED and ack.mission_type == mission_type
+    assert server.personality.missions.count(mission_type) == 0
+    n = download(server, wire, mission_type)
+    assert len(n) == (1 if personality == "ardupilot" and mission_type == 0 else 0)
+
+
+@pytest.mark.parametrize("personality", ["px4", "ardupilot"])
+def test_bad_items_refused_with_their_ack_and_nothing_changes(personality):
+    server = offline_server(personality=personality)
+    wire = Wire()
+    good = [item(0, 22), item(1)]
+    assert upload(server, wire, good) == MissionResult.ACCEPTED
+    before = server.personality.missions.items(0)
+    cases = [
+        ([item(0, 22), item(1, alt=math.nan)], MissionResult.INVALID_PARAM7),
+        ([item(0, 22), item(1, frame=1)], MissionResult.UNSUPPORTED_FRAME),
+        ([item(0, 22), item(1, cmd=31337)], MissionResult.UNSUPPORTED),
+        ([item(0, 22), item(1, lat=95.0)], MissionResult.INVALID_PARAM5_X),
+    ]
+    for items, want in cases:
+        seq0 = item(0, 22)  # ArduPilot's item 0 (home) is never checked: the bad one is item 1
+        assert upload(server, wire, [seq0] + items[1:]) == want
+        assert server.personality.missions.items(0) == before
+    # a fence polygon with 2 vertices
+    bad_fence = [item(0, 5001, 5, mission_type=1, p1=2.0), item(1, 5001, 5, mission_type=1, p1=2.0)]
+    assert upload(server, wire, bad_fence, 1) == MissionResult.ERROR
+    assert server.personality.missions.count(1) == 0
+    # count over the limit, an unknown mission type
+    mark = len(server.links[0].ep.sent)
+    send(server, wire, mavlink.MAVLink_mission_count_message(1, 1, 65000, 0))
+    send(server, wire, mavlink.MAVLink_mission_count_message(1, 1, 3, 7))
+    acks = sent(server, kind="MISSION_ACK", since=mark)
+    assert [a.type for a in acks] == [MissionResult.NO_SPACE,
+                                      MissionResult.INVALID if personality == "px4" else MissionResult.UNSUPPORTED]
+    assert server.personality.missions.items(0) == before
+    # download: a seq out of range
+    mark = len(server.links[0].ep.sent)
+    send(server, wire, mavlink.MAVLink_mission_request_list_message(1, 1, 0))
+    send(server, wire, mavlink.MAVLink_mission_request_int_message(1, 1, 9, 0))
+    acks = sent(server, kind="MISSION_ACK", since=mark)
+    assert [a.type for a in acks] == [MissionResult.ERROR if personality == "px4" else MissionResult.INVALID_SEQUENCE]
+    assert not sent(server, kind="MISSION_ITEM_INT", since=mark)
+
+
+def test_out_of_sequence_item_px4_ignores_ardupilot_acks_invalid_sequence():
+    for personality, want in (("px4", []), ("ardupilot", [MissionResult.INVALID_SEQUENCE])):
+        server = offline_server(personality=personality)
+        wire = Wire()
+        mark = len(server.links[0].ep.sent)
+        send(server, wire, mavlink.MAVLink_mission_count_message(1, 1, 2, 0))
+        send(server, wire, item(1))  # expected 0
+        assert [a.type for a in sent(server, kind="MISSION_ACK", since=mark)] == want
+        send(server, wire, item(0, 22))
+        send(server, wire, item(1))
+        assert sent(server, kind="MISSION_ACK")[-1].type == MissionResult.ACCEPTED
+        assert server.personality.missions.count(0) == 2
+
+
+def test_second_partner_refused_while_uploading():
+    for personality, want in (("px4", MissionResult.ERROR), ("ardupilot", MissionResult.DENIED)):
+        server = offline_server(personality=personality)
+        wire, other = Wire(), Wire()
+        other.tx = mavlink.MAVLink(None, srcSystem=200, srcComponent=1)
+        send(server, wire, mavlink.MAVLink_mission_count_message(1, 1, 2, 0))
+        mark = len(server.links[0].ep.sent)
+        send(server, other, mavlink.MAVLink_mission_count_message(1, 1, 1, 0))
+        (ack,) = sent(server, kind="MISSION_ACK", since=mark)
+        assert ack.type == want and (ack.target_system, ack.target_component) == (200, 1)
+
+
+def test_retry_then_timeout_abandons_the_upload():
+    for personality in ("px4", "ardupilot"):
+        server = offline_server(personality=personality)
+        wire = Wire()
+        rules = server.personality.mission_rules
+        send(server, wire, mavlink.MAVLink_mission_count_message(1, 1, 2, 0))
+        x = server._xfer
+        mark = len(server.links[0].ep.sent)
+        server._mission_housekeeping(x.last_sent + rules.retry_s + 0.01)  # one retry
+        reqs = sent(server, kind="MISSION_REQUEST_INT", since=mark)
+        assert [r.seq for r in reqs] == [0]
+        server._mission_housekeeping(x.last_recv + rules.timeout_s + 0.01)
+        assert server._xfer is None
+        acks = sent(server, kind="MISSION_ACK", since=mark)
+        assert [a.type for a in acks] == ([MissionResult.OPERATION_CANCELLED] if personality == "ardupilot" else [])
+        assert server.personality.missions.count(0) == 0
+
+
+def test_set_current_and_capabilities():
+    server = offline_server()
+    wire = Wire()
+    assert upload(server, wire, [item(0, 22), item(1), item(2)]) == MissionResult.ACCEPTED
+    mark = len(server.links[0].ep.sent)
+    send(server, wire, mavlink.MAVLink_mission_set_current_message(1, 1, 2))
+    cur = sent(server, kind="MISSION_CURRENT", since=mark)
+    assert cur and cur[-1].seq == 2 and cur[-1].total == 3
+    send(server, wire, mavlink.MAVLink_mission_set_current_message(1, 1, 7))  # not in the list: unchanged
+    assert server.personality.missions.current == 2
+    caps = server._autopilot_version().capabilities
+    for bit in (mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT, mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE,
+                mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY):
+        assert caps & bit
