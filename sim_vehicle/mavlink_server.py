@@ -33,7 +33,8 @@ what reference/mavlink-notes.md ("Checklist for the emulator") asks of a vehicle
   in OFFBOARD/GUIDED, setpoints from a second (sysid, compid) are refused (STATUSTEXT once). A setpoint that ignores thrust
   (bit 64) is not a setpoint (PX4 PR #27627).
 - Missions: the mission, fence and rally plans over the mission protocol, AUTO.MISSION / AUTO,
-  the geofence and MAV_CMD_INJECT_FAILURE (sim_vehicle/mission_protocol.py and what it uses).
+  the geofence and MAV_CMD_INJECT_FAILURE (sim_vehicle/mission_protocol.py and what it uses);
+  MANUAL_CONTROL sticks for POSCTL / ALTCTL (ArduPilot LOITER / ALT_HOLD; manual_protocol.py).
 - Time: real time paces control periods on absolute monotonic deadlines (period / speed) and
   never replays missed time in bursts: after a stall the owed periods run in one-period sub-steps
   (physics follows real time on the last command) with telemetry for the newest only, counted as
@@ -60,6 +61,7 @@ from link.transport import MavEndpoint, mavlink
 from sim_vehicle import streams
 from sim_vehicle.command_protocol import CommandProtocol
 from sim_vehicle.mavftp import ftp_reply
+from sim_vehicle.manual_protocol import MANUAL_HANDLERS
 from sim_vehicle.mission_protocol import MISSION_HANDLERS, MissionProtocol
 from sim_vehicle.pacing import Pacer
 from sim_vehicle.px4_streams import PX4_NORMAL_RATES_HZ, PX4_ONBOARD_RATES_HZ, Px4StreamSchedule
@@ -662,6 +664,7 @@ _HANDLERS: dict[str, Callable[[SimServer, _Link, object], None]] = {
     "PING": SimServer._on_ping,
     "TIMESYNC": SimServer._on_timesync,
     **MISSION_HANDLERS,
+    **MANUAL_HANDLERS,
 }
 
 

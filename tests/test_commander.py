@@ -65,7 +65,9 @@ def test_mode_from_do_set_mode_params():
     assert FlightMode.from_main_sub(4, 6) is FlightMode.LAND
     assert FlightMode.from_main_sub(4, 2) is FlightMode.TAKEOFF
     assert FlightMode.from_main_sub(4, 4) is FlightMode.MISSION
-    assert FlightMode.from_main_sub(3, 0) is None
+    assert FlightMode.from_main_sub(3, 0) is FlightMode.POSCTL
+    assert FlightMode.from_main_sub(2, 0) is FlightMode.ALTCTL
+    assert FlightMode.from_main_sub(1, 0) is None  # MANUAL: not flown
     assert FlightMode.from_main_sub(math.nan, 0) is None
     assert FlightMode.from_main_sub(6.5, 0) is None
     with pytest.raises(ValueError):

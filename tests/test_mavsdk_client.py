@@ -209,3 +209,53 @@ async def test_mavsdk_uploads_and_flies_a_mission_then_geofence_and_failure_plug
         for s in subs:
             await s.close()
         await server.stop()
+
+
+@pytest.mark.realtime
+async def test_mavsdk_manual_control_flies_position_mode():
+    """MAVSDK's ManualControl plugin (its manual_control example's calls): sticks streamed,
+    start_position_control (POSCTL) accepted once they flow, forward stick flies north, and
+    stopping the sticks is PX4's manual-control-loss failsafe (Return)."""
+    from mavsdk.asyncio.plugins.manual_control import ManualControlAsync
+
+    server = SimServer(SimServerConfig(mavlink_url="udpin:127.0.0.1:0", speed=SPEED))
+    await server.start()
+    port = server.local_addresses[0][1]
+    subs = []
+    try:
+        cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+        async with Mavsdk(cfg) as m:
+            await m.add_any_connection(f"udpout://127.0.0.1:{port}")
+            system = await m.first_autopilot(timeout_s=10.0)
+            assert system is not None
+            tel, action, manual = TelemetryAsync(system), ActionAsync(system), ManualControlAsync(system)
+            mode = Latest(tel.subscribe_flight_mode())
+            armed = Latest(tel.subscribe_armed())
+            subs += [mode, armed]
+            await armed.until(lambda v: v is False, what="disarmed")
+            await action.set_takeoff_altitude(1.5)
+            await action.arm()
+            await action.takeoff()
+            await mode.until(lambda v: v == FlightMode.HOLD, timeout=20.0, what="HOLD after take-off")
+
+            async def sticks(x, seconds):
+                end = asyncio.get_running_loop().time() + seconds
+                while asyncio.get_running_loop().time() < end:
+                    await manual.set_manual_control_input(x, 0.0, 0.5, 0.0)
+                    await asyncio.sleep(0.05)
+
+            await sticks(0.0, 0.3)
+            await manual.start_position_control()
+            await mode.until(lambda v: v == FlightMode.POSCTL, timeout=5.0, what="POSCTL")
+            x0 = server.vehicle.truth().x_m
+            await sticks(1.0, 2.0)
+            assert server.vehicle.truth().x_m - x0 > 1.0
+            await sticks(0.0, 1.0)
+            await mode.until(lambda v: v == FlightMode.RETURN_TO_LAUNCH, timeout=5.0, what="RTL after the sticks stop")
+            for s in subs:
+                await s.close()
+            subs.clear()
+    finally:
+        for s in subs:
+            await s.close()
+        await server.stop()

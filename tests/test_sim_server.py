@@ -202,10 +202,12 @@ async def test_do_set_mode_offboard_needs_a_setpoint_stream():
         assert hb.custom_mode == OFFBOARD
         ack = await client.command(176, 1.0, 4.0, 3.0)  # MAVSDK's Offboard.stop(): Hold
         assert ack.result == R.MAV_RESULT_ACCEPTED and server.commander.mode is FlightMode.HOLD
-        for bad in ((1.0, 3.0, 0.0), (1.0, NAN, 0.0)):  # POSCTL, NaN
+        for bad in ((1.0, 1.0, 0.0), (1.0, NAN, 0.0)):  # MANUAL, NaN
             assert (await client.command(176, *bad)).result == R.MAV_RESULT_DENIED
-        # AUTO.MISSION without a mission uploaded (tests/test_mission_flight.py flies one)
-        assert (await client.command(176, 1.0, 4.0, 4.0)).result == R.MAV_RESULT_TEMPORARILY_REJECTED
+        # AUTO.MISSION without a mission uploaded (tests/test_mission_flight.py flies one), POSCTL
+        # without MANUAL_CONTROL sticks (tests/test_manual_control.py)
+        for later in ((1.0, 4.0, 4.0), (1.0, 3.0, 0.0)):
+            assert (await client.command(176, *later)).result == R.MAV_RESULT_TEMPORARILY_REJECTED
     finally:
         await teardown(server, client)
 

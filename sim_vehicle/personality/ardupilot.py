@@ -58,6 +58,7 @@ from link.wire.frames import euler_to_quaternion, quaternion_to_euler
 from link.wire.modes import CopterMode
 from sim_vehicle.autopilot import NO_DESCEND_ALT_M, AutopilotConfig, PositionTarget, ardupilot_return_altitude
 from sim_vehicle.geofence import FenceLimits
+from sim_vehicle.manual_control import Sticks
 from sim_vehicle.mission_executor import ExecutorConfig
 from sim_vehicle.mission_items import ARDUPILOT_RULES
 from sim_vehicle.param_table import C_CAST, Apply, ParameterTable, ParamSpec, ParamType, ardupilot_parameter_specs
@@ -104,6 +105,7 @@ _SR_PARAMS = {2: "SR0_EXT_STAT", 6: "SR0_POSITION", 10: "SR0_EXTRA1", 11: "SR0_E
 
 _G_HOLD, _G_ANGLE, _G_TIMEOUT, _G_POS, _G_TAKEOFF = 0, 1, 2, 3, 4  # GUIDED sub-states
 _TAKEOFF_DONE_M = 0.1  # GUIDED's take-off is complete this close below its altitude (m)
+_RC_OVERRIDE_S = 3.0  # RC_OVERRIDE_TIME: MANUAL_CONTROL overrides the sticks this long (s)
 
 
 class GuidedTarget:
@@ -624,8 +626,11 @@ class ArduPilotPersonality(Personality):
         g = self.guided
         self._advance_spool(armed, mode is CopterMode.GUIDED and g.state != _G_HOLD and g.value > 0.0)
         ap_mode = FlightMode.OFFBOARD  # the Autopilot idles and forgets its capture
+        manual = self._manual_target(mode, est) if armed else None
         if armed:
-            if mode is CopterMode.LOITER:
+            if manual is not None:
+                pass  # ALT_HOLD, or LOITER with sticks: flown as an external target below
+            elif mode is CopterMode.LOITER:
                 ap_mode = FlightMode.HOLD
             elif mode is CopterMode.LAND:
                 ap_mode = FlightMode.LAND
@@ -656,7 +661,10 @@ class ArduPilotPersonality(Personality):
             self.leave_mission()
         flying_target = armed and mode is CopterMode.GUIDED and g.state == _G_POS
         want = g.target if flying_target else None
+        if manual is not None:
+            flying_target, want = True, manual
         ap = self.autopilot
+        ap.targets_take_off = manual is not None  # GUIDED leaves the ground only by NAV_TAKEOFF
         if ap.target is not want:
             ap.set_target(want)
         out = ap.update(ap_mode, est, self.dt_s, armed=armed, landed=c.landed,
@@ -672,6 +680,16 @@ class ArduPilotPersonality(Personality):
         else:
             v.set_motors_idle()
             self.thrust_cmd = 0.0
+
+    def _manual_target(self, mode: CopterMode, est: "StateEstimate") -> PositionTarget | None:
+        """ALT_HOLD always flies the sticks (centred when none came: hold the altitude); LOITER
+        flies them while MANUAL_CONTROL is fresh (RC_OVERRIDE_TIME, 3 s), else holds position."""
+        fresh = self.vehicle.t_s - self.sticks.t_s <= _RC_OVERRIDE_S
+        if mode is CopterMode.ALT_HOLD:
+            return self.stick_target(True, est, None if fresh else Sticks())
+        if mode is CopterMode.LOITER and fresh:
+            return self.stick_target(False, est)
+        return None
 
     def _guided_target_timeout(self, est: "StateEstimate", t_s: float) -> None:
         """GUID_TIMEOUT for velocity / acceleration targets (mode_guided.cpp: "stop" once no

@@ -42,7 +42,7 @@ __all__ = ["CopterMode", "CopterConfig", "CopterCommander", "PREARM_NEED_POSITIO
 
 # The modes the emulator flies.
 _COPTER_FLOWN = frozenset({CopterMode.STABILIZE, CopterMode.GUIDED, CopterMode.LOITER, CopterMode.RTL,
-                           CopterMode.LAND, CopterMode.AUTO})
+                           CopterMode.LAND, CopterMode.AUTO, CopterMode.ALT_HOLD})
 _COPTER_NEEDS_POSITION = frozenset({CopterMode.GUIDED, CopterMode.LOITER, CopterMode.RTL, CopterMode.AUTO})
 # AUTO arms only with AUTO_OPTIONS bit 0 (default 0: not armable)
 _COPTER_NOT_ARMABLE = frozenset({CopterMode.LAND, CopterMode.RTL, CopterMode.AUTO})

@@ -31,6 +31,8 @@ class FlightMode(enum.Enum):
     RTL = (Px4MainMode.AUTO, Px4AutoSubMode.RTL)
     OFFBOARD = (Px4MainMode.OFFBOARD, Px4AutoSubMode.NONE)
     MISSION = (Px4MainMode.AUTO, Px4AutoSubMode.MISSION)
+    POSCTL = (Px4MainMode.POSCTL, Px4AutoSubMode.NONE)  # flown on MANUAL_CONTROL sticks
+    ALTCTL = (Px4MainMode.ALTCTL, Px4AutoSubMode.NONE)
 
     @property
     def main(self) -> int:
@@ -53,6 +55,10 @@ class FlightMode(enum.Enum):
         m = int(main)
         if m == Px4MainMode.OFFBOARD:
             return cls.OFFBOARD
+        if m == Px4MainMode.POSCTL:
+            return cls.POSCTL
+        if m == Px4MainMode.ALTCTL:
+            return cls.ALTCTL
         if m != Px4MainMode.AUTO:
             return None
         if not (isinstance(sub, (int, float)) and math.isfinite(sub) and sub == int(sub)):

@@ -13,6 +13,7 @@ from link.transport import mavlink
 from sim_vehicle.failure_injection import FailedMotorsMixer, FailureInjector
 from sim_vehicle.geofence import FenceLimits, Geofence
 from sim_vehicle.gps import geodetic_to_ned
+from sim_vehicle.manual_control import Sticks, StickConfig, altitude_mode_target, position_mode_target
 from sim_vehicle.mission_executor import ExecutorConfig, MissionExecutor
 from sim_vehicle.mission_items import PX4_RULES, RELATIVE_FRAMES, MissionItem, MissionRules, MissionStore, MissionType
 from sim_vehicle.personality.common import CommandResult, FlightMode, Severity
@@ -43,6 +44,27 @@ class MissionSupport:
         self.failures = FailureInjector()
         self._bat_saved: float | None = None
         self._in_mission = False
+        self.sticks = Sticks()  # the newest MANUAL_CONTROL (centred, never received, at boot)
+
+    # ---- manual control ---------------------------------------------------------------------
+    def manual_input(self, sticks: Sticks) -> None:
+        """A MANUAL_CONTROL (valid): the sticks the manual modes fly."""
+        self.sticks = sticks
+        self.commander.manual_t_s = sticks.t_s
+
+    def stick_config(self) -> StickConfig:
+        """Stick limits: the Autopilot's target speeds and tilt (the Mambo's, not a 2 kg quad's)."""
+        a = self.autopilot.config
+        return StickConfig(max_xy_speed_m_s=a.target_xy_speed_m_s, max_up_m_s=a.target_up_speed_m_s,
+                           max_down_m_s=a.target_down_speed_m_s, max_tilt_rad=a.max_tilt_rad)
+
+    def stick_target(self, altitude_mode: bool, est: "StateEstimate", sticks: Sticks | None = None):
+        """The PositionTarget of the manual position (or altitude) mode from the sticks."""
+        s = self.sticks if sticks is None else sticks
+        yaw = est.yaw_rad if math.isfinite(est.yaw_rad) else 0.0
+        if altitude_mode:
+            return altitude_mode_target(s, yaw, self.config.vehicle.gravity_m_s2, self.stick_config())
+        return position_mode_target(s, yaw, self.stick_config())
 
     def executor_config(self) -> ExecutorConfig:
         """How this autopilot flies a mission (its parameters)."""

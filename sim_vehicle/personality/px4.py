@@ -469,6 +469,10 @@ class Px4Personality(Personality):
             ap_mode = self.fly_mission(est)  # the mission's item as a TAKEOFF/HOLD/LAND/RTL
         elif self._in_mission:
             self.leave_mission()
+        if mode is FlightMode.POSCTL or mode is FlightMode.ALTCTL:
+            # the sticks as a velocity (ALTCTL: tilt) target, flown as an external target
+            self.autopilot.set_target(self.stick_target(mode is FlightMode.ALTCTL, est))
+            ap_mode = FlightMode.OFFBOARD
         out = self.autopilot.update(ap_mode, est, self.dt_s, armed=armed, landed=c.landed,
                                     ground_contact=c.ground_contact, mass_kg=self.mass_kg)
         if mode is FlightMode.OFFBOARD and sp.kind == "position":

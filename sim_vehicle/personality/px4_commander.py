@@ -66,6 +66,7 @@ OBL_ACTIONS = (OBL_ACTION_POSITION, OBL_ACTION_RTL, OBL_ACTION_LAND, OBL_ACTION_
 _OBL_MODE = {OBL_ACTION_POSITION: FlightMode.RTL, OBL_ACTION_RTL: FlightMode.RTL,
              OBL_ACTION_LAND: FlightMode.LAND, OBL_ACTION_HOLD: FlightMode.HOLD}
 _OBL_TEXT = {FlightMode.RTL: "returning", FlightMode.LAND: "landing", FlightMode.HOLD: "holding"}
+_MANUAL_MODES = (FlightMode.POSCTL, FlightMode.ALTCTL)
 # modes that prevent arming or are take-off: never the mode after a disarm
 _NOT_AFTER_DISARM = (FlightMode.LAND, FlightMode.RTL, FlightMode.TAKEOFF)
 
@@ -87,6 +88,8 @@ class CommanderConfig:
     hover_thrust_norm [MPC_THR_HOVER]: normalised hover thrust of the empty vehicle (0..1).
     px4_mode_after_disarm: PX4's mode after a disarm (the user's last arming-capable mode) instead
         of HOLD (module docstring).
+    rc_loss_timeout_s [COM_RC_LOSS_T]: POSCTL / ALTCTL need a MANUAL_CONTROL within this long;
+        armed, its loss is the NAV_RCL_ACT failsafe (PX4's default 2: Return).
     """
 
     offboard_loss_timeout_s: float = 1.0
@@ -106,10 +109,11 @@ class CommanderConfig:
     landed_s: float = 0.30
     hover_thrust_norm: float = 0.5
     px4_mode_after_disarm: bool = False
+    rc_loss_timeout_s: float = 0.5
 
     def __post_init__(self) -> None:
         for name in (
-            "offboard_loss_timeout_s", "proof_of_life_s", "min_stream_rate_hz", "takeoff_alt_m",
+            "offboard_loss_timeout_s", "proof_of_life_s", "min_stream_rate_hz", "takeoff_alt_m", "rc_loss_timeout_s",
             "takeoff_tolerance_m", "land_vz_max_m_s", "land_rot_max_rad_s", "land_low_thrust_frac",
             "near_ground_alt_m", "hover_thrust_norm",
         ):
@@ -142,7 +146,7 @@ class Commander(CommanderBase):
 
     __slots__ = (
         "maybe_landed", "_sp_times", "_sp_n", "_gc_since", "_ml_since", "_t", "_mode_after_disarm",
-        "takeoff_target_m", "mission_available",
+        "takeoff_target_m", "mission_available", "manual_t_s",
     )
 
     config_type = CommanderConfig
@@ -162,6 +166,7 @@ class Commander(CommanderBase):
         self.takeoff_target_m: float | None = None
         # a mission is stored (AUTO.MISSION needs one: the personality keeps this up to date)
         self.mission_available = False
+        self.manual_t_s = -math.inf  # sim time of the newest MANUAL_CONTROL (POSCTL / ALTCTL need one)
 
     # ---- derived wire values ------------------------------------------------------------
     @property
@@ -215,7 +220,13 @@ class Commander(CommanderBase):
             return "no offboard setpoint stream"
         if self.mode is FlightMode.MISSION and not self.mission_available:
             return "no valid mission"
+        if self.mode in _MANUAL_MODES and not self.manual_ok(t_s):
+            return "no manual control input"
         return ""
+
+    def manual_ok(self, t_s: float) -> bool:
+        """A MANUAL_CONTROL arrived within COM_RC_LOSS_T."""
+        return t_s - self.manual_t_s <= self.config.rc_loss_timeout_s + EPS
 
     def request_mode(self, t_s: float, mode: FlightMode | None) -> CommandOutcome:
         """Switch mode (DO_SET_MODE). None (an unsupported mode) -> DENIED."""
@@ -229,6 +240,9 @@ class Commander(CommanderBase):
             reason = "no offboard setpoint stream"
             self._event(t_s, Severity.WARNING, "Offboard not available: no setpoints")
             return CommandOutcome(CommandResult.TEMPORARILY_REJECTED, reason)
+        if mode in _MANUAL_MODES and not self.manual_ok(t_s):
+            self._event(t_s, Severity.WARNING, f"{mode.name} not available: no manual control input")
+            return CommandOutcome(CommandResult.TEMPORARILY_REJECTED, "no manual control input")
         if mode is FlightMode.MISSION and not self.mission_available:
             self._event(t_s, Severity.WARNING, "Mission mode not available: no valid mission")
             return CommandOutcome(CommandResult.TEMPORARILY_REJECTED, "no valid mission")
@@ -327,6 +341,10 @@ class Commander(CommanderBase):
             elif not c.px4_mode_after_disarm:
                 self._set_mode(t_s, FlightMode.HOLD)
             # else PX4: no failsafe action while disarmed (framework.cpp: Action::None), OFFBOARD stays
+        # Manual control loss in POSCTL / ALTCTL: NAV_RCL_ACT (2, Return), not deferred here.
+        if self.mode in _MANUAL_MODES and self.armed and not self.manual_ok(t_s):
+            self._set_mode(t_s, FlightMode.RTL, failsafe=True)
+            self._event(t_s, Severity.CRITICAL, "Failsafe: manual control lost, returning")
         if not self.armed:
             self._set_landed(t_s, True)
             self.landed_state = LandedState.ON_GROUND
