@@ -8,8 +8,7 @@ from link.transport import mavlink
 from link.wire.modes import CopterMode
 from sim_vehicle.personality.common import CommandResult, FlightMode
 from tests.offline_server import offline_server
-from tests.test_mission_flight import cmd
-from tests.test_mission_protocol import Wire
+from tests.test_mission_protocol import Wire, cmd
 
 DT = 0.005
 
@@ -37,7 +36,8 @@ def test_px4_posctl_needs_sticks_climbs_flies_holds_and_fails_safe_when_they_sto
     fly_sticks(server, wire, 0.2)
     assert cmd(server, 176, 1, 3, 0) is CommandResult.ACCEPTED
     assert server.commander.mode is FlightMode.POSCTL
-    assert server.personality.heartbeat().custom_mode == 3 << 16
+    hb = server.personality.heartbeat()
+    assert hb.custom_mode == 3 << 16 and hb.base_mode & mavlink.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
     assert cmd(server, 400, 1.0) is CommandResult.ACCEPTED
     fly_sticks(server, wire, 2.0)  # throttle centred: stays on the ground
     assert server.vehicle.truth().h_m < 0.05

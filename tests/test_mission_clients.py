@@ -175,3 +175,50 @@ async def test_mavproxy_wp_load_list_clear(tmp_path, personality):
     finally:
         await mp.close()
         await server.stop()
+
+
+def _qgc_connect(port):
+    """What QGroundControl does on connect, as a script: each answer must come (no timeout)."""
+    c = _client(port)
+    mav = c.mav
+    # AUTOPILOT_VERSION (capabilities decide MISSION_INT), PROTOCOL_VERSION and component metadata
+    # (a clean DENIED is fine), then all parameters, then the three plans, then home
+    mav.command_long_send(1, 1, 512, 0, 148, 0, 0, 0, 0, 0, 0)
+    ver = c.recv_match(type="AUTOPILOT_VERSION", blocking=True, timeout=5)
+    assert ver is not None and ver.capabilities & mavutil.mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+    for mid in (300, 397):
+        mav.command_long_send(1, 1, 512, 0, mid, 0, 0, 0, 0, 0, 0)
+        ack = c.recv_match(type="COMMAND_ACK", blocking=True, timeout=5)
+        assert ack is not None and ack.command == 512
+    mav.param_request_list_send(1, 1)
+    seen, total = set(), None
+    deadline = time.monotonic() + 20
+    while (total is None or len(seen) < total) and time.monotonic() < deadline:
+        p = c.recv_match(type="PARAM_VALUE", blocking=True, timeout=2)
+        if p is not None:
+            seen.add(p.param_index)
+            total = p.param_count
+    assert total and len(seen) == total, (len(seen), total)
+    counts = [len(_download(c, t)) for t in (0, 1, 2)]
+    assert counts == [0, 0, 0]
+    mav.command_long_send(1, 1, 512, 0, 242, 0, 0, 0, 0, 0, 0)
+    assert c.recv_match(type="HOME_POSITION", blocking=True, timeout=5) is not None
+    kinds = set()
+    deadline = time.monotonic() + 5
+    while time.monotonic() < deadline and not {"GPS_RAW_INT", "SYS_STATUS", "VFR_HUD", "BATTERY_STATUS",
+                                               "GLOBAL_POSITION_INT", "MISSION_CURRENT"} <= kinds:
+        m = c.recv_match(blocking=True, timeout=1)
+        if m is not None:
+            kinds.add(m.get_type())
+    assert {"GPS_RAW_INT", "SYS_STATUS", "VFR_HUD", "BATTERY_STATUS", "GLOBAL_POSITION_INT",
+            "MISSION_CURRENT"} <= kinds, kinds
+    c.close()
+
+
+async def test_qgc_like_connect_sequence_on_the_gcs_link_completes():
+    server = SimServer(SimServerConfig(mavlink_url="udpin:127.0.0.1:0", gcs_url="udpin:127.0.0.1:0"))
+    await server.start()
+    try:
+        await asyncio.to_thread(_qgc_connect, server.local_addresses[1][1])
+    finally:
+        await server.stop()

@@ -7,13 +7,12 @@ import math
 
 import pytest
 
-from link.transport import mavlink
 from link.wire.modes import CopterMode
 from sim_vehicle.gps import ned_to_geodetic
 from sim_vehicle.mission_items import MissionResult
 from sim_vehicle.personality.common import CommandResult, FlightMode
-from tests.offline_server import FakeMsg, offline_server
-from tests.test_mission_protocol import Wire, item, upload
+from tests.offline_server import offline_server
+from tests.test_mission_protocol import Wire, cmd, item, upload
 
 HOME = (47.397742, 8.545594, 488.0)
 DT = 0.005
@@ -22,14 +21,6 @@ DT = 0.005
 def at(x, y):
     lat, lon, _ = ned_to_geodetic(x, y, 0.0, *HOME)
     return lat, lon
-
-
-def cmd(server, command, *p):
-    link = server.links[0]
-    n = len(link.ep.sent)
-    server._command(link, FakeMsg(), command, tuple(p) + (math.nan,) * (7 - len(p)))
-    ack = next(m for m in link.ep.sent[n:] if m.get_type() == "COMMAND_ACK")
-    return CommandResult(ack.result)
 
 
 def fly(server, seconds, until=None):

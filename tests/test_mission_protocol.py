@@ -8,7 +8,8 @@ import pytest
 
 from link.transport import mavlink
 from sim_vehicle.mission_items import MissionResult
-from tests.offline_server import offline_server
+from sim_vehicle.personality.common import CommandResult
+from tests.offline_server import FakeMsg, offline_server
 
 GCS = (255, 190)
 LAT0, LON0 = 47.397742, 8.545594
@@ -70,6 +71,14 @@ def download(server, wire, mission_type=0, legacy=False):
         got.append(it)
     send(server, wire, mavlink.MAVLink_mission_ack_message(1, 1, 0, mission_type))
     return got
+
+
+def cmd(server, command, *p):
+    """A COMMAND_LONG from the GCS; its MAV_RESULT."""
+    link = server.links[0]
+    n = len(link.ep.sent)
+    server._command(link, FakeMsg(), command, tuple(p) + (math.nan,) * (7 - len(p)))
+    return CommandResult(next(m for m in link.ep.sent[n:] if m.get_type() == "COMMAND_ACK").result)
 
 
 def fence_items():
@@ -208,3 +217,32 @@ def test_set_current_and_capabilities():
     for bit in (mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT, mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE,
                 mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY):
         assert caps & bit
+
+
+@pytest.mark.parametrize("personality", ["px4", "ardupilot"])
+def test_wrong_type_item_nan_speed_and_bad_current_change_nothing(personality):
+    server = offline_server(personality=personality)
+    wire = Wire()
+    assert upload(server, wire, [item(0, 22), item(1), item(2)]) == MissionResult.ACCEPTED
+    before = server.personality.missions.items(0)
+    # an item of another plan inside a mission upload: ERROR, the upload goes on and completes
+    mark = len(server.links[0].ep.sent)
+    send(server, wire, mavlink.MAVLink_mission_count_message(1, 1, 2, 0))
+    send(server, wire, item(0, 5100, mission_type=2))
+    assert [a.type for a in sent(server, kind="MISSION_ACK", since=mark)] == [MissionResult.ERROR]
+    send(server, wire, item(0, 22))
+    send(server, wire, item(1))
+    assert sent(server, kind="MISSION_ACK")[-1].type == MissionResult.ACCEPTED
+    assert server.personality.missions.count(0) == 2
+    assert upload(server, wire, [item(0, 22), item(1), item(2)]) == MissionResult.ACCEPTED
+    before = server.personality.missions.items(0)
+    # DO_CHANGE_SPEED with a NaN speed
+    bad = mavlink.MAVLink_mission_item_int_message(1, 1, 1, 2, 178, 0, 1, 1.0, math.nan, -1.0, 0.0, 0, 0, 0.0, 0)
+    assert upload(server, wire, [item(0, 22), bad]) == MissionResult.INVALID_PARAM2
+    assert server.personality.missions.items(0) == before
+    # a current item out of range: refused, the current one kept
+    server.personality.set_mission_current(1)
+    assert cmd(server, 224, 9.0) is CommandResult.DENIED
+    assert cmd(server, 224, math.nan) is CommandResult.DENIED
+    assert server.personality.missions.current == 1
+    assert cmd(server, 224, 2.0) is CommandResult.ACCEPTED and server.personality.missions.current == 2

@@ -267,6 +267,11 @@ class Px4Personality(Personality):
         base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
         if c.mode is FlightMode.OFFBOARD:
             base |= mavlink.MAV_MODE_FLAG_GUIDED_ENABLED
+        elif c.mode is FlightMode.POSCTL or c.mode is FlightMode.ALTCTL:
+            # PX4 get_mavlink_mode_state: manual input; POSCTL also position-guided
+            base |= mavlink.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
+            if c.mode is FlightMode.POSCTL:
+                base |= mavlink.MAV_MODE_FLAG_GUIDED_ENABLED
         else:
             base |= mavlink.MAV_MODE_FLAG_GUIDED_ENABLED | mavlink.MAV_MODE_FLAG_AUTO_ENABLED
         if c.armed:
