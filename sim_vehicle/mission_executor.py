@@ -19,7 +19,8 @@ Autopilot already flies, so the mission is as smooth (and as limited) as TAKEOFF
   first (its implicit take-off); ArduPilot refuses AUTO on the ground then (the personality).
 - Mission end (no land or RTL item): hold the last point, still in the mission mode (PX4
   "Mission finished, loitering"; ArduCopter's AUTO loiters). ``reached`` is the last item
-  completed (MISSION_ITEM_REACHED), ``current`` the one flown (MISSION_CURRENT).
+  completed and ``reached_log`` every completion in order (MISSION_ITEM_REACHED; a DO_JUMP is
+  not reported), ``current`` the one flown (MISSION_CURRENT).
 
 Pure: sim time in, Autopilot mode out; no MAVLink, no sockets.
 """
@@ -86,7 +87,8 @@ class MissionExecutor:
     resumes there). ``events`` collects (severity name, text) for STATUSTEXT; ``mode_request`` is
     a mode the personality should switch to (PX4's RTL item), taken by the personality."""
 
-    __slots__ = ("config", "ap", "to_local", "items", "current", "reached", "finished", "running", "events",
+    __slots__ = ("config", "ap", "to_local", "items", "current", "reached", "reached_log", "finished", "running",
+                 "events",
                  "mode_request", "landing", "_phase", "_t_hold", "_point", "_jumps", "_default_speed",
                  "_implicit")
 
@@ -98,6 +100,7 @@ class MissionExecutor:
         self.items: tuple[MissionItem, ...] = ()
         self.current = 0
         self.reached = -1
+        self.reached_log: list[int] = []  # items completed since the caller last emptied it, in order
         self.finished = False
         self.running = False
         self.events: list[tuple[str, str]] = []
@@ -119,6 +122,7 @@ class MissionExecutor:
         self.items = items
         self.current = max(current, self.config.first_seq) if items else 0
         self.reached = -1
+        self.reached_log.clear()
         self.finished = False
         self.running = False
         self.landing = False
@@ -203,10 +207,15 @@ class MissionExecutor:
                 yaw = math.radians(it.param4) if math.isfinite(it.param4) else _NAN
                 self.ap.set_hold_target(PositionTarget(x_m=px, y_m=py, z_m=-ph, yaw_rad=yaw))
 
-    def _advance(self) -> None:
-        """The current item is complete: report it and go to the next (or finish)."""
+    def _reach(self, seq: int) -> None:
+        self.reached = seq
+        self.reached_log.append(seq)
+
+    def _advance(self, report: bool = True) -> None:
+        """The current item is complete: report it (not a DO_JUMP) and go to the next (or finish)."""
         it = self._item()
-        self.reached = it.seq
+        if report:
+            self._reach(it.seq)
         nxt = self.current + 1
         if nxt >= len(self.items):
             self.finished = True
@@ -266,22 +275,22 @@ class MissionExecutor:
                     return FlightMode.HOLD
                 self._phase = "land"
             self.landing = True  # also once landed: the commander's landed-in-LAND disarm rule
-            if landed:
+            if landed and not self.finished:
                 self._point = (x, y, h)
-                self.reached = it.seq
+                self._reach(it.seq)
                 self.finished = True
                 return FlightMode.LAND
             return FlightMode.LAND
         if cmd == NAV_RTL:
             if self.config.rtl_switches_mode:
-                self.reached = it.seq
+                self._reach(it.seq)
                 self.finished = True
                 self.mode_request = FlightMode.RTL
                 return FlightMode.RTL
             self.landing = self.ap.rtl_phase == "land"
             if landed and self._phase == "rtl":
                 self.landing = True
-                self.reached = it.seq
+                self._reach(it.seq)
                 self.finished = True
                 self._point = (x, y, h)
                 return FlightMode.RTL
@@ -309,11 +318,10 @@ class MissionExecutor:
             left = self._jumps.setdefault(it.seq, int(repeat) if math.isfinite(repeat) else 0)
             if target is not None and self.config.first_seq <= target < len(self.items) and left != 0:
                 self._jumps[it.seq] = left - 1 if left > 0 else left
-                self.reached = it.seq
                 self.current = target
                 self._begin(None)
                 return None
-            self._advance()
+            self._advance(report=False)
             return None
         self._advance()  # a command the rules accept but nothing flies (none today)
         return None

@@ -388,12 +388,11 @@ class MissionProtocol:
             lk.ep.send(msg)
 
     def _mission_tick(self, t_s: float) -> None:
-        """After each control period: MISSION_ITEM_REACHED for a newly completed item, and
+        """After each control period: MISSION_ITEM_REACHED for each newly completed item, and
         MISSION_CURRENT at 1 Hz of sim time or at once when it changed."""
         if not self.links:
             return
-        reached = self.personality.mission_reached()
-        if reached != self._reached_sent and reached >= 0:
+        for reached in self.personality.pop_mission_reached():
             self._reached_sent = reached
             self._reached_repeats = 0
             msg = mavlink.MAVLink_mission_item_reached_message(reached)

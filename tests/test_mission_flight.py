@@ -51,6 +51,11 @@ def waypoints(first_seq=0):
             item(s + 4, 21, 6, 0.0, 0.0, 0.0)]
 
 
+def mavlink_item(seq, cmd, p1=0.0, p2=0.0):
+    """An item of frame MISSION (no position: DO_JUMP, DO_CHANGE_SPEED, ...)."""
+    return item(seq, cmd, 2, 0.0, 0.0, 0.0, p1=p1, p2=p2)
+
+
 def near_track(track, x, y, tol):
     return min(math.hypot(s[1] - x, s[2] - y) for s in track) < tol
 
@@ -197,3 +202,36 @@ def test_px4_motor_failure_stops_that_rotor_and_the_vehicle_comes_down():
     assert cmd(server, 420, 101, 0, 1) is CommandResult.ACCEPTED
     server.tick()
     assert server.vehicle.mixer.__class__.__name__ == "Mixer"
+
+
+def test_px4_rtl_item_switches_to_return_and_do_jump_repeats():
+    server = offline_server(record_events=True)
+    wire = Wire()
+    # take off, A, B, jump back to A once (A, B again), then RTL
+    mission = [item(0, 22, alt=2.0), item(1, 16, 6, *at(2.0, 0.0), 2.0, p2=0.3),
+               item(2, 16, 6, *at(2.0, 2.0), 2.0, p2=0.3),
+               mavlink_item(3, 177, p1=1.0, p2=1.0), item(4, 20, 2, 0.0, 0.0, 0.0)]
+    assert upload(server, wire, mission) == MissionResult.ACCEPTED
+    assert cmd(server, 300, 0.0, 0.0) is CommandResult.ACCEPTED  # MAV_CMD_MISSION_START
+    assert server.commander.mode is FlightMode.MISSION
+    assert cmd(server, 400, 1.0) is CommandResult.ACCEPTED
+    fly(server, 60.0, until=lambda: server.commander.mode is FlightMode.RTL)
+    assert server.commander.mode is FlightMode.RTL
+    assert reached(server) == [0, 1, 2, 1, 2, 4]  # the jump (3, not reported) flew 1 and 2 once more
+    track = fly(server, 120.0, until=lambda: not server.commander.armed)
+    assert not server.commander.armed and math.hypot(track[-1][1], track[-1][2]) < 0.3
+
+
+def test_px4_mission_without_takeoff_item_takes_off_to_mis_takeoff_alt_first():
+    server = offline_server()
+    wire = Wire()
+    assert upload(server, wire, [item(0, 16, 6, *at(2.0, 0.0), 1.5, p2=0.3)]) == MissionResult.ACCEPTED
+    assert cmd(server, 176, 1, 4, 4) is CommandResult.ACCEPTED
+    assert cmd(server, 400, 1.0) is CommandResult.ACCEPTED
+    track = fly(server, 30.0, until=lambda: server.personality.mission.finished)
+    climb = [s for s in track if s[3] < 0.9]
+    assert max(abs(s[1]) for s in climb) < 0.1  # straight up to MIS_TAKEOFF_ALT (1 m) first
+    assert server.personality.mission.finished and server.commander.mode is FlightMode.MISSION
+    fly(server, 3.0)
+    tr = server.vehicle.truth()
+    assert math.hypot(tr.x_m - 2.0, tr.y_m) < 0.3 and abs(tr.h_m - 1.5) < 0.2  # holds the last point

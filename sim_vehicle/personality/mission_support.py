@@ -111,7 +111,15 @@ class MissionSupport:
         self.mission.set_current(seq)
 
     def mission_reached(self) -> int:
+        """The last item completed (-1: none yet)."""
         return self.mission.reached
+
+    def pop_mission_reached(self) -> list[int]:
+        """The items completed since the last call, in order (each one MISSION_ITEM_REACHED)."""
+        log = self.mission.reached_log
+        out = log[:]
+        log.clear()
+        return out
 
     def mission_status(self) -> tuple[int, int, int, int]:
         """(seq, total, MISSION_STATE, mission_mode) of MISSION_CURRENT."""
