@@ -20,7 +20,8 @@ corrected eqs. 4-5, E4/E5); the result drives ``SimVehicle.set_attitude_target``
   measured vertical velocity and acceleration as PX4's FlightTaskAuto does (jerk-limited by
   ``land_jerk_m_s3``, MPC_JERK_AUTO): entering LAND while accelerating upward climbs first; once the land detector reports ground contact,
   the thrust ramps to zero over ``land_ramp_s`` so maybe-landed / landed can follow.
-- RTL (PX4 RTL::calculate_return_alt_from_cone_half_angle, cone 45 deg): climb to the return
+- RTL (PX4 RTL::calculate_return_alt_from_cone_half_angle, cone 45 deg; to home, or to what
+  ``rtl_destination`` chooses, e.g. the nearest rally point): climb to the return
   altitude (never down: ``rtl_return_alt_m`` far from home, less inside the RTL_MIN_DIST cone,
   twice the distance within NAV_ACC_RAD), fly home at ``rtl_speed_m_s``, descend at
   ``rtl_descend_speed_m_s`` to ``rtl_descend_alt_m`` if above it (RTL_DESCEND_ALT), hover
@@ -231,7 +232,7 @@ class Autopilot:
         "_x_ref", "_y_ref", "_h_ref", "_yaw_ref", "_vh_ref", "_ramp", "_from_takeoff",
         "_cos_floor", "_rtl_phase", "_rtl_alt", "_ah_ref", "_a_up", "_prev_vh", "_rtl_t",
         "return_altitude_rule", "targets_take_off", "_target", "_tgt", "_vx_ref", "_vy_ref", "_ff", "_xy_speed",
-        "_direct", "_takeoff_alt", "_hold_target", "_hold_fresh",
+        "_direct", "_takeoff_alt", "_hold_target", "_hold_fresh", "rtl_destination", "_rtl_dest",
     )
 
     def __init__(self, max_thrust_n: float, gravity_m_s2: float = 9.81,
@@ -250,6 +251,10 @@ class Autopilot:
         self._cos_floor = math.cos(self.config.tilt_floor_rad)
         # (x_m, y_m, h_m) -> return altitude (m above home); None = PX4's (return_altitude)
         self.return_altitude_rule: Callable[[float, float, float], float] | None = None
+        # (x_m, y_m) -> the (x, y) RTL returns to (NED m; None = home, 0/0): the nearest rally
+        # point or home (PX4 RTL_TYPE 0, ArduCopter with rally points)
+        self.rtl_destination: Callable[[float, float], tuple[float, float]] | None = None
+        self._rtl_dest = (0.0, 0.0)
         # whether a landed vehicle takes off for an external target that asks to (PX4 yes;
         # ArduPilot GUIDED no: it needs MAV_CMD_NAV_TAKEOFF)
         self.targets_take_off = True
@@ -405,8 +410,10 @@ class Autopilot:
         if mode is FlightMode.RTL:
             self._rtl_phase = "climb"
             self._rtl_t = 0.0
+            dest = self.rtl_destination(est.x_m, est.y_m) if self.rtl_destination is not None else (0.0, 0.0)
+            self._rtl_dest = dest if math.isfinite(dest[0]) and math.isfinite(dest[1]) else (0.0, 0.0)
             rule = self.return_altitude_rule or self.return_altitude
-            alt = rule(est.x_m, est.y_m, h)
+            alt = rule(est.x_m - self._rtl_dest[0], est.y_m - self._rtl_dest[1], h)  # the cone around the destination
             self._rtl_alt = alt if math.isfinite(alt) and alt >= h else h  # never descends to return
 
     def return_altitude(self, x_m: float, y_m: float, h_m: float) -> float:
@@ -462,14 +469,16 @@ class Autopilot:
                     self._rtl_phase = "return"
             else:
                 self._vh_ref = 0.0
-                d = math.hypot(self._x_ref, self._y_ref)
+                px, py = self._rtl_dest
+                ex, ey = self._x_ref - px, self._y_ref - py
+                d = math.hypot(ex, ey)
                 step = c.rtl_speed_m_s * dt
                 if d > step:
-                    self._x_ref -= self._x_ref / d * step
-                    self._y_ref -= self._y_ref / d * step
+                    self._x_ref -= ex / d * step
+                    self._y_ref -= ey / d * step
                 else:
-                    self._x_ref = self._y_ref = 0.0
-                    if math.hypot(est.x_m, est.y_m) < c.home_tol_m:
+                    self._x_ref, self._y_ref = px, py
+                    if math.hypot(est.x_m - px, est.y_m - py) < c.home_tol_m:
                         self._rtl_phase = "descend" if self._h_ref > c.rtl_descend_alt_m else "delay"
         elif mode is FlightMode.LAND or mode is FlightMode.RTL:
             # jerk-limited towards the descent at land_speed: decelerate at vertical_accel_m_s2

@@ -235,3 +235,26 @@ def test_px4_mission_without_takeoff_item_takes_off_to_mis_takeoff_alt_first():
     fly(server, 3.0)
     tr = server.vehicle.truth()
     assert math.hypot(tr.x_m - 2.0, tr.y_m) < 0.3 and abs(tr.h_m - 1.5) < 0.2  # holds the last point
+
+
+@pytest.mark.parametrize("personality", ["px4", "ardupilot"])
+def test_rtl_returns_to_the_nearest_rally_point(personality):
+    server = offline_server(personality=personality, arming_delay_s=0.0)
+    wire = Wire()
+    rally = [item(0, 5100, 6, *at(6.0, 3.0), 5.0, mission_type=2),
+             item(1, 5100, 6, *at(-20.0, 0.0), 5.0, mission_type=2)]
+    assert upload(server, wire, rally, 2) == MissionResult.ACCEPTED
+    if personality == "px4":
+        assert cmd(server, 22) is CommandResult.ACCEPTED
+        assert cmd(server, 400, 1.0) is CommandResult.ACCEPTED
+        fly(server, 10.0, until=lambda: server.commander.mode is FlightMode.HOLD)
+    else:
+        assert cmd(server, 176, 1, int(CopterMode.GUIDED)) is CommandResult.ACCEPTED
+        assert cmd(server, 400, 1.0) is CommandResult.ACCEPTED
+        assert cmd(server, 22, 0, 0, 0, 0, 0, 0, 1.0) is CommandResult.ACCEPTED
+        fly(server, 10.0, until=lambda: server.vehicle.truth().h_m > 0.95)
+    server.vehicle.place_in_air(6.0, 0.0, 1.0)  # 6 m from home, 3 m from the first rally point
+    assert cmd(server, 20) is CommandResult.ACCEPTED
+    track = fly(server, 200.0, until=lambda: not server.commander.armed)
+    assert not server.commander.armed and not server.vehicle.crashed
+    assert math.hypot(track[-1][1] - 6.0, track[-1][2] - 3.0) < 0.3  # landed at the rally point

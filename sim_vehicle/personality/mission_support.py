@@ -45,6 +45,19 @@ class MissionSupport:
         self._bat_saved: float | None = None
         self._in_mission = False
         self.sticks = Sticks()  # the newest MANUAL_CONTROL (centred, never received, at boot)
+        self.autopilot.rtl_destination = self.rtl_destination
+
+    def rtl_destination(self, x_m: float, y_m: float) -> tuple[float, float]:
+        """Where RTL returns from (x, y) (NED m): the nearest of home and the rally points (PX4
+        RTL_TYPE 0 "closest safe point"; ArduCopter with rally points, RALLY_INCL_HOME 1). Only
+        the horizontal point is used: the altitudes stay RTL's own."""
+        best, dist = (0.0, 0.0), math.hypot(x_m, y_m)
+        for it in self.missions.items(MissionType.RALLY):
+            px, py, _ = self.item_to_local(it)
+            d = math.hypot(x_m - px, y_m - py)
+            if d < dist:
+                best, dist = (px, py), d
+        return best
 
     # ---- manual control ---------------------------------------------------------------------
     def manual_input(self, sticks: Sticks) -> None:
