@@ -8,13 +8,21 @@ Supported (anything else UNSUPPORTED, nothing changes):
   streams do when vehicle_gps_position stops, and a vehicle flying a mode that needs a position
   (Hold, Mission, RTL; ArduPilot Loiter/Auto/RTL/Guided) lands (PX4 "no position" fallback,
   ArduPilot's EKF failsafe); OK (0) - back.
-- battery (unit 100): OFF (1) / WRONG (4) - the pack reads empty (remaining 0: the personality's
-  low-battery failsafe acts); OK (0) - the charge it had.
+- battery (unit 100): WRONG (4) - the pack reports a charge just below the critical threshold
+  (PX4's SYS_FAIL_BAT_LVL default, Critical: BAT_CRIT_THR), so the low-battery failsafe acts;
+  OFF (1) - BATTERY_STATUS stops (PX4: "stops publishing the battery status entirely"); OK (0) -
+  the true charge again.
 - motor (unit 101): OFF (1) - motor param3 (1..4; 0 = all, as PX4's failure injector numbers them)
   produces no thrust (:class:`FailedMotorsMixer` zeroes its command after the mixer, so the
-  vehicle loses control as it would); OK (0) - back.
+  vehicle loses control as it would); as PX4, only with CA_FAILURE_MODE = 1 (else accepted and
+  no effect, a STATUSTEXT says why); OK (0) - back.
 
-State only; the personality applies the effects (``gps_ok``, ``battery_empty``, ``motors_off``).
+PX4 answers UNSUPPORTED for rc_signal and mavlink_signal everywhere (its failure_injection docs),
+as the emulator does; GPS stuck / wrong and the sensor units, which PX4 accepts for simulators
+that apply them, are UNSUPPORTED here (nothing would apply them).
+
+State only; the personality applies the effects (``gps_ok``, ``battery_wrong``, ``battery_off``,
+``motors_off``).
 """
 
 from __future__ import annotations
@@ -34,15 +42,23 @@ TYPE_OK, TYPE_OFF, TYPE_WRONG = 0, 1, 4
 
 
 class FailureInjector:
-    """``enabled`` mirrors SYS_FAILURE_EN. ``gps_ok`` / ``battery_empty`` are the injected states."""
+    """``enabled`` mirrors SYS_FAILURE_EN, ``motor_failures_allowed`` CA_FAILURE_MODE; the rest
+    are the injected states."""
 
-    __slots__ = ("enabled", "gps_ok", "battery_empty", "motors_off")
+    __slots__ = ("enabled", "motor_failures_allowed", "gps_ok", "battery_wrong", "battery_off", "_motors_off")
 
     def __init__(self) -> None:
         self.enabled = False
+        self.motor_failures_allowed = False
         self.gps_ok = True
-        self.battery_empty = False
-        self.motors_off: frozenset[int] = frozenset()  # 0-based rotor indices with no thrust
+        self.battery_wrong = False
+        self.battery_off = False
+        self._motors_off: frozenset[int] = frozenset()  # 0-based rotor indices injected off
+
+    @property
+    def motors_off(self) -> frozenset[int]:
+        """The rotors (0-based) without thrust now: injected off, and CA_FAILURE_MODE allows it."""
+        return self._motors_off if self.motor_failures_allowed else frozenset()
 
     def inject(self, p: tuple, event: Callable[[Severity, str], None]) -> CommandResult:
         """MAV_CMD_INJECT_FAILURE with params ``p`` (param1..7); ``event(severity, text)``
@@ -60,19 +76,22 @@ class FailureInjector:
                   "Failure injection: GPS " + ("ok" if kind == 0 else "off"))
             return CommandResult.ACCEPTED
         if unit == UNIT_BATTERY and kind in (TYPE_OK, TYPE_OFF, TYPE_WRONG):
-            self.battery_empty = kind != TYPE_OK
-            event(Severity.WARNING if kind else Severity.INFO,
-                  "Failure injection: battery " + ("ok" if kind == 0 else "empty"))
+            self.battery_wrong, self.battery_off = kind == TYPE_WRONG, kind == TYPE_OFF
+            what = {TYPE_OK: "ok", TYPE_OFF: "off", TYPE_WRONG: "wrong (critical)"}[kind]
+            event(Severity.WARNING if kind else Severity.INFO, "Failure injection: battery " + what)
             return CommandResult.ACCEPTED
         if unit == UNIT_MOTOR and kind in (TYPE_OK, TYPE_OFF):
             inst = p[2] if math.isfinite(p[2]) else 0.0
             if inst != int(inst) or not 0 <= inst <= N_MOTORS:
                 return CommandResult.DENIED
             which = set(range(N_MOTORS)) if inst == 0 else {int(inst) - 1}
-            self.motors_off = frozenset(self.motors_off | which if kind == TYPE_OFF else self.motors_off - which)
+            off = self._motors_off
+            self._motors_off = frozenset(off | which if kind == TYPE_OFF else off - which)
             name = "all motors" if inst == 0 else f"motor {int(inst)}"
             event(Severity.WARNING if kind else Severity.INFO,
                   f"Failure injection: {name} " + ("ok" if kind == 0 else "off"))
+            if kind == TYPE_OFF and not self.motor_failures_allowed:
+                event(Severity.WARNING, "Motor failure has no effect: CA_FAILURE_MODE is 0")
             return CommandResult.ACCEPTED
         return CommandResult.UNSUPPORTED
 

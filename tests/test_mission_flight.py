@@ -151,6 +151,8 @@ def test_px4_failure_injection_needs_sys_failure_en_gps_off_lands():
     assert server.personality.failures.gps_ok
     assert server.params.set("SYS_FAILURE_EN", 1).ok
     assert cmd(server, 420, 31337, 1, 0) is CommandResult.UNSUPPORTED
+    assert cmd(server, 420, 104, 1, 0) is CommandResult.UNSUPPORTED  # rc_signal: PX4 rejects it too
+    assert cmd(server, 420, 105, 1, 0) is CommandResult.UNSUPPORTED  # mavlink_signal
     assert cmd(server, 22) is CommandResult.ACCEPTED
     assert cmd(server, 400, 1.0) is CommandResult.ACCEPTED
     fly(server, 10.0, until=lambda: server.commander.mode is FlightMode.HOLD)
@@ -167,20 +169,28 @@ def test_px4_failure_injection_needs_sys_failure_en_gps_off_lands():
     assert "GLOBAL_POSITION_INT" in {m.get_type() for m in server.links[0].ep.sent[mark:]}
 
 
-def test_px4_battery_failure_empties_the_pack_and_its_failsafe_acts():
+def test_px4_battery_failure_wrong_is_critical_and_off_stops_its_status():
     server = offline_server(record_events=True)
     assert server.params.set("SYS_FAILURE_EN", 1).ok
     assert server.params.set("COM_LOW_BAT_ACT", 2).ok
     assert cmd(server, 22) is CommandResult.ACCEPTED
     assert cmd(server, 400, 1.0) is CommandResult.ACCEPTED
     fly(server, 10.0, until=lambda: server.commander.mode is FlightMode.HOLD)
-    assert cmd(server, 420, 100, 1, 0) is CommandResult.ACCEPTED
+    assert cmd(server, 420, 100, 4, 0) is CommandResult.ACCEPTED  # wrong: just below BAT_CRIT_THR
     fly(server, 2.0)
-    assert server.personality.battery.remaining == 0.0 or server.personality.battery.remaining < 0.01
-    assert server.commander.mode is FlightMode.LAND
+    assert 0.05 < server.personality.battery.remaining < 0.07
+    assert server.commander.mode is FlightMode.LAND  # COM_LOW_BAT_ACT 2: land at critical
     assert cmd(server, 420, 100, 0, 0) is CommandResult.ACCEPTED
     fly(server, 0.5)
     assert server.personality.battery.remaining > 0.5
+    assert cmd(server, 420, 100, 1, 0) is CommandResult.ACCEPTED  # off: BATTERY_STATUS stops
+    mark = len(server.links[0].ep.sent)
+    fly(server, 2.0)
+    assert "BATTERY_STATUS" not in {m.get_type() for m in server.links[0].ep.sent[mark:]}
+    assert cmd(server, 420, 100, 0, 0) is CommandResult.ACCEPTED
+    mark = len(server.links[0].ep.sent)
+    fly(server, 2.0)
+    assert "BATTERY_STATUS" in {m.get_type() for m in server.links[0].ep.sent[mark:]}
 
 
 def test_ardupilot_has_no_inject_failure():
@@ -195,7 +205,11 @@ def test_px4_motor_failure_stops_that_rotor_and_the_vehicle_comes_down():
     assert cmd(server, 400, 1.0) is CommandResult.ACCEPTED
     fly(server, 10.0, until=lambda: server.commander.mode is FlightMode.HOLD)
     assert cmd(server, 420, 101, 1, 7) is CommandResult.DENIED  # no motor 7
-    assert cmd(server, 420, 101, 1, 1) is CommandResult.ACCEPTED  # motor 1 off
+    assert cmd(server, 420, 101, 1, 1) is CommandResult.ACCEPTED  # CA_FAILURE_MODE 0: no effect
+    fly(server, 1.0)
+    assert server.vehicle.rotor_commands_n[0] > 0.0 and server.commander.mode is FlightMode.HOLD
+    assert any("CA_FAILURE_MODE" in e.text for e in server.events)
+    assert server.params.set("CA_FAILURE_MODE", 1).ok  # now motor 1 stops
     track = fly(server, 5.0, until=lambda: server.vehicle.on_ground)
     assert server.vehicle.rotor_commands_n[0] == 0.0
     assert server.vehicle.on_ground and min(s[3] for s in track) < 0.05  # it could not stay up

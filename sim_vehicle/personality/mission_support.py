@@ -26,6 +26,7 @@ __all__ = ["MissionSupport", "MISSION_STATE"]
 # MISSION_STATE values (MISSION_CURRENT.mission_state)
 MISSION_STATE = {"none": 1, "not_started": 2, "active": 3, "paused": 4, "complete": 5}
 _NO_GPS = frozenset({mavlink.MAVLINK_MSG_ID_GPS_RAW_INT, mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT})
+_NO_BATTERY = frozenset({mavlink.MAVLINK_MSG_ID_BATTERY_STATUS})
 
 
 class MissionSupport:
@@ -197,16 +198,22 @@ class MissionSupport:
 
     # ---- failures and the fence, every period -------------------------------------------------
     def hidden_by_failures(self) -> frozenset[int]:
-        return _NO_GPS if not self.failures.gps_ok else frozenset()
+        f = self.failures
+        hidden = _NO_GPS if not f.gps_ok else frozenset()
+        return hidden | _NO_BATTERY if f.battery_off else hidden
+
+    def critical_battery_fraction(self) -> float:
+        """The remaining fraction at which this autopilot's battery is critical (PX4 BAT_CRIT_THR)."""
+        return 0.07
 
     def safety_checks(self, est: "StateEstimate") -> None:
         """Injected failures take effect; the fence is checked (armed in the air)."""
         f, b, c = self.failures, self.battery, self.commander
-        if f.battery_empty and self._bat_saved is None:
+        if f.battery_wrong and self._bat_saved is None:
             self._bat_saved = b.remaining
-            b.reset(0.0)
-        elif not f.battery_empty and self._bat_saved is not None:
-            b.reset(min(1.0, max(0.0, self._bat_saved)))
+            b.reset(max(0.0, self.critical_battery_fraction() - 0.01))
+        elif not f.battery_wrong and self._bat_saved is not None:
+            b.reset(min(1.0, max(0.0, self._bat_saved)))  # the true charge (the drain meanwhile is lost)
             self._bat_saved = None
             self.battery_level = 0
         v = self.vehicle

@@ -147,6 +147,7 @@ class Px4Personality(Personality):
             ParamSpec("GF_MAX_VER_DIST", R, self.gf_max_ver_m, 0.0, 10000.0, "m",
                       "Geofence: max altitude above home (0: off)"),
             ParamSpec("SYS_FAILURE_EN", I, 0, 0, 1, "", "Allow MAV_CMD_INJECT_FAILURE (1: enabled)"),
+            ParamSpec("CA_FAILURE_MODE", I, 0, 0, 1, "", "Allow motor failures to be injected (1: yes)"),
         ]
         return sim_specs + rtl + bat + mis + (self.attitude.specs() if self.attitude is not None else [])
 
@@ -169,6 +170,7 @@ class Px4Personality(Personality):
                                  ("GF_MAX_VER_DIST", "gf_max_ver_m", float)):
             table.bind(name, lambda v, attr=attr, conv=conv: (setattr(self, attr, conv(v)), self.reload_limits()))
         table.bind("SYS_FAILURE_EN", lambda v: setattr(self.failures, "enabled", bool(int(v))))
+        table.bind("CA_FAILURE_MODE", lambda v: setattr(self.failures, "motor_failures_allowed", bool(int(v))))
         for name, fld in (("RTL_RETURN_ALT", "rtl_return_alt_m"), ("RTL_DESCEND_ALT", "rtl_descend_alt_m"),
                           ("RTL_LAND_DELAY", "rtl_land_delay_s"), ("RTL_MIN_DIST", "rtl_min_dist_m")):
             table.bind(name, lambda v, fld=fld: self.autopilot.set_config(
@@ -225,6 +227,9 @@ class Px4Personality(Personality):
 
     def mission_mode_active(self) -> bool:
         return self.commander.mode is FlightMode.MISSION
+
+    def critical_battery_fraction(self) -> float:
+        return self.bat_thr[1]  # BAT_CRIT_THR: an injected "battery wrong" reads just below it
 
     def mission_available_changed(self) -> None:
         self.commander.mission_available = self.missions.count(0) > 0
