@@ -7,7 +7,9 @@ Supported (anything else UNSUPPORTED, nothing changes):
 - GPS (unit 4): OFF (1) - the receiver stops: GPS_RAW_INT and GLOBAL_POSITION_INT stop, as PX4's
   streams do when vehicle_gps_position stops, and a vehicle flying a mode that needs a position
   (Hold, Mission, RTL; ArduPilot Loiter/Auto/RTL/Guided) lands (PX4 "no position" fallback,
-  ArduPilot's EKF failsafe); OK (0) - back.
+  ArduPilot's EKF failsafe); STUCK (2) - they report the position of the moment of the failure
+  from then on (telemetry only: the emulator's own controller keeps its true estimate, so what a
+  client's failsafe detection sees is the frozen fix); OK (0) - back.
 - battery (unit 100): WRONG (4) - the pack reports a charge just below the critical threshold
   (PX4's SYS_FAIL_BAT_LVL default, Critical: BAT_CRIT_THR), so the low-battery failsafe acts;
   OFF (1) - BATTERY_STATUS stops (PX4: "stops publishing the battery status entirely"); OK (0) -
@@ -18,11 +20,11 @@ Supported (anything else UNSUPPORTED, nothing changes):
   no effect, a STATUSTEXT says why); OK (0) - back.
 
 PX4 answers UNSUPPORTED for rc_signal and mavlink_signal everywhere (its failure_injection docs),
-as the emulator does; GPS stuck / wrong and the sensor units, which PX4 accepts for simulators
-that apply them, are UNSUPPORTED here (nothing would apply them).
+as the emulator does; GPS wrong and the sensor units, which PX4 accepts for simulators that apply
+them, are UNSUPPORTED here (nothing would apply them).
 
-State only; the personality applies the effects (``gps_ok``, ``battery_wrong``, ``battery_off``,
-``motors_off``).
+State only; the personality applies the effects (``gps_ok``, ``gps_stuck``, ``battery_wrong``,
+``battery_off``, ``motors_off``).
 """
 
 from __future__ import annotations
@@ -38,19 +40,21 @@ UNIT_GPS = 4
 UNIT_BATTERY = 100
 UNIT_MOTOR = 101
 N_MOTORS = 4
-TYPE_OK, TYPE_OFF, TYPE_WRONG = 0, 1, 4
+TYPE_OK, TYPE_OFF, TYPE_STUCK, TYPE_WRONG = 0, 1, 2, 4
 
 
 class FailureInjector:
     """``enabled`` mirrors SYS_FAILURE_EN, ``motor_failures_allowed`` CA_FAILURE_MODE; the rest
     are the injected states."""
 
-    __slots__ = ("enabled", "motor_failures_allowed", "gps_ok", "battery_wrong", "battery_off", "_motors_off")
+    __slots__ = ("enabled", "motor_failures_allowed", "gps_ok", "gps_stuck", "battery_wrong", "battery_off",
+                 "_motors_off")
 
     def __init__(self) -> None:
         self.enabled = False
         self.motor_failures_allowed = False
         self.gps_ok = True
+        self.gps_stuck = False
         self.battery_wrong = False
         self.battery_off = False
         self._motors_off: frozenset[int] = frozenset()  # 0-based rotor indices injected off
@@ -70,10 +74,10 @@ class FailureInjector:
         if not (math.isfinite(unit) and math.isfinite(kind)):
             return CommandResult.DENIED
         unit, kind = int(unit), int(kind)
-        if unit == UNIT_GPS and kind in (TYPE_OK, TYPE_OFF):
-            self.gps_ok = kind == TYPE_OK
-            event(Severity.WARNING if kind else Severity.INFO,
-                  "Failure injection: GPS " + ("ok" if kind == 0 else "off"))
+        if unit == UNIT_GPS and kind in (TYPE_OK, TYPE_OFF, TYPE_STUCK):
+            self.gps_ok, self.gps_stuck = kind != TYPE_OFF, kind == TYPE_STUCK
+            what = {TYPE_OK: "ok", TYPE_OFF: "off", TYPE_STUCK: "stuck"}[kind]
+            event(Severity.WARNING if kind else Severity.INFO, "Failure injection: GPS " + what)
             return CommandResult.ACCEPTED
         if unit == UNIT_BATTERY and kind in (TYPE_OK, TYPE_OFF, TYPE_WRONG):
             self.battery_wrong, self.battery_off = kind == TYPE_WRONG, kind == TYPE_OFF

@@ -439,8 +439,8 @@ class SimServer(MissionProtocol, CommandProtocol):
             return streams.attitude_quaternion(ms, est)
         if mid == _ID_LPOS:
             return streams.local_position(ms, est)
-        if mid == _ID_GPOS:
-            return streams.global_position(ms, est, self.config)
+        if mid == _ID_GPOS:  # the GPS's own estimate (frozen while an injected GPS failure is "stuck")
+            return streams.global_position(ms, self.personality.gps_estimate(est), self.config)
         if mid == _ID_ATT_TGT:
             return self.personality.attitude_target(ms)
         if mid == _ID_EXT:
@@ -451,7 +451,8 @@ class SimServer(MissionProtocol, CommandProtocol):
         if mid == _ID_HOME:
             return self._home_position()
         if mid == _ID_GPS:
-            return streams.gps_raw_int(self.vehicle.t_s, est, self.config, self.config.gps)
+            return streams.gps_raw_int(self.vehicle.t_s, self.personality.gps_estimate(est), self.config,
+                                       self.config.gps)
         if mid == _ID_VFR:
             return streams.vfr_hud(est, self.config, self.personality.thrust_cmd)
         if mid == _ID_ALT:

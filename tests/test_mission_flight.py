@@ -167,6 +167,30 @@ def test_px4_failure_injection_needs_sys_failure_en_gps_off_lands():
     mark = len(server.links[0].ep.sent)
     fly(server, 1.0)
     assert "GLOBAL_POSITION_INT" in {m.get_type() for m in server.links[0].ep.sent[mark:]}
+    assert cmd(server, 420, 4, 4, 0) is CommandResult.UNSUPPORTED  # wrong: not emulated
+
+
+def test_px4_gps_stuck_freezes_the_reported_fix():
+    server = offline_server()
+    assert server.params.set("SYS_FAILURE_EN", 1).ok
+    assert cmd(server, 22) is CommandResult.ACCEPTED
+    assert cmd(server, 400, 1.0) is CommandResult.ACCEPTED
+    fly(server, 10.0, until=lambda: server.commander.mode is FlightMode.HOLD)
+    assert cmd(server, 420, 4, 2, 0) is CommandResult.ACCEPTED  # stuck: the same fix from now on
+    fly(server, 0.5)
+    mark = len(server.links[0].ep.sent)
+    server.vehicle.place_in_air(3.0, 0.0, 1.0)  # 3 m north (HOLD flies it back); the GPS does not say so
+    track = fly(server, 0.5)
+    gpos = [m for m in server.links[0].ep.sent[mark:] if m.get_type() == "GLOBAL_POSITION_INT"]
+    assert min(s[1] for s in track) > 2.0  # the vehicle was 2-3 m north all along
+    assert len(gpos) > 1 and len({(m.lat, m.lon) for m in gpos}) == 1
+    assert abs(gpos[0].lat - int(round(HOME[0] * 1e7))) < 20  # reported: still (about) over home
+    assert cmd(server, 420, 4, 0, 0) is CommandResult.ACCEPTED
+    mark = len(server.links[0].ep.sent)
+    fly(server, 1.0, until=lambda: any(m.get_type() == "GLOBAL_POSITION_INT" for m in server.links[0].ep.sent[mark:]))
+    g = [m for m in server.links[0].ep.sent[mark:] if m.get_type() == "GLOBAL_POSITION_INT"][0]
+    lat_true = at(server.vehicle.truth().x_m, 0.0)[0]
+    assert abs(g.lat - lat_true * 1e7) < 50 and g.lat - HOME[0] * 1e7 > 90  # the live fix again, north
 
 
 def test_px4_battery_failure_wrong_is_critical_and_off_stops_its_status():
@@ -272,3 +296,22 @@ def test_rtl_returns_to_the_nearest_rally_point(personality):
     track = fly(server, 200.0, until=lambda: not server.commander.armed)
     assert not server.commander.armed and not server.vehicle.crashed
     assert math.hypot(track[-1][1] - 6.0, track[-1][2] - 3.0) < 0.3  # landed at the rally point
+
+
+def test_px4_mission_replaced_in_flight_flies_the_new_one():
+    """PX4 accepts an upload while it flies a mission (no DENIED): the new mission is flown
+    from its current item (0), its take-off already done."""
+    server = offline_server()
+    wire = Wire()
+    assert upload(server, wire, [item(0, 22, alt=2.0), item(1, 16, 6, *at(4.0, 0.0), 2.0, p2=0.3),
+                                 item(2, 16, 6, *at(8.0, 0.0), 2.0, p2=0.3)]) == MissionResult.ACCEPTED
+    assert cmd(server, 176, 1, 4, 4) is CommandResult.ACCEPTED
+    assert cmd(server, 400, 1.0) is CommandResult.ACCEPTED
+    fly(server, 30.0, until=lambda: server.personality.mission.current == 1 and server.vehicle.truth().x_m > 1.0)
+    new = [item(0, 22, alt=2.0), item(1, 16, 6, *at(0.0, 3.0), 2.0, p2=0.3), item(2, 21, 6, 0.0, 0.0, 0.0)]
+    assert upload(server, wire, new) == MissionResult.ACCEPTED
+    assert server.commander.mode is FlightMode.MISSION
+    track = fly(server, 60.0, until=lambda: not server.commander.armed)
+    assert not server.commander.armed
+    assert near_track(track, 0.0, 3.0, 0.3) and max(s[1] for s in track) < 3.0  # never went on to 4 / 8 m north
+    assert math.hypot(track[-1][1], track[-1][2] - 3.0) < 0.5

@@ -46,6 +46,7 @@ class MissionSupport:
         self._bat_saved: float | None = None
         self._in_mission = False
         self.sticks = Sticks()  # the newest MANUAL_CONTROL (centred, never received, at boot)
+        self._gps_frozen: "StateEstimate | None" = None  # the fix an injected "GPS stuck" repeats
         self.autopilot.rtl_destination = self.rtl_destination
 
     def rtl_destination(self, x_m: float, y_m: float) -> tuple[float, float]:
@@ -201,6 +202,16 @@ class MissionSupport:
         f = self.failures
         hidden = _NO_GPS if not f.gps_ok else frozenset()
         return hidden | _NO_BATTERY if f.battery_off else hidden
+
+    def gps_estimate(self, est: "StateEstimate") -> "StateEstimate":
+        """What the GPS reports from (GPS_RAW_INT, GLOBAL_POSITION_INT): the estimate, or the one
+        frozen when a "GPS stuck" failure was injected."""
+        if not self.failures.gps_stuck:
+            self._gps_frozen = None
+            return est
+        if self._gps_frozen is None:
+            self._gps_frozen = est
+        return self._gps_frozen
 
     def critical_battery_fraction(self) -> float:
         """The remaining fraction at which this autopilot's battery is critical (PX4 BAT_CRIT_THR)."""
