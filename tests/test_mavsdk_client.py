@@ -259,3 +259,63 @@ async def test_mavsdk_manual_control_flies_position_mode():
         for s in subs:
             await s.close()
         await server.stop()
+
+
+QGC_PLAN = """{
+  "fileType": "Plan", "groundStation": "QGroundControl", "version": 1,
+  "geoFence": {"circles": [{"circle": {"center": [47.397742, 8.545594], "radius": 30}, "inclusion": true,
+                            "version": 1}], "polygons": [], "version": 2},
+  "mission": {"cruiseSpeed": 2, "firmwareType": 12, "hoverSpeed": 2, "vehicleType": 2, "version": 2,
+              "plannedHomePosition": [47.397742, 8.545594, 488],
+              "items": [
+                {"autoContinue": true, "command": 22, "doJumpId": 1, "frame": 3, "type": "SimpleItem",
+                 "params": [0, 0, 0, null, 47.397742, 8.545594, 2]},
+                {"autoContinue": true, "command": 16, "doJumpId": 2, "frame": 3, "type": "SimpleItem",
+                 "params": [0, 0.3, 0, null, 47.39776, 8.545594, 2]},
+                {"autoContinue": true, "command": 21, "doJumpId": 3, "frame": 3, "type": "SimpleItem",
+                 "params": [0, 0, 0, null, 47.397742, 8.545594, 0]}]},
+  "rallyPoints": {"points": [[47.39780, 8.54560, 10]], "version": 2}
+}"""
+
+
+@pytest.mark.realtime
+async def test_mavsdk_mission_raw_imports_a_qgc_plan_and_round_trips_all_three_plans():
+    """MAVSDK's MissionRaw plugin as its mission_import example uses it: a QGroundControl .plan
+    with a mission, a geofence and a rally point, uploaded and downloaded again; then
+    set_current_mission_item shows in the mission progress (MISSION_CURRENT)."""
+    from mavsdk.asyncio.plugins.mission_raw import MissionRawAsync
+
+    server = SimServer(SimServerConfig(mavlink_url="udpin:127.0.0.1:0", speed=SPEED))
+    await server.start()
+    port = server.local_addresses[0][1]
+    try:
+        cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+        async with Mavsdk(cfg) as m:
+            await m.add_any_connection(f"udpout://127.0.0.1:{port}")
+            system = await m.first_autopilot(timeout_s=10.0)
+            assert system is not None
+            raw = MissionRawAsync(system)
+            plan = await raw.import_qgroundcontrol_mission_from_string(QGC_PLAN)
+            assert len(plan.mission_items) >= 3 and plan.geofence_items and plan.rally_items
+            await raw.upload_mission(plan.mission_items)
+            await raw.upload_geofence(plan.geofence_items)
+            await raw.upload_rally_points(plan.rally_items)
+            store = server.personality.missions
+            assert (store.count(0), store.count(1), store.count(2)) == (len(plan.mission_items),
+                                                                       len(plan.geofence_items), 1)
+            assert [it.command for it in store.items(1)] == [5003]
+            back = await raw.download_mission()
+            assert [(b.command, b.x, b.y) for b in back] == [(a.command, a.x, a.y) for a in plan.mission_items]
+            fence = await raw.download_geofence()
+            assert fence[0].param1 == pytest.approx(30.0)
+            rally = await raw.download_rallypoints()
+            assert len(rally) == 1 and rally[0].command == 5100
+            progress = Latest(raw.subscribe_mission_progress())
+            await raw.set_current_mission_item(1)
+            await progress.until(lambda p: p.current == 1 and p.total == len(plan.mission_items),
+                                 what="mission progress at item 1")
+            await progress.close()
+            await raw.clear_mission()
+            assert store.count(0) == 0
+    finally:
+        await server.stop()
