@@ -4,7 +4,7 @@ Autopilot already flies, so the mission is as smooth (and as limited) as TAKEOFF
 
 - NAV_TAKEOFF: climb (TAKEOFF) to its altitude above home; done within ``takeoff_tol_m``.
 - NAV_WAYPOINT: fly to the point (HOLD with a go-to target at the Autopilot's target speeds,
-  yaw param4 deg if given); reached inside the acceptance radius (PX4: param2 if > 0, else
+  yaw param4 deg if given, else facing the point); reached inside the acceptance radius (PX4: param2 if > 0, else
   NAV_ACC_RAD, and within NAV_MC_ALT_RAD vertically; ArduPilot: WPNAV_RADIUS, 3-D), then held
   param1 s (hold time).
 - NAV_LOITER_TIME: as a waypoint, then held param1 s; NAV_LOITER_UNLIM: held for ever.
@@ -63,7 +63,9 @@ class ExecutorConfig:
     take-off item, climb this high first (None: no implicit take-off); first_seq: the first item
     flown (ArduPilot's item 0 is home); rtl_switches_mode: an RTL item ends the mission in the
     autopilot's RTL mode (PX4) instead of flying RTL inside it; announce: ArduPilot's "Mission: N
-    <command>" STATUSTEXT as each item starts.
+    <command>" STATUSTEXT as each item starts; face_waypoint: without a yaw (param4 NaN) a
+    waypoint is flown nose first (PX4 MPC_YAW_MODE 0, ArduCopter WP_YAW_BEHAVIOR 2), unless it is
+    closer than face_min_m.
     """
 
     acceptance_radius_m: float = 10.0
@@ -74,6 +76,8 @@ class ExecutorConfig:
     first_seq: int = 0
     rtl_switches_mode: bool = True
     announce: bool = False
+    face_waypoint: bool = True
+    face_min_m: float = 1.0
 
 
 _NAMES = {NAV_WAYPOINT: "WP", NAV_TAKEOFF: "Takeoff", NAV_LAND: "Land", NAV_RTL: "RTL", NAV_LOITER_TIME: "LoitTime",
@@ -204,12 +208,23 @@ class MissionExecutor:
             if it.command == NAV_TAKEOFF:
                 self.ap.set_takeoff_altitude(max(ph, 0.1))
             elif it.command != NAV_LAND:
-                yaw = math.radians(it.param4) if math.isfinite(it.param4) else _NAN
+                yaw = math.radians(it.param4) if math.isfinite(it.param4) else self._heading_to(px, py, here)
                 self.ap.set_hold_target(PositionTarget(x_m=px, y_m=py, z_m=-ph, yaw_rad=yaw))
 
     def _reach(self, seq: int) -> None:
         self.reached = seq
         self.reached_log.append(seq)
+
+    def _heading_to(self, px: float, py: float, here: tuple[float, float, float] | None) -> float:
+        """The yaw (rad) that faces (px, py) from where the vehicle is (PX4 MPC_YAW_MODE 0,
+        ArduCopter WP_YAW_BEHAVIOR 2: the nose towards the waypoint); NaN (hold the heading) when
+        ``face_waypoint`` is off or the point is closer than ``face_min_m``."""
+        if not self.config.face_waypoint:
+            return _NAN
+        x, y = (here[0], here[1]) if here is not None else self.ap.reference[:2]
+        if math.hypot(px - x, py - y) < self.config.face_min_m:
+            return _NAN
+        return math.atan2(py - y, px - x)
 
     def _advance(self, report: bool = True) -> None:
         """The current item is complete: report it (not a DO_JUMP) and go to the next (or finish)."""
