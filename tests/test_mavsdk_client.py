@@ -319,3 +319,53 @@ async def test_mavsdk_mission_raw_imports_a_qgc_plan_and_round_trips_all_three_p
             assert store.count(0) == 0
     finally:
         await server.stop()
+
+
+@pytest.mark.realtime
+async def test_mavsdk_geofence_breach_in_a_mission_holds():
+    """A geofence uploaded by MAVSDK's Geofence plugin is enforced: a mission flying out of the
+    inclusion polygon is stopped by GF_ACTION (2, Hold), which MAVSDK's telemetry shows, with the
+    breach as a STATUSTEXT."""
+    from mavsdk.asyncio.plugins.geofence import FenceType, GeofenceAsync, GeofenceData, Point, Polygon
+    from mavsdk.asyncio.plugins.mission import MissionAsync, MissionItem, MissionPlan
+
+    from sim_vehicle.gps import ned_to_geodetic
+
+    server = SimServer(SimServerConfig(mavlink_url="udpin:127.0.0.1:0", speed=SPEED))
+    await server.start()
+    port = server.local_addresses[0][1]
+    home = (server.config.home_lat_deg, server.config.home_lon_deg, server.config.home_alt_m)
+    nan = float("nan")
+    subs = []
+    try:
+        cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+        async with Mavsdk(cfg) as m:
+            await m.add_any_connection(f"udpout://127.0.0.1:{port}")
+            system = await m.first_autopilot(timeout_s=10.0)
+            assert system is not None
+            tel, action, mission, fence = (TelemetryAsync(system), ActionAsync(system), MissionAsync(system),
+                                           GeofenceAsync(system))
+            mode = Latest(tel.subscribe_flight_mode())
+            text = Latest(tel.subscribe_status_text())
+            subs += [mode, text]
+            corners = ((2, 2), (2, -2), (-2, -2), (-2, 2))
+            pts = [Point(*ned_to_geodetic(a, b, 0.0, *home)[:2]) for a, b in corners]
+            await fence.upload_geofence(GeofenceData([Polygon(pts, FenceType.INCLUSION)], []))
+            lat, lon, _ = ned_to_geodetic(6.0, 0.0, 0.0, *home)
+            wp = MissionItem(lat, lon, 1.5, 1.0, False, nan, nan, MissionItem.CameraAction.NONE, nan, nan, 0.3,
+                             nan, nan, MissionItem.VehicleAction.NONE)
+            await mission.set_return_to_launch_after_mission(False)
+            await mission.upload_mission(MissionPlan([wp]))
+            await action.arm()
+            await mission.start_mission()
+            await mode.until(lambda v: v == FlightMode.MISSION, timeout=5.0, what="MISSION")
+            await mode.until(lambda v: v == FlightMode.HOLD, timeout=30.0, what="HOLD on the breach")
+            await text.until(lambda t: "Geofence breached" in t.text, timeout=5.0, what="breach STATUSTEXT")
+            assert server.vehicle.truth().x_m < 4.0  # stopped near the fence, never at the 6 m waypoint
+            for s in subs:
+                await s.close()
+            subs.clear()
+    finally:
+        for s in subs:
+            await s.close()
+        await server.stop()
