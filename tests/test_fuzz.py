@@ -278,6 +278,7 @@ async def test_fuzz_both_ports_during_a_flight(monkeypatch):
     assert session.target_system == 1 and session.state.system_id == 1
     assert session.state.invalid_samples == 0
     assert params_after == params_before
+    assert all(server.personality.missions.count(t) == 0 for t in (0, 1, 2))  # no plan was stored
     texts = [t for _, t in events]
     assert texts.count("Armed by external command") == 1
     assert [t for t in texts if t.startswith("Mode changed")] == ["Mode changed to OFFBOARD", "Mode changed to LAND"]
@@ -285,8 +286,13 @@ async def test_fuzz_both_ports_during_a_flight(monkeypatch):
     expected = ("Armed by external command", "Mode changed to", "Takeoff detected", "Landing detected",
                 "Auto-disarmed after landing", "Mode change denied:", "SIM_PAYLOAD_G: ", "Param ",
                 "Offboard: second setpoint source",  # fuzzed setpoints from other sources: refused
-                "Emulator overrun")  # the fuzz load may delay the emulator's clock: reported, not hidden
-    assert [t for t in texts if not t.startswith(expected)] == []
+                "Emulator overrun",  # the fuzz load may delay the emulator's clock: reported, not hidden
+                # the mission protocol's refusals of fuzzed mission messages (PX4's texts), and the
+                # timeout of an upload a fuzzed MISSION_COUNT started and nobody continued
+                "WPM: ", "IGN MISSION_ITEM: ", "Mission item ", "Mission download request ignored",
+                "Operation timeout")
+    unexpected = sorted({t for t in texts if not t.startswith(expected)})
+    assert unexpected == [], unexpected
     # The fuzz reached both parsers, which rejected it and kept their tables bounded.
     ep = session.endpoint
     assert ep.stats.bad_frames > 5000 and vstats.bad_frames > 5000
