@@ -50,6 +50,7 @@ CMD_INJECT_FAILURE = 420
 _ID_MISSION_CURRENT = mavlink.MAVLINK_MSG_ID_MISSION_CURRENT  # 42
 _CURRENT_PERIOD_S = 1.0  # MISSION_CURRENT (sim time)
 _REACHED_REPEATS = 10  # PX4 repeats the last MISSION_ITEM_REACHED this many times
+_TEXT_REPEAT_S = 1.0  # the same refusal STATUSTEXT at most this often (s, wall time)
 
 
 class _Transfer:
@@ -82,6 +83,7 @@ class MissionProtocol:
     _reached_sent: int = -1
     _reached_repeats = 0
     _legacy_warned = False
+    _mission_texts: dict[str, float] | None = None  # refusal text -> wall time last sent
 
     # ---- helpers ---------------------------------------------------------------------------
     def _mission_for_us(self, m) -> bool:
@@ -95,6 +97,17 @@ class MissionProtocol:
         link.ep.send(mavlink.MAVLink_mission_ack_message(to[0], to[1], int(result), int(mission_type) & 0xFF))
 
     def _mission_text(self, severity: Severity, text: str) -> None:
+        """A STATUSTEXT for a refused request, the same text at most once a second (wall time):
+        a client (or a fuzzer) repeating a bad request must not flood the links."""
+        now = time.monotonic()
+        sent = self._mission_texts
+        if sent is None:
+            sent = self._mission_texts = {}
+        if now - sent.get(text, -1e9) < _TEXT_REPEAT_S:
+            return
+        if len(sent) > 64:
+            sent.clear()
+        sent[text] = now
         self._event(severity, text)
         self._flush_events()
 

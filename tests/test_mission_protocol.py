@@ -211,8 +211,12 @@ def test_set_current_and_capabilities():
     send(server, wire, mavlink.MAVLink_mission_set_current_message(1, 1, 2))
     cur = sent(server, kind="MISSION_CURRENT", since=mark)
     assert cur and cur[-1].seq == 2 and cur[-1].total == 3
-    send(server, wire, mavlink.MAVLink_mission_set_current_message(1, 1, 7))  # not in the list: unchanged
+    mark = len(server.links[0].ep.sent)
+    for _ in range(5):  # not in the list: unchanged, explained once (not a STATUSTEXT per request)
+        send(server, wire, mavlink.MAVLink_mission_set_current_message(1, 1, 7))
     assert server.personality.missions.current == 2
+    texts = [m.text for m in sent(server, kind="STATUSTEXT", since=mark)]
+    assert texts == ["WPM: WP CURR CMD: Not in list"]
     caps = server._autopilot_version().capabilities
     for bit in (mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT, mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE,
                 mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY):
