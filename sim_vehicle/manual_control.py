@@ -50,6 +50,16 @@ class StickConfig:
     max_tilt_rad: float = math.radians(20.0)
     max_yaw_rate_rad_s: float = math.radians(150.0)
 
+    def __post_init__(self) -> None:
+        for name in ("max_xy_speed_m_s", "max_up_m_s", "max_down_m_s", "max_tilt_rad", "max_yaw_rate_rad_s"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
+        if not (isinstance(self.deadzone, (int, float)) and 0.0 <= self.deadzone < 1.0):
+            raise ValueError(f"deadzone must be in [0, 1), got {self.deadzone!r}")
+        if not self.max_tilt_rad < math.pi / 2:
+            raise ValueError(f"max_tilt_rad must be < pi/2, got {self.max_tilt_rad!r}")
+
 
 def sticks_from_message(x: int, y: int, z: int, r: int, t_s: float) -> Sticks | None:
     """MANUAL_CONTROL's axes as :class:`Sticks`; None if any is out of range (x, y, r outside

@@ -4,6 +4,8 @@ ArduPilot LOITER / ALT_HOLD; out-of-range input ignored."""
 
 import math
 
+import pytest
+
 from link.transport import mavlink
 from link.wire.modes import CopterMode
 from sim_vehicle.personality.common import CommandResult, FlightMode
@@ -95,3 +97,22 @@ def test_out_of_range_sticks_are_ignored():
     assert server.counters["manual_control_invalid"] == 2 and server.counters["manual_control"] == 0
     assert cmd(server, 176, 1, 3, 0) is CommandResult.TEMPORARILY_REJECTED
     assert math.isinf(server.personality.sticks.t_s)
+
+
+def test_stick_parameters_scale_the_sticks_and_bad_values_are_refused():
+    server = offline_server()
+    wire = Wire()
+    assert server.params.set("MPC_VEL_MANUAL", 1.0).ok
+    assert not server.params.set("MPC_VEL_MANUAL", math.nan).ok
+    assert not server.params.set("MPC_VEL_MANUAL", 0.0).ok
+    fly_sticks(server, wire, 0.1)
+    assert cmd(server, 176, 1, 3, 0) is CommandResult.ACCEPTED
+    assert cmd(server, 400, 1.0) is CommandResult.ACCEPTED
+    fly_sticks(server, wire, 3.0, z=900)
+    track = fly_sticks(server, wire, 4.0, x=1000)
+    steady = [s[4] for s in track[-200:]]  # the last second
+    assert abs(sum(steady) / len(steady) - 1.0) < 0.1  # full stick: MPC_VEL_MANUAL
+    ap = offline_server(personality="ardupilot")
+    assert ap.params.set("LOIT_SPEED", 150).ok and ap.personality.stick_config().max_xy_speed_m_s == 1.5
+    assert ap.params.set("ANGLE_MAX", 1500).ok
+    assert ap.personality.stick_config().max_tilt_rad == pytest.approx(math.radians(15.0))

@@ -284,7 +284,7 @@ class ArduPilotPersonality(Personality):
             ParamSpec("BATT_FS_LOW_ACT", ParamType.INT8, 0, 0, 2, "", "Low battery action: 0 none, 1 Land, 2 RTL"),
             ParamSpec("BATT_FS_CRT_ACT", ParamType.INT8, 0, 0, 2, "", "Critical battery action: 0 none, 1 Land, 2 RTL"),
         ]
-        f = self.fence
+        f, sc = self.fence, self.sticks_cfg
         specs = specs + [  # AC_WPNav / AC_Fence (AP_Float cm / AP_Int8 / AP_Float m)
             ParamSpec("WPNAV_RADIUS", R, self.wp_radius_m * 100.0, 5.0, 1000.0, "cm", "Waypoint radius"),
             ParamSpec("FENCE_ENABLE", ParamType.INT8, f["FENCE_ENABLE"], 0, 1, "", "Fence enable"),
@@ -294,6 +294,15 @@ class ArduPilotPersonality(Personality):
                       "Fence action: 0 report, 1 RTL or land, 2 land, 3 SmartRTL, 4 brake"),
             ParamSpec("FENCE_ALT_MAX", R, f["FENCE_ALT_MAX"], 10.0, 1000.0, "m", "Fence max altitude"),
             ParamSpec("FENCE_RADIUS", R, f["FENCE_RADIUS"], 30.0, 10000.0, "m", "Circular fence radius"),
+            # the stick modes (LOITER / ALT_HOLD), Mambo-sized defaults (ArduCopter's are a 2 kg quad's)
+            ParamSpec("LOIT_SPEED", R, round(sc.max_xy_speed_m_s * 100.0, 3), 20.0, 3500.0, "cm/s",
+                      "LOITER: full-stick speed"),
+            ParamSpec("ANGLE_MAX", ParamType.INT16, int(round(math.degrees(sc.max_tilt_rad) * 100)), 1000, 8000,
+                      "cdeg", "ALT_HOLD: full-stick lean angle"),
+            ParamSpec("PILOT_SPEED_UP", ParamType.INT16, int(round(sc.max_up_m_s * 100)), 50, 500, "cm/s",
+                      "Full-stick climb rate"),
+            ParamSpec("PILOT_SPEED_DN", ParamType.INT16, int(round(sc.max_down_m_s * 100)), 10, 500, "cm/s",
+                      "Full-stick descent rate"),
         ]
         sr = int(round(self.config.ardupilot_stream_rate_hz))
         specs = specs + [ParamSpec(name, ParamType.INT16, sr, sr, sr, "Hz",
@@ -342,6 +351,10 @@ class ArduPilotPersonality(Personality):
                      "BATT_FS_LOW_ACT", "BATT_FS_CRT_ACT"):
             table.bind(name, lambda v, name=name: self.batt.__setitem__(name, v))
         table.bind("WPNAV_RADIUS", lambda v: (setattr(self, "wp_radius_m", v * 0.01), self.reload_limits()))
+        table.bind("LOIT_SPEED", lambda v: self.set_stick_config(max_xy_speed_m_s=v * 0.01))
+        table.bind("ANGLE_MAX", lambda v: self.set_stick_config(max_tilt_rad=math.radians(v * 0.01)))
+        table.bind("PILOT_SPEED_UP", lambda v: self.set_stick_config(max_up_m_s=v * 0.01))
+        table.bind("PILOT_SPEED_DN", lambda v: self.set_stick_config(max_down_m_s=v * 0.01))
         for name in self.fence:
             table.bind(name, lambda v, name=name: (self.fence.__setitem__(name, v), self.reload_limits()))
         table.bind("RTL_ALT", lambda v: setattr(self, "rtl_alt_m", v * 0.01))

@@ -7,6 +7,7 @@ which action a fence breach or a lost position takes (the ``*_action`` hooks).""
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from typing import TYPE_CHECKING
 
 from link.transport import mavlink
@@ -46,6 +47,7 @@ class MissionSupport:
         self._bat_saved: float | None = None
         self._in_mission = False
         self.sticks = Sticks()  # the newest MANUAL_CONTROL (centred, never received, at boot)
+        self.sticks_cfg = self.default_stick_config()
         self._gps_frozen: "StateEstimate | None" = None  # the fix an injected "GPS stuck" repeats
         self.autopilot.rtl_destination = self.rtl_destination
 
@@ -68,10 +70,18 @@ class MissionSupport:
         self.commander.manual_t_s = sticks.t_s
 
     def stick_config(self) -> StickConfig:
-        """Stick limits: the Autopilot's target speeds and tilt (the Mambo's, not a 2 kg quad's)."""
+        """Stick limits (``sticks_cfg``, the personality's stick parameters)."""
+        return self.sticks_cfg
+
+    def default_stick_config(self) -> StickConfig:
+        """The Autopilot's target speeds and tilt (the Mambo's, not a 2 kg quad's)."""
         a = self.autopilot.config
         return StickConfig(max_xy_speed_m_s=a.target_xy_speed_m_s, max_up_m_s=a.target_up_speed_m_s,
                            max_down_m_s=a.target_down_speed_m_s, max_tilt_rad=a.max_tilt_rad)
+
+    def set_stick_config(self, **change: float) -> None:
+        """A stick parameter changed (a StickConfig field, SI)."""
+        self.sticks_cfg = replace(self.sticks_cfg, **change)
 
     def stick_target(self, altitude_mode: bool, est: "StateEstimate", sticks: Sticks | None = None):
         """The PositionTarget of the manual position (or altitude) mode from the sticks."""

@@ -148,6 +148,13 @@ class Px4Personality(Personality):
                       "Geofence: max altitude above home (0: off)"),
             ParamSpec("SYS_FAILURE_EN", I, 0, 0, 1, "", "Allow MAV_CMD_INJECT_FAILURE (1: enabled)"),
             ParamSpec("CA_FAILURE_MODE", I, 0, 0, 1, "", "Allow motor failures to be injected (1: yes)"),
+            # the stick modes (POSCTL / ALTCTL), Mambo-sized defaults (PX4's are a 2 kg quad's)
+            ParamSpec("MPC_VEL_MANUAL", R, a.target_xy_speed_m_s, 0.5, 20.0, "m/s", "POSCTL: full-stick speed"),
+            ParamSpec("MPC_MAN_TILT_MAX", R, round(math.degrees(a.max_tilt_rad), 3), 1.0, 85.0, "deg",
+                      "ALTCTL: full-stick tilt"),
+            ParamSpec("MPC_MAN_Y_MAX", R, 150.0, 1.0, 400.0, "deg/s", "POSCTL / ALTCTL: full-stick yaw rate"),
+            ParamSpec("COM_RC_LOSS_T", R, self.commander.config.rc_loss_timeout_s, 0.1, 35.0, "s",
+                      "Manual control loss: POSCTL / ALTCTL return after this long without sticks"),
         ]
         return sim_specs + rtl + bat + mis + (self.attitude.specs() if self.attitude is not None else [])
 
@@ -171,6 +178,10 @@ class Px4Personality(Personality):
             table.bind(name, lambda v, attr=attr, conv=conv: (setattr(self, attr, conv(v)), self.reload_limits()))
         table.bind("SYS_FAILURE_EN", lambda v: setattr(self.failures, "enabled", bool(int(v))))
         table.bind("CA_FAILURE_MODE", lambda v: setattr(self.failures, "motor_failures_allowed", bool(int(v))))
+        table.bind("MPC_VEL_MANUAL", lambda v: self.set_stick_config(max_xy_speed_m_s=float(v)))
+        table.bind("MPC_MAN_TILT_MAX", lambda v: self.set_stick_config(max_tilt_rad=math.radians(v)))
+        table.bind("MPC_MAN_Y_MAX", lambda v: self.set_stick_config(max_yaw_rate_rad_s=math.radians(v)))
+        table.bind("COM_RC_LOSS_T", self.commander_setter(rc_loss_timeout_s=float))
         for name, fld in (("RTL_RETURN_ALT", "rtl_return_alt_m"), ("RTL_DESCEND_ALT", "rtl_descend_alt_m"),
                           ("RTL_LAND_DELAY", "rtl_land_delay_s"), ("RTL_MIN_DIST", "rtl_min_dist_m")):
             table.bind(name, lambda v, fld=fld: self.autopilot.set_config(
