@@ -140,6 +140,31 @@ async def test_mavsdk_discovers_arms_flies_offboard_stops_lands_and_disarms():
         await server.stop()
 
 
+@contextlib.asynccontextmanager
+async def emulator_and_mavsdk():
+    """A real-time (SPEED x) emulator on an ephemeral udpin port and MAVSDK connected to it:
+    yields (server, system, subs); the Latest subscriptions put in ``subs`` are closed after."""
+    server = SimServer(SimServerConfig(mavlink_url="udpin:127.0.0.1:0", speed=SPEED))
+    await server.start()
+    subs: list = []
+    try:
+        cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+        async with Mavsdk(cfg) as m:
+            await m.add_any_connection(f"udpout://127.0.0.1:{server.local_addresses[0][1]}")
+            system = await m.first_autopilot(timeout_s=10.0)
+            assert system is not None, "MAVSDK did not discover the emulator as an autopilot"
+            try:
+                yield server, system, subs
+            finally:  # the subscriptions end while MAVSDK still runs
+                for s in subs:
+                    await s.close()
+                subs.clear()
+    finally:
+        for s in subs:
+            await s.close()
+        await server.stop()
+
+
 @pytest.mark.realtime
 async def test_mavsdk_uploads_and_flies_a_mission_then_geofence_and_failure_plugins():
     """MAVSDK's Mission plugin (MISSION_INT protocol, AUTO.MISSION via start_mission): upload,
@@ -151,64 +176,48 @@ async def test_mavsdk_uploads_and_flies_a_mission_then_geofence_and_failure_plug
 
     from sim_vehicle.gps import ned_to_geodetic
 
-    server = SimServer(SimServerConfig(mavlink_url="udpin:127.0.0.1:0", speed=SPEED))
-    await server.start()
-    port = server.local_addresses[0][1]
-    home = (server.config.home_lat_deg, server.config.home_lon_deg, server.config.home_alt_m)
-    nan = float("nan")
+    async with emulator_and_mavsdk() as (server, system, subs):
+        home = (server.config.home_lat_deg, server.config.home_lon_deg, server.config.home_alt_m)
+        nan = float("nan")
 
-    def wp(x, y, action=MissionItem.VehicleAction.NONE):
-        lat, lon, _ = ned_to_geodetic(x, y, 0.0, *home)
-        return MissionItem(lat, lon, 2.0, 1.0, False, nan, nan, MissionItem.CameraAction.NONE, nan, nan, 0.3,
-                           nan, nan, action)
+        def wp(x, y, action=MissionItem.VehicleAction.NONE):
+            lat, lon, _ = ned_to_geodetic(x, y, 0.0, *home)
+            return MissionItem(lat, lon, 2.0, 1.0, False, nan, nan, MissionItem.CameraAction.NONE, nan, nan, 0.3,
+                               nan, nan, action)
 
-    subs = []
-    try:
-        cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
-        async with Mavsdk(cfg) as m:
-            await m.add_any_connection(f"udpout://127.0.0.1:{port}")
-            system = await m.first_autopilot(timeout_s=10.0)
-            assert system is not None
-            tel, action, mission = TelemetryAsync(system), ActionAsync(system), MissionAsync(system)
-            armed = Latest(tel.subscribe_armed())
-            mode = Latest(tel.subscribe_flight_mode())
-            subs += [armed, mode]
-            await armed.until(lambda v: v is False, what="disarmed")
-            plan = MissionPlan([wp(2.0, 0.0), wp(2.0, 2.0), wp(0.0, 0.0, MissionItem.VehicleAction.LAND)])
-            await mission.set_return_to_launch_after_mission(False)
-            await mission.upload_mission(plan)
-            assert server.personality.missions.count(0) >= 3
-            back = await mission.download_mission()
-            assert len(back.mission_items) == 3
-            assert back.mission_items[1].latitude_deg == pytest.approx(plan.mission_items[1].latitude_deg, abs=1e-6)
+        tel, action, mission = TelemetryAsync(system), ActionAsync(system), MissionAsync(system)
+        armed = Latest(tel.subscribe_armed())
+        mode = Latest(tel.subscribe_flight_mode())
+        subs += [armed, mode]
+        await armed.until(lambda v: v is False, what="disarmed")
+        plan = MissionPlan([wp(2.0, 0.0), wp(2.0, 2.0), wp(0.0, 0.0, MissionItem.VehicleAction.LAND)])
+        await mission.set_return_to_launch_after_mission(False)
+        await mission.upload_mission(plan)
+        assert server.personality.missions.count(0) >= 3
+        back = await mission.download_mission()
+        assert len(back.mission_items) == 3
+        assert back.mission_items[1].latitude_deg == pytest.approx(plan.mission_items[1].latitude_deg, abs=1e-6)
 
-            fence = GeofenceAsync(system)
-            corners = ((20, 20), (20, -20), (-20, -20), (-20, 20))
-            pts = [Point(*ned_to_geodetic(a, b, 0.0, *home)[:2]) for a, b in corners]
-            await fence.upload_geofence(GeofenceData([Polygon(pts, FenceType.INCLUSION)], []))
-            assert server.personality.missions.count(1) == 4
+        fence = GeofenceAsync(system)
+        corners = ((20, 20), (20, -20), (-20, -20), (-20, 20))
+        pts = [Point(*ned_to_geodetic(a, b, 0.0, *home)[:2]) for a, b in corners]
+        await fence.upload_geofence(GeofenceData([Polygon(pts, FenceType.INCLUSION)], []))
+        assert server.personality.missions.count(1) == 4
 
-            failure = FailureAsync(system)
-            with pytest.raises(Exception):
-                await failure.inject(FailureUnit.SENSOR_GPS, FailureType.OFF, 0)  # SYS_FAILURE_EN = 0
-            assert server.personality.failures.gps_ok
+        failure = FailureAsync(system)
+        with pytest.raises(Exception):
+            await failure.inject(FailureUnit.SENSOR_GPS, FailureType.OFF, 0)  # SYS_FAILURE_EN = 0
+        assert server.personality.failures.gps_ok
 
-            await action.arm()
-            await armed.until(lambda v: v is True, what="armed")
-            await mission.start_mission()
-            await mode.until(lambda v: v == FlightMode.MISSION, timeout=5.0, what="MISSION")
-            await armed.until(lambda v: v is False, timeout=60.0, what="disarmed after the land item")
-            assert not server.vehicle.crashed and server.vehicle.on_ground
-            items = server.personality.missions.items(0)
-            assert items[-1].command == 21  # MAVSDK's LAND vehicle action: a NAV_LAND item, the last
-            assert server.personality.mission_reached() == len(items) - 1
-            for s in subs:
-                await s.close()
-            subs.clear()
-    finally:
-        for s in subs:
-            await s.close()
-        await server.stop()
+        await action.arm()
+        await armed.until(lambda v: v is True, what="armed")
+        await mission.start_mission()
+        await mode.until(lambda v: v == FlightMode.MISSION, timeout=5.0, what="MISSION")
+        await armed.until(lambda v: v is False, timeout=60.0, what="disarmed after the land item")
+        assert not server.vehicle.crashed and server.vehicle.on_ground
+        items = server.personality.missions.items(0)
+        assert items[-1].command == 21  # MAVSDK's LAND vehicle action: a NAV_LAND item, the last
+        assert server.personality.mission_reached() == len(items) - 1
 
 
 @pytest.mark.realtime
@@ -218,47 +227,31 @@ async def test_mavsdk_manual_control_flies_position_mode():
     stopping the sticks is PX4's manual-control-loss failsafe (Return)."""
     from mavsdk.asyncio.plugins.manual_control import ManualControlAsync
 
-    server = SimServer(SimServerConfig(mavlink_url="udpin:127.0.0.1:0", speed=SPEED))
-    await server.start()
-    port = server.local_addresses[0][1]
-    subs = []
-    try:
-        cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
-        async with Mavsdk(cfg) as m:
-            await m.add_any_connection(f"udpout://127.0.0.1:{port}")
-            system = await m.first_autopilot(timeout_s=10.0)
-            assert system is not None
-            tel, action, manual = TelemetryAsync(system), ActionAsync(system), ManualControlAsync(system)
-            mode = Latest(tel.subscribe_flight_mode())
-            armed = Latest(tel.subscribe_armed())
-            subs += [mode, armed]
-            await armed.until(lambda v: v is False, what="disarmed")
-            await action.set_takeoff_altitude(1.5)
-            await action.arm()
-            await action.takeoff()
-            await mode.until(lambda v: v == FlightMode.HOLD, timeout=20.0, what="HOLD after take-off")
+    async with emulator_and_mavsdk() as (server, system, subs):
+        tel, action, manual = TelemetryAsync(system), ActionAsync(system), ManualControlAsync(system)
+        mode = Latest(tel.subscribe_flight_mode())
+        armed = Latest(tel.subscribe_armed())
+        subs += [mode, armed]
+        await armed.until(lambda v: v is False, what="disarmed")
+        await action.set_takeoff_altitude(1.5)
+        await action.arm()
+        await action.takeoff()
+        await mode.until(lambda v: v == FlightMode.HOLD, timeout=20.0, what="HOLD after take-off")
 
-            async def sticks(x, seconds):
-                end = asyncio.get_running_loop().time() + seconds
-                while asyncio.get_running_loop().time() < end:
-                    await manual.set_manual_control_input(x, 0.0, 0.5, 0.0)
-                    await asyncio.sleep(0.05)
+        async def sticks(x, seconds):
+            end = asyncio.get_running_loop().time() + seconds
+            while asyncio.get_running_loop().time() < end:
+                await manual.set_manual_control_input(x, 0.0, 0.5, 0.0)
+                await asyncio.sleep(0.05)
 
-            await sticks(0.0, 0.3)
-            await manual.start_position_control()
-            await mode.until(lambda v: v == FlightMode.POSCTL, timeout=5.0, what="POSCTL")
-            x0 = server.vehicle.truth().x_m
-            await sticks(1.0, 2.0)
-            assert server.vehicle.truth().x_m - x0 > 1.0
-            await sticks(0.0, 1.0)
-            await mode.until(lambda v: v == FlightMode.RETURN_TO_LAUNCH, timeout=5.0, what="RTL after the sticks stop")
-            for s in subs:
-                await s.close()
-            subs.clear()
-    finally:
-        for s in subs:
-            await s.close()
-        await server.stop()
+        await sticks(0.0, 0.3)
+        await manual.start_position_control()
+        await mode.until(lambda v: v == FlightMode.POSCTL, timeout=5.0, what="POSCTL")
+        x0 = server.vehicle.truth().x_m
+        await sticks(1.0, 2.0)
+        assert server.vehicle.truth().x_m - x0 > 1.0
+        await sticks(0.0, 1.0)
+        await mode.until(lambda v: v == FlightMode.RETURN_TO_LAUNCH, timeout=5.0, what="RTL after the sticks stop")
 
 
 QGC_PLAN = """{
@@ -285,40 +278,30 @@ async def test_mavsdk_mission_raw_imports_a_qgc_plan_and_round_trips_all_three_p
     set_current_mission_item shows in the mission progress (MISSION_CURRENT)."""
     from mavsdk.asyncio.plugins.mission_raw import MissionRawAsync
 
-    server = SimServer(SimServerConfig(mavlink_url="udpin:127.0.0.1:0", speed=SPEED))
-    await server.start()
-    port = server.local_addresses[0][1]
-    try:
-        cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
-        async with Mavsdk(cfg) as m:
-            await m.add_any_connection(f"udpout://127.0.0.1:{port}")
-            system = await m.first_autopilot(timeout_s=10.0)
-            assert system is not None
-            raw = MissionRawAsync(system)
-            plan = await raw.import_qgroundcontrol_mission_from_string(QGC_PLAN)
-            assert len(plan.mission_items) >= 3 and plan.geofence_items and plan.rally_items
-            await raw.upload_mission(plan.mission_items)
-            await raw.upload_geofence(plan.geofence_items)
-            await raw.upload_rally_points(plan.rally_items)
-            store = server.personality.missions
-            assert (store.count(0), store.count(1), store.count(2)) == (len(plan.mission_items),
-                                                                       len(plan.geofence_items), 1)
-            assert [it.command for it in store.items(1)] == [5003]
-            back = await raw.download_mission()
-            assert [(b.command, b.x, b.y) for b in back] == [(a.command, a.x, a.y) for a in plan.mission_items]
-            fence = await raw.download_geofence()
-            assert fence[0].param1 == pytest.approx(30.0)
-            rally = await raw.download_rallypoints()
-            assert len(rally) == 1 and rally[0].command == 5100
-            progress = Latest(raw.subscribe_mission_progress())
-            await raw.set_current_mission_item(1)
-            await progress.until(lambda p: p.current == 1 and p.total == len(plan.mission_items),
-                                 what="mission progress at item 1")
-            await progress.close()
-            await raw.clear_mission()
-            assert store.count(0) == 0
-    finally:
-        await server.stop()
+    async with emulator_and_mavsdk() as (server, system, subs):
+        raw = MissionRawAsync(system)
+        plan = await raw.import_qgroundcontrol_mission_from_string(QGC_PLAN)
+        assert len(plan.mission_items) >= 3 and plan.geofence_items and plan.rally_items
+        await raw.upload_mission(plan.mission_items)
+        await raw.upload_geofence(plan.geofence_items)
+        await raw.upload_rally_points(plan.rally_items)
+        store = server.personality.missions
+        assert (store.count(0), store.count(1), store.count(2)) == (len(plan.mission_items),
+                                                                   len(plan.geofence_items), 1)
+        assert [it.command for it in store.items(1)] == [5003]
+        back = await raw.download_mission()
+        assert [(b.command, b.x, b.y) for b in back] == [(a.command, a.x, a.y) for a in plan.mission_items]
+        fence = await raw.download_geofence()
+        assert fence[0].param1 == pytest.approx(30.0)
+        rally = await raw.download_rallypoints()
+        assert len(rally) == 1 and rally[0].command == 5100
+        progress = Latest(raw.subscribe_mission_progress())
+        await raw.set_current_mission_item(1)
+        await progress.until(lambda p: p.current == 1 and p.total == len(plan.mission_items),
+                             what="mission progress at item 1")
+        await progress.close()
+        await raw.clear_mission()
+        assert store.count(0) == 0
 
 
 @pytest.mark.realtime
@@ -331,41 +314,25 @@ async def test_mavsdk_geofence_breach_in_a_mission_holds():
 
     from sim_vehicle.gps import ned_to_geodetic
 
-    server = SimServer(SimServerConfig(mavlink_url="udpin:127.0.0.1:0", speed=SPEED))
-    await server.start()
-    port = server.local_addresses[0][1]
-    home = (server.config.home_lat_deg, server.config.home_lon_deg, server.config.home_alt_m)
-    nan = float("nan")
-    subs = []
-    try:
-        cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
-        async with Mavsdk(cfg) as m:
-            await m.add_any_connection(f"udpout://127.0.0.1:{port}")
-            system = await m.first_autopilot(timeout_s=10.0)
-            assert system is not None
-            tel, action, mission, fence = (TelemetryAsync(system), ActionAsync(system), MissionAsync(system),
-                                           GeofenceAsync(system))
-            mode = Latest(tel.subscribe_flight_mode())
-            text = Latest(tel.subscribe_status_text())
-            subs += [mode, text]
-            corners = ((2, 2), (2, -2), (-2, -2), (-2, 2))
-            pts = [Point(*ned_to_geodetic(a, b, 0.0, *home)[:2]) for a, b in corners]
-            await fence.upload_geofence(GeofenceData([Polygon(pts, FenceType.INCLUSION)], []))
-            lat, lon, _ = ned_to_geodetic(6.0, 0.0, 0.0, *home)
-            wp = MissionItem(lat, lon, 1.5, 1.0, False, nan, nan, MissionItem.CameraAction.NONE, nan, nan, 0.3,
-                             nan, nan, MissionItem.VehicleAction.NONE)
-            await mission.set_return_to_launch_after_mission(False)
-            await mission.upload_mission(MissionPlan([wp]))
-            await action.arm()
-            await mission.start_mission()
-            await mode.until(lambda v: v == FlightMode.MISSION, timeout=5.0, what="MISSION")
-            await mode.until(lambda v: v == FlightMode.HOLD, timeout=30.0, what="HOLD on the breach")
-            await text.until(lambda t: "Geofence breached" in t.text, timeout=5.0, what="breach STATUSTEXT")
-            assert server.vehicle.truth().x_m < 4.0  # stopped near the fence, never at the 6 m waypoint
-            for s in subs:
-                await s.close()
-            subs.clear()
-    finally:
-        for s in subs:
-            await s.close()
-        await server.stop()
+    async with emulator_and_mavsdk() as (server, system, subs):
+        home = (server.config.home_lat_deg, server.config.home_lon_deg, server.config.home_alt_m)
+        nan = float("nan")
+        tel, action, mission, fence = (TelemetryAsync(system), ActionAsync(system), MissionAsync(system),
+                                       GeofenceAsync(system))
+        mode = Latest(tel.subscribe_flight_mode())
+        text = Latest(tel.subscribe_status_text())
+        subs += [mode, text]
+        corners = ((2, 2), (2, -2), (-2, -2), (-2, 2))
+        pts = [Point(*ned_to_geodetic(a, b, 0.0, *home)[:2]) for a, b in corners]
+        await fence.upload_geofence(GeofenceData([Polygon(pts, FenceType.INCLUSION)], []))
+        lat, lon, _ = ned_to_geodetic(6.0, 0.0, 0.0, *home)
+        wp = MissionItem(lat, lon, 1.5, 1.0, False, nan, nan, MissionItem.CameraAction.NONE, nan, nan, 0.3,
+                         nan, nan, MissionItem.VehicleAction.NONE)
+        await mission.set_return_to_launch_after_mission(False)
+        await mission.upload_mission(MissionPlan([wp]))
+        await action.arm()
+        await mission.start_mission()
+        await mode.until(lambda v: v == FlightMode.MISSION, timeout=5.0, what="MISSION")
+        await mode.until(lambda v: v == FlightMode.HOLD, timeout=30.0, what="HOLD on the breach")
+        await text.until(lambda t: "Geofence breached" in t.text, timeout=5.0, what="breach STATUSTEXT")
+        assert server.vehicle.truth().x_m < 4.0  # stopped near the fence, never at the 6 m waypoint
