@@ -150,6 +150,7 @@ class MissionRules:
     MISSION_ACK OPERATION_CANCELLED (PX4 only a STATUSTEXT). all_type: MISSION_CLEAR_ALL with
     MAV_MISSION_TYPE_ALL clears every plan (PX4; ArduPilot answers UNSUPPORTED). int_frames: a
     downloaded MISSION_ITEM_INT carries the *_INT frames (PX4), else the frame as uploaded.
+    partial_writes: MISSION_WRITE_PARTIAL_LIST is served (ArduPilot; PX4 ignores it).
     """
 
     max_items: dict = field(default_factory=dict)
@@ -164,6 +165,7 @@ class MissionRules:
     cancel_on_timeout: bool = False
     all_type: bool = True
     int_frames: bool = True
+    partial_writes: bool = False
 
     def limit(self, mission_type: int) -> int:
         return int(self.max_items.get(mission_type, 0))
@@ -217,7 +219,7 @@ ARDUPILOT_RULES = MissionRules(
     max_items={MissionType.MISSION: 700, MissionType.FENCE: 84, MissionType.RALLY: 20},
     mission_commands=_FLOWN, home_item=True, item_seq_error=MissionResult.INVALID_SEQUENCE,
     busy_result=MissionResult.DENIED, retry_s=1.0, timeout_s=8.0, cancel_on_timeout=True, all_type=False,
-    int_frames=False)
+    int_frames=False, partial_writes=True)
 
 
 class MissionStore:

@@ -19,6 +19,7 @@ legacy float MISSION_ITEM / MISSION_REQUEST answered as the autopilots answer th
   INVALID_SEQUENCE) and serves item 0 as the home position. A legacy MISSION_REQUEST is answered
   with a float MISSION_ITEM (ArduPilot adds a one-time "got MISSION_REQUEST; use
   MISSION_REQUEST_INT!" warning).
+- ArduPilot's MISSION_WRITE_PARTIAL_LIST (start..end re-uploaded in place; PX4 ignores it).
 - PX4 keeps a download open until the partner's MISSION_ACK or the 5 s timeout (MAVProxy sends
   none): a MISSION_COUNT, MISSION_CLEAR_ALL or MISSION_SET_CURRENT meanwhile is refused as busy,
   as PX4 does; a new MISSION_REQUEST_LIST from the same partner is served.
@@ -214,7 +215,10 @@ class MissionProtocol:
             self._mission_ack(link, src, result, t)
             self._mission_text(Severity.CRITICAL, f"Mission item {m.seq} rejected: {result.name}")
             return
-        x.items.append(item)
+        if item.seq < len(x.items):
+            x.items[item.seq] = item  # a partial write replaces an existing item
+        else:
+            x.items.append(item)
         x.seq += 1
         if x.seq < x.count:
             self._send_request(x)
@@ -224,6 +228,30 @@ class MissionProtocol:
         self._last_upload = (src, t, x.count - 1)
         self._plan_changed(t)
         self._mission_ack(link, src, MissionResult.ACCEPTED, t)
+
+    def _on_mission_write_partial_list(self, link: Any, m) -> None:
+        """ArduPilot's partial upload (MAVProxy's ``wp update`` / ``wp move``): items start..end
+        are requested and replace those of the plan, committed when the last one came; a range
+        outside the plan is ERROR ("Flight plan update rejected"). PX4 ignores the message."""
+        if not self._rules().partial_writes:
+            return
+        head = self._plan_request(link, m)
+        if head is None:
+            return
+        src, t, rules = head
+        if self._xfer is not None:
+            self._mission_ack(link, src, rules.busy_result, t)
+            return
+        n = self._store().count(t)
+        start, end = int(m.start_index), int(m.end_index)
+        if not (0 <= start <= end < n):
+            self._mission_text(Severity.WARNING, "Flight plan update rejected")
+            self._mission_ack(link, src, MissionResult.ERROR, t)
+            return
+        x = self._xfer = _Transfer("up", link, src, t, end + 1, time.monotonic())
+        x.items = list(self._store().items(t))
+        x.seq = start
+        self._send_request(x)
 
     def _plan_changed(self, mission_type: int) -> None:
         """A plan was replaced: the personality reloads it (fence) or restarts it (mission)."""
@@ -452,4 +480,5 @@ MISSION_HANDLERS: dict[str, Callable[[Any, Any, Any], None]] = {
     "MISSION_ACK": MissionProtocol._on_mission_ack,
     "MISSION_CLEAR_ALL": MissionProtocol._on_mission_clear_all,
     "MISSION_SET_CURRENT": MissionProtocol._on_mission_set_current,
+    "MISSION_WRITE_PARTIAL_LIST": MissionProtocol._on_mission_write_partial_list,
 }

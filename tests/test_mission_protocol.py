@@ -250,3 +250,27 @@ def test_wrong_type_item_nan_speed_and_bad_current_change_nothing(personality):
     assert cmd(server, 224, math.nan) is CommandResult.DENIED
     assert server.personality.missions.current == 1
     assert cmd(server, 224, 2.0) is CommandResult.ACCEPTED and server.personality.missions.current == 2
+
+
+def test_ardupilot_partial_write_replaces_a_range_and_px4_ignores_it():
+    for personality in ("ardupilot", "px4"):
+        server = offline_server(personality=personality)
+        wire = Wire()
+        items = [item(0, 16, 0), item(1, 22), item(2), item(3), item(4, 21)]
+        assert upload(server, wire, items) == MissionResult.ACCEPTED
+        mark = len(server.links[0].ep.sent)
+        send(server, wire, mavlink.MAVLink_mission_write_partial_list_message(1, 1, 2, 3, 0))
+        reqs = sent(server, kind="MISSION_REQUEST_INT", since=mark)
+        if personality == "px4":
+            assert reqs == [] and not sent(server, kind="MISSION_ACK", since=mark)
+            continue
+        assert [r.seq for r in reqs] == [2]
+        send(server, wire, item(2, alt=7.0))
+        send(server, wire, item(3, alt=8.0))
+        assert sent(server, kind="MISSION_ACK", since=mark)[-1].type == MissionResult.ACCEPTED
+        stored = server.personality.missions.items(0)
+        assert [it.z for it in stored] == [2.0, 2.0, 7.0, 8.0, 2.0] and stored[4].command == 21
+        mark = len(server.links[0].ep.sent)
+        send(server, wire, mavlink.MAVLink_mission_write_partial_list_message(1, 1, 3, 9, 0))  # past the end
+        assert [a.type for a in sent(server, kind="MISSION_ACK", since=mark)] == [MissionResult.ERROR]
+        assert server.personality.missions.items(0) == stored
