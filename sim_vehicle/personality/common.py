@@ -30,6 +30,9 @@ class FlightMode(enum.Enum):
     LAND = (Px4MainMode.AUTO, Px4AutoSubMode.LAND)
     RTL = (Px4MainMode.AUTO, Px4AutoSubMode.RTL)
     OFFBOARD = (Px4MainMode.OFFBOARD, Px4AutoSubMode.NONE)
+    MISSION = (Px4MainMode.AUTO, Px4AutoSubMode.MISSION)
+    POSCTL = (Px4MainMode.POSCTL, Px4AutoSubMode.NONE)  # flown on MANUAL_CONTROL sticks
+    ALTCTL = (Px4MainMode.ALTCTL, Px4AutoSubMode.NONE)
 
     @property
     def main(self) -> int:
@@ -52,6 +55,10 @@ class FlightMode(enum.Enum):
         m = int(main)
         if m == Px4MainMode.OFFBOARD:
             return cls.OFFBOARD
+        if m == Px4MainMode.POSCTL:
+            return cls.POSCTL
+        if m == Px4MainMode.ALTCTL:
+            return cls.ALTCTL
         if m != Px4MainMode.AUTO:
             return None
         if not (isinstance(sub, (int, float)) and math.isfinite(sub) and sub == int(sub)):
@@ -69,6 +76,7 @@ _AUTO_SUBS = {
     Px4AutoSubMode.TAKEOFF: FlightMode.TAKEOFF,
     Px4AutoSubMode.LAND: FlightMode.LAND,
     Px4AutoSubMode.RTL: FlightMode.RTL,
+    Px4AutoSubMode.MISSION: FlightMode.MISSION,
 }
 
 
@@ -184,7 +192,7 @@ class CommanderBase(abc.ABC):
     defines ``reset()`` (called at construction: back to boot)."""
 
     __slots__ = ("config", "events", "armed", "mode", "landed", "ground_contact", "landed_state", "failsafe",
-                 "has_flown", "_t_arm", "_t_landed", "_ld_since", "_contact", "_crashed", "_sp_last")
+                 "has_flown", "auto_descending", "_t_arm", "_t_landed", "_ld_since", "_contact", "_crashed", "_sp_last")
     config_type: type = object
     boot_mode: Any = None
     # How the autopilot words and answers arming requests (PX4's texts; ArduPilot overrides).
@@ -210,6 +218,9 @@ class CommanderBase(abc.ABC):
         self.landed_state = LandedState.ON_GROUND
         self.failsafe = False
         self.has_flown = False
+        # a mission's LAND / RTL item descends to land: the land detector's "commanded down"
+        # (the mode alone does not say so in PX4 AUTO.MISSION / ArduPilot AUTO)
+        self.auto_descending = False
         self.events.clear()
         self._t_arm = 0.0
         self._t_landed = 0.0
