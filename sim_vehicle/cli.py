@@ -19,7 +19,7 @@ from typing import Sequence
 
 from sim_vehicle.params import VEHICLE_PRESETS
 
-__all__ = ["add_sim_arguments", "run_sim", "config_from_args", "start_sim_subprocess",
+__all__ = ["add_sim_arguments", "run_sim", "config_from_args", "fleet_config_from_args", "start_sim_subprocess",
            "parse_wind", "parse_noise", "NOISE_UNIT", "EXIT_OK", "EXIT_FAILED", "EXIT_USAGE"]
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
@@ -121,6 +121,14 @@ def parse_home(text: str) -> tuple[float, float, float]:
     return lat, lon, alt
 
 
+def parse_payloads(text: str) -> tuple[float, ...]:
+    """'G' or 'G0,G1,...' payloads in grams (each finite, >= 0)."""
+    parts = [p.strip() for p in str(text).split(",")]
+    if not all(parts):
+        raise argparse.ArgumentTypeError(f"expected grams, or a comma-separated list of grams, got {text!r}")
+    return tuple(nonnegative_float(p) for p in parts)
+
+
 def add_sim_arguments(parser: argparse.ArgumentParser) -> None:
     """The flags of ``fxt sim``."""
     g = parser.add_argument_group("links")
@@ -148,8 +156,9 @@ def add_sim_arguments(parser: argparse.ArgumentParser) -> None:
                    help="with --personality ardupilot: seconds of simulated time after boot until the EKF has a "
                         "position and arming is allowed (default 3; ArduPilot's SITL needs 35-45)")
     v = parser.add_argument_group("vehicle and world")
-    v.add_argument("--payload-g", type=nonnegative_float, default=0.0,
-                   help="payload on board at start, grams (default 0; the SIM_PAYLOAD_G parameter changes it in flight)")
+    v.add_argument("--payload-g", type=parse_payloads, default=(0.0,), metavar="G|G0,G1,...",
+                   help="payload on board at start, grams (default 0; the SIM_PAYLOAD_G parameter changes it in "
+                        "flight); with --vehicles N one value for all or one per vehicle, e.g. 0,10,20,30")
     v.add_argument("--seed", type=integer, default=0, help="seed of the noise and gust streams (default 0)")
     v.add_argument("--wind", type=parse_wind, default=(0.0, 0.0, 0.0), metavar="N,E[,D]",
                    help="mean wind in m/s, NED (default calm)")
@@ -161,6 +170,21 @@ def add_sim_arguments(parser: argparse.ArgumentParser) -> None:
     v.add_argument("--home", type=parse_home, default=None, metavar="LAT,LON[,ALT]",
                    help="geodetic home of the NED origin (GPS, GLOBAL_POSITION_INT, HOME_POSITION; "
                         "default PX4 SITL's 47.397742,8.545594,488)")
+    f = parser.add_argument_group("several vehicles (PX4 SITL multi-instance conventions)")
+    f.add_argument("--vehicles", type=positive_int, default=1, metavar="N",
+                   help="emulate N vehicles in this process (default 1): vehicle i has system id 1+i and its "
+                        "offboard link on --mavlink's port + i (14540+i); --gcs is one link carrying them all")
+    f.add_argument("--instance", type=nonnegative_int, default=0, metavar="I",
+                   help="the first vehicle is instance I (default 0): system id I+1, port + I, as px4 -i I")
+    f.add_argument("--spawn-spacing", type=nonnegative_float, default=2.0, metavar="M",
+                   help="vehicles spawn on a line to the east, M m apart (default 2); each local frame's "
+                        "origin is its spawn point, its geodetic home shifted accordingly")
+    f.add_argument("--spawn", default=None, metavar="JSON|FILE",
+                   help="spawn positions instead: a JSON list (or a file holding it) of [N, E] or [N, E, D] in m, "
+                        "one per vehicle, e.g. '[[0,0],[0,3],[3,0]]'")
+    f.add_argument("--collision-radius", type=nonnegative_float, default=0.0, metavar="M",
+                   help="report two vehicles closer than M m (not both on the ground) as a collision in "
+                        "STATUSTEXT (default 0: off)")
     t = parser.add_argument_group("time")
     t.add_argument("--speed", type=positive_float, default=1.0,
                    help="real-time factor of the paced clock (default 1.0)")
@@ -179,10 +203,10 @@ def config_from_args(args: argparse.Namespace):
     from sim_vehicle.params import NoiseConfig, SimConfig, VehicleParams, WindConfig
 
     vehicle = VehicleParams.preset(getattr(args, "vehicle", "mambo") or "mambo")
-    payload_g = float(getattr(args, "payload_g", 0.0) or 0.0)
-    max_g = vehicle.max_payload_kg * 1e3
-    if not 0.0 <= payload_g <= max_g:
-        raise ValueError(f"--payload-g must be in [0, {max_g:g}] g, got {payload_g:g}")
+    payloads = _payloads_g(args, vehicle)
+    if len(payloads) > 1:
+        raise ValueError(f"--payload-g: {len(payloads)} values for one vehicle (a list needs --vehicles)")
+    payload_g = payloads[0]
     baud = getattr(args, "baud", None)
     mav_url = getattr(args, "mavlink", "udpout:127.0.0.1:14540")
     gcs_url = getattr(args, "gcs", None)
@@ -218,6 +242,49 @@ def config_from_args(args: argparse.Namespace):
     )
 
 
+def _payloads_g(args: argparse.Namespace, vehicle) -> tuple[float, ...]:
+    raw = getattr(args, "payload_g", (0.0,))
+    payloads = tuple(raw) if isinstance(raw, (tuple, list)) else (float(raw or 0.0),)
+    max_g = vehicle.max_payload_kg * 1e3
+    for g in payloads:
+        if not 0.0 <= g <= max_g:
+            raise ValueError(f"--payload-g must be in [0, {max_g:g}] g, got {g:g}")
+    return payloads
+
+
+def fleet_config_from_args(args: argparse.Namespace):
+    """The FleetConfig of ``fxt sim --vehicles N`` / ``--instance I`` (ValueError with a clear message):
+    vehicle i is instance I + i (system id I+i+1, --mavlink's port + I + i), --payload-g one value or one per
+    vehicle, spawn on a --spawn-spacing line or at --spawn, one shared --gcs link."""
+    from sim_vehicle.fleet import fleet_config, parse_spawn
+    from sim_vehicle.params import VehicleParams
+
+    n = int(getattr(args, "vehicles", 1) or 1)
+    vehicle = VehicleParams.preset(getattr(args, "vehicle", "mambo") or "mambo")
+    payloads = _payloads_g(args, vehicle)
+    if len(payloads) not in (1, n):
+        raise ValueError(f"--payload-g: {len(payloads)} values for {n} vehicles (give one value, or one per vehicle)")
+    if len(payloads) == 1:
+        payloads = payloads * n
+    single = argparse.Namespace(**{**vars(args), "payload_g": (payloads[0],), "gcs": None})
+    base = config_from_args(single)
+    spawn = None
+    if getattr(args, "spawn", None):
+        spawn = parse_spawn(args.spawn)
+        if len(spawn) != n:
+            raise ValueError(f"--spawn: {len(spawn)} positions for {n} vehicles (one per vehicle)")
+    gcs = getattr(args, "gcs", None)
+    return fleet_config(base, n, instance=int(getattr(args, "instance", 0) or 0),
+                        payloads_kg=[g * 1e-3 for g in payloads], spawn_ned=spawn,
+                        spacing_m=float(getattr(args, "spawn_spacing", 2.0)), gcs_url=gcs,
+                        collision_radius_m=float(getattr(args, "collision_radius", 0.0) or 0.0))
+
+
+def _is_fleet(args: argparse.Namespace) -> bool:
+    return (int(getattr(args, "vehicles", 1) or 1) > 1 or int(getattr(args, "instance", 0) or 0) > 0
+            or bool(getattr(args, "spawn", None)) or float(getattr(args, "collision_radius", 0.0) or 0.0) > 0)
+
+
 def _home_fields(home: tuple[float, float, float] | None) -> dict[str, float]:
     if home is None:
         return {}
@@ -230,8 +297,9 @@ def _print_event(event) -> None:
 
 def run_sim(args: argparse.Namespace) -> int:
     """Run the emulator until Ctrl-C / SIGTERM / --duration; the exit status."""
+    fleet = _is_fleet(args)
     try:
-        config = config_from_args(args)
+        config = fleet_config_from_args(args) if fleet else config_from_args(args)
     except ValueError as exc:
         print(f"fxt sim: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
@@ -242,7 +310,7 @@ def run_sim(args: argparse.Namespace) -> int:
     if warning and not quiet:  # quiet: started by fxt fly/tui --sim, which already warned about the same file
         print(f"fxt sim: {warning}", file=sys.stderr)
     try:
-        return asyncio.run(_main(config, quiet))
+        return asyncio.run(_main_fleet(config, quiet) if fleet else _main(config, quiet))
     except OSError as exc:
         print(f"fxt sim: error: {exc}", file=sys.stderr)
         return EXIT_FAILED
@@ -269,6 +337,41 @@ async def _main(config, quiet: bool) -> int:
         print(f"fxt sim: stopped at t = {server.vehicle.t_s:.3f} s sim ({c['ticks']} periods, "
               f"{c['setpoints']} setpoints, {c['setpoints_invalid']} invalid, {c['commands']} commands)",
               flush=True)
+    return EXIT_OK
+
+
+async def _main_fleet(config, quiet: bool) -> int:
+    from sim_vehicle.fleet import serve_fleet
+
+    def banner(fleet) -> None:
+        if quiet:
+            return
+        first = config.vehicles[0]
+        mode = "lockstep" if first.lockstep else f"real time x{first.speed:g}"
+        who = "ArduPilot-Copter-like" if first.personality == "ardupilot" else "PX4-like"
+        gcs = (f"; GCS link {fleet.gcs_endpoint.url} (local {_addr(fleet.gcs_endpoint.local_address)}) "
+               f"carries all" if fleet.gcs_endpoint is not None else "")
+        collide = (f"; collisions reported within {config.collision_radius_m:g} m"
+                   if config.collision_radius_m > 0 else "")
+        print(f"fxt sim: {len(fleet)} {who} vehicles, {mode} at {first.sim.control_rate_hz} Hz{gcs}{collide}",
+              flush=True)
+        for s, (n, e, d) in zip(fleet.servers, config.spawn_ned):
+            c = s.config
+            print(f"fxt sim:   vehicle {c.system_id}/{c.component_id} on {s.links[0].ep.url} "
+                  f"(local {_addr(s.links[0].ep.local_address)}); payload {c.payload_kg * 1e3:g} g; "
+                  f"spawn N {n:g} E {e:g} D {d:g} m", flush=True)
+
+    def on_event(server, event) -> None:
+        print(f"[{event.t_s:9.3f} s] vehicle {server.config.system_id}: {event.severity.name:<8s} {event.text}",
+              flush=True)
+
+    fleet = await serve_fleet(config, on_event=None if quiet else on_event, on_started=banner)
+    if not quiet:
+        for s in fleet.servers:
+            c = s.counters
+            print(f"fxt sim: vehicle {s.config.system_id} stopped at t = {s.vehicle.t_s:.3f} s sim ({c['ticks']} "
+                  f"periods, {c['setpoints']} setpoints, {c['commands']} commands, {c['overruns']} overruns, "
+                  f"{c['collisions']} collisions)", flush=True)
     return EXIT_OK
 
 

@@ -67,7 +67,7 @@ from sim_vehicle.personality.registry import make_personality
 from sim_vehicle.server_config import DEFAULT_STREAM_RATES_HZ, PERSONALITIES, STREAM_ORDER, SimServerConfig
 from sim_vehicle.vehicle import SimVehicle
 
-__all__ = ["SimServerConfig", "SimServer", "serve", "DEFAULT_STREAM_RATES_HZ", "PERSONALITIES"]
+__all__ = ["SimServerConfig", "SimServer", "SharedEndpointView", "serve", "DEFAULT_STREAM_RATES_HZ", "PERSONALITIES"]
 
 log = logging.getLogger(__name__)
 
@@ -101,6 +101,33 @@ def _param_id(raw) -> str:
 
 # ---- one link ---------------------------------------------------------------------------------
 
+class SharedEndpointView:
+    """One vehicle's side of an endpoint several vehicles share (the fleet's GCS link, as PX4 SITL
+    instances share 14550): sends as this vehicle's (sysid, compid) with its own sequence numbers;
+    everything else is the endpoint's."""
+
+    __slots__ = ("_ep", "_sys", "_comp", "_seq")
+
+    def __init__(self, ep: MavEndpoint, system_id: int, component_id: int) -> None:
+        self._ep = ep
+        self._sys = system_id
+        self._comp = component_id
+        self._seq = 0
+
+    def send(self, msg: Any) -> bool:
+        mav = self._ep.mav
+        saved = (mav.srcSystem, mav.srcComponent, mav.seq)
+        mav.srcSystem, mav.srcComponent, mav.seq = self._sys, self._comp, self._seq
+        try:
+            return self._ep.send(msg)
+        finally:
+            self._seq = mav.seq
+            mav.srcSystem, mav.srcComponent, mav.seq = saved
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._ep, name)
+
+
 class _Link:
     """One endpoint plus its own stream intervals (in control periods; 0 = off) and param queue."""
 
@@ -132,8 +159,12 @@ class SimServer(CommandProtocol):
 
     def __init__(self, config: SimServerConfig | None = None, *,
                  on_event: Callable[[Event], None] | None = None,
-                 monotonic: Callable[[], float] = time.monotonic) -> None:
+                 monotonic: Callable[[], float] = time.monotonic,
+                 gcs_endpoint: MavEndpoint | None = None) -> None:
         self.config = cfg = config if config is not None else SimServerConfig()
+        # a GCS link shared with other vehicles (sim_vehicle.fleet): opened, attached and closed by its
+        # owner, which hands this server the messages; we send on it as our own system id
+        self._shared_gcs = gcs_endpoint
         if not isinstance(cfg, SimServerConfig):
             raise ValueError(f"config must be a SimServerConfig, got {type(cfg).__name__}")
         self.on_event = on_event
@@ -200,7 +231,18 @@ class SimServer(CommandProtocol):
             for link in links:
                 link.ep.close()
             raise
+        if self._shared_gcs is not None:
+            view = SharedEndpointView(self._shared_gcs, cfg.system_id, cfg.component_id)
+            links.append(_Link("gcs", view, self._default_every("gcs"), self._px4_schedules("gcs")))
         self.links = links
+
+    @property
+    def gcs_link(self) -> "_Link | None":
+        """The link named gcs (own or shared), if any."""
+        for link in self.links:
+            if link.name == "gcs":
+                return link
+        return None
 
     def _px4_schedules(self, link_name: str) -> dict[int, Px4StreamSchedule] | None:
         """Strict PX4 streams: the ONBOARD mode's rates on the offboard link, NORMAL on the GCS
@@ -234,21 +276,25 @@ class SimServer(CommandProtocol):
             return 1
         return max(1, round(self.config.sim.control_rate_hz / hz))
 
-    async def start(self, *, clock: bool = True) -> None:
+    async def start(self, *, clock: bool = True, housekeeping: bool = True) -> None:
         """Open the links, attach them to the running loop and start the clock. With
         ``clock=False`` only heartbeats and parameter streaming run by themselves: time advances
-        by ``tick()`` calls (and, in lockstep, by received setpoints)."""
+        by ``tick()`` calls (and, in lockstep, by received setpoints). With ``housekeeping=False``
+        not even those: the owner (a fleet) calls ``wake`` / ``housekeep`` itself."""
         if self._running:
             raise RuntimeError("SimServer already started")
         loop = asyncio.get_running_loop()
         self.open_links()
         self._stopped = asyncio.Event()
         for link in self.links:
-            link.ep.attach(loop, lambda msgs, link=link: self.handle_messages(link, msgs))
+            if not isinstance(link.ep, SharedEndpointView):
+                link.ep.attach(loop, lambda msgs, link=link: self.handle_messages(link, msgs))
         self._running = True
         self._next_hb_wall = time.monotonic()
         self._send_heartbeat()
-        self._tasks = [loop.create_task(self._housekeeping(), name="fxt-sim-housekeeping")]
+        self._tasks = []
+        if housekeeping:
+            self._tasks.append(loop.create_task(self._housekeeping(), name="fxt-sim-housekeeping"))
         if clock:
             self._tasks.append(loop.create_task(self._clock(), name="fxt-sim-clock"))
         log.info("fxt sim: serving on %s", ", ".join(str(link.ep.url) for link in self.links))
@@ -280,7 +326,8 @@ class SimServer(CommandProtocol):
                 pass
         self._running = False
         for link in self.links:
-            link.ep.close()
+            if not isinstance(link.ep, SharedEndpointView):
+                link.ep.close()
         self.links = []
 
     async def __aenter__(self) -> "SimServer":
@@ -292,20 +339,22 @@ class SimServer(CommandProtocol):
 
     # ---- the clock ------------------------------------------------------------------------
     async def _clock(self) -> None:
-        cfg = self.config
         sleep = asyncio.sleep
         mono = self._monotonic
-        pacer = self.pacer
         while not self._halted:
-            now = mono()
-            if cfg.lockstep:
-                idle = now - self._last_sp_wall
-                if idle < cfg.lockstep_idle_s:
-                    pacer.restart()  # setpoints drive the clock; re-check when they may have stopped
-                    await sleep(cfg.lockstep_idle_s - idle)
-                    continue
-            self.wake(now)
-            await sleep(pacer.delay_s(mono()))
+            await sleep(self.clock_step(mono()))
+
+    def clock_step(self, now_s: float) -> float:
+        """One turn of the clock at monotonic ``now_s`` (s): in lockstep while setpoints drive it,
+        nothing; else ``wake``. Returns the wall time (s) until the next turn is due."""
+        cfg = self.config
+        if cfg.lockstep:
+            idle = now_s - self._last_sp_wall
+            if idle < cfg.lockstep_idle_s:
+                self.pacer.restart()  # setpoints drive the clock; re-check when they may have stopped
+                return cfg.lockstep_idle_s - idle
+        self.wake(now_s)
+        return self.pacer.delay_s(self._monotonic())
 
     def wake(self, now_s: float) -> int:
         """One wake-up of the real-time clock at monotonic time ``now_s`` (s): advance every control
@@ -336,14 +385,17 @@ class SimServer(CommandProtocol):
 
     async def _housekeeping(self) -> None:
         while True:
-            now = time.monotonic()
-            if now >= self._next_hb_wall:
-                self._send_heartbeat()
-            for link in self.links:
-                q = link.param_queue
-                for _ in range(min(_PARAMS_PER_BURST, len(q))):
-                    self._send_param(link, q.popleft())
+            self.housekeep(time.monotonic())
             await asyncio.sleep(_HOUSEKEEPING_S)
+
+    def housekeep(self, now_s: float) -> None:
+        """The heartbeat when due and a burst of a requested parameter list (every 10 ms)."""
+        if now_s >= self._next_hb_wall:
+            self._send_heartbeat()
+        for link in self.links:
+            q = link.param_queue
+            for _ in range(min(_PARAMS_PER_BURST, len(q))):
+                self._send_param(link, q.popleft())
 
     # ---- one control period ---------------------------------------------------------------
     def tick(self, telemetry: bool = True) -> None:
