@@ -20,6 +20,7 @@ from link.transport import SigningConfig, parse_url
 from link.transport.signing import key_file_mode_warning
 from sim_vehicle.cli import (  # the project's one set of argparse value types
     finite_float,
+    parse_payloads,
     nonnegative_float,
     nonnegative_int,
     positive_float,
@@ -51,8 +52,9 @@ def flight_flags() -> argparse.ArgumentParser:
                    help="altitude/yaw law (default: fxt = fixed-time SMC with a sat boundary layer)")
     p.add_argument("--setpoint", choices=SETPOINT_MODES, default="attitude",
                    help="attitude: SET_ATTITUDE_TARGET with body yaw rate (default); torque: normalised torques")
-    p.add_argument("--payload-g", type=nonnegative_float, default=None,
-                   help="payload on board from take-off, grams (overrides the scenario's)")
+    p.add_argument("--payload-g", type=parse_payloads, default=None, metavar="G|G0,G1,...",
+                   help="payload on board from take-off, grams (overrides the scenario's); a fleet flight "
+                        "(fly --vehicles N) takes one per vehicle, e.g. 0,10,20,30")
     p.add_argument("--payload-schedule", default=None, metavar="T:G,T:G",
                    help="payload G grams from time T s, e.g. '0:0,5:30' (replaces the scenario's schedule)")
     p.add_argument("--duration", type=positive_float, default=None, help="flight duration, s (default: the scenario's)")
@@ -102,9 +104,15 @@ def scenario_from_args(args: argparse.Namespace) -> Scenario:
             schedule = list(parse_payload_schedule(args.payload_schedule))
         except ValueError as exc:
             raise UsageError(f"--payload-schedule: {exc}") from None
-    if args.payload_g is not None:
+    payloads = args.payload_g
+    if payloads is not None:
+        if len(payloads) > 1 and int(getattr(args, "vehicles", 1) or 1) == 1:
+            raise UsageError(f"--payload-g: {len(payloads)} values for one vehicle (a list needs fly --vehicles N)")
+        for g in payloads:
+            if g > max_g:
+                raise UsageError(f"payload {g:g} g exceeds the vehicle's limit of {max_g:g} g")
         schedule = [(t, g) for t, g in schedule if t > 0.0]
-        schedule.insert(0, (0.0, args.payload_g))
+        schedule.insert(0, (0.0, payloads[0]))
     for t, g in schedule:
         if g > max_g:
             raise UsageError(f"payload {g:g} g exceeds the vehicle's limit of {max_g:g} g")

@@ -13,11 +13,13 @@ from controllers.tuning import PRESETS
 from gcs.cli.common import (
     UsageError,
     nonnegative_float,
+    positive_int,
     options_from_args,
     positive_float,
     print_summary,
     scenario_from_args,
 )
+from gcs.flight.formation import FORMATIONS
 from gcs.flight.headless import SetupFailed, fly_async
 from gcs.flight.interrupts import Interrupts
 from gcs.flight.setup import load_tuning
@@ -45,6 +47,21 @@ def add_fly_arguments(p: argparse.ArgumentParser) -> None:
                    help="never command more than this normalised collective thrust (default 0.9; 0.2..1)")
     p.add_argument("--accept-degraded", action="store_true",
                    help="exit 0 for a flight that completed but missed its quality limits (default: exit 4)")
+    f = p.add_argument_group("several vehicles (PX4 multi-instance conventions: system id 1+i, port 14540+i)")
+    f.add_argument("--sysid", type=positive_int, default=None, metavar="S",
+                   help="fly the vehicle with system id S (one of several on the link, e.g. the GCS port 14550 or "
+                        "`fxt sim --vehicles N`; default: the first autopilot heard); with --vehicles, the first id")
+    f.add_argument("--vehicles", type=positive_int, default=1, metavar="N",
+                   help="a fleet flight: fly the scenario on N vehicles at once (vehicle i: system id S+i on "
+                        "--connect's port + i; with --sim one emulator serves them all), each with its own 200 Hz "
+                        "loop, in formation; --json reports each vehicle and the fleet's worst case")
+    f.add_argument("--formation", choices=FORMATIONS, default="line",
+                   help="the fleet's slots (default line, to the east), centred on the scenario's x/y")
+    f.add_argument("--spacing", type=positive_float, default=2.0, metavar="M",
+                   help="distance between neighbouring slots, m (default 2)")
+    f.add_argument("--spawn", default=None, metavar="JSON|FILE",
+                   help="each vehicle's local-frame origin (where it booted) in the fleet frame: a JSON list of "
+                        "[N, E] m (default: its slot, where --sim spawns it)")
     p.add_argument("--recover-timeout", type=nonnegative_float, default=60.0, metavar="S",
                    help="after a link drop, keep re-sending LAND until the vehicle acknowledges it for up to S s "
                         "(default 60); a vehicle left armed is reported (VEHICLE STILL ARMED) with exit status 3")
@@ -64,16 +81,50 @@ def _check_fly_args(args: argparse.Namespace) -> None:
         raise UsageError("--setpoint torque: ArduPilot does not fly SET_ACTUATOR_CONTROL_TARGET; use attitude")
 
 
+def _fleet_plan(args: argparse.Namespace):
+    """The FleetPlan of --vehicles/--formation/--spacing/--payload-g/--spawn/--sysid, or None for one vehicle."""
+    fleet_only = [flag for flag, on in (("--formation", args.formation != "line"), ("--spacing", args.spacing != 2.0),
+                                        ("--spawn", args.spawn is not None)) if on]
+    if args.vehicles == 1:
+        if fleet_only:
+            raise UsageError(f"{fleet_only[0]} is for a fleet flight (--vehicles N > 1)")
+        if args.sim and args.sysid not in (None, 1):
+            raise UsageError("--sysid with --sim: the bundled emulator is system 1")
+        return None
+    from gcs.flight.fleet import FleetPlan
+    from sim_vehicle.fleet import parse_spawn
+
+    if args.sim and args.sysid not in (None, 1):
+        raise UsageError("--sysid with --sim: the bundled emulator's vehicles are systems 1..N")
+    if args.payload_schedule:
+        raise UsageError("--payload-schedule is for one vehicle; a fleet takes --payload-g G0,G1,...")
+    spawn = None
+    if args.spawn is not None:
+        try:
+            spawn = tuple((p[0], p[1]) for p in parse_spawn(args.spawn))
+        except ValueError as exc:
+            raise UsageError(f"--spawn: {exc}") from None
+    try:
+        return FleetPlan(vehicles=args.vehicles, formation=args.formation, spacing_m=args.spacing,
+                         payloads_g=args.payload_g, spawn_ne=spawn, first_system_id=args.sysid or 1)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+
+
 def run_fly(args: argparse.Namespace) -> int:
     scenario = scenario_from_args(args)
     _check_fly_args(args)
+    plan = _fleet_plan(args)
     try:
         opts = options_from_args(args, vehicle_timeout_s=args.vehicle_timeout, autopilot=args.autopilot,
                                  max_thrust_n=args.max_thrust, personality=args.personality, tuning=args.tuning,
                                  thrust_ceiling=args.thrust_ceiling, accept_degraded=args.accept_degraded,
-                                 recover_timeout_s=args.recover_timeout)
+                                 recover_timeout_s=args.recover_timeout,
+                                 target_system=args.sysid if plan is None else None)
     except ValueError as exc:
         raise UsageError(str(exc)) from None
+    if plan is not None:
+        return _run_fleet(scenario, opts, plan, args.json)
     loop = asyncio.new_event_loop()
     interrupts = Interrupts(lambda: task.cancel())
     task = loop.create_task(fly_async(scenario, opts, interrupts=interrupts))
@@ -100,6 +151,41 @@ def run_fly(args: argparse.Namespace) -> int:
         _close_loop(loop)
     notes = [f"logs: {opts.log_dir}/flight.tlog, {opts.log_dir}/control.csv"] if opts.log_dir else []
     print_summary(outcome.result.summary(), args.json, *notes)
+    return outcome.exit_code
+
+
+def _run_fleet(scenario, opts, plan, as_json: bool) -> int:
+    """``fxt fly --vehicles N``: every vehicle's flight on this loop; the fleet's report."""
+    import json
+
+    from gcs.flight.fleet import fly_fleet_async, format_fleet_summary
+    from gcs.scenarios import ScenarioError
+
+    loop = asyncio.new_event_loop()
+    interrupts = Interrupts(lambda: task.cancel())
+    task = loop.create_task(fly_fleet_async(scenario, opts, plan, interrupts=interrupts))
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        with contextlib.suppress(NotImplementedError, RuntimeError):
+            loop.add_signal_handler(sig, interrupts)
+    try:
+        outcome = loop.run_until_complete(_shielded(task))
+    except ScenarioError as exc:
+        raise UsageError(str(exc)) from None
+    except asyncio.CancelledError:
+        print("fxt fly: interrupted before the flight started", file=sys.stderr)
+        return exit_codes.INTERRUPTED
+    except OSError as exc:
+        print(f"fxt fly: error: cannot open the vehicles' links ({opts.connect_url} + i): {exc}", file=sys.stderr)
+        return exit_codes.FAILED
+    finally:
+        _close_loop(loop)
+    summary = outcome.summary()
+    if as_json:
+        print(json.dumps(summary, indent=2, allow_nan=False))
+    else:
+        print(format_fleet_summary(summary))
+        if opts.log_dir:
+            print(f"logs: {opts.log_dir}/vehicle-S/flight.tlog, control.csv")
     return outcome.exit_code
 
 

@@ -610,7 +610,10 @@ class FlightCore(FlightActions):
             latest = session.latest_sample
             return latest.rx_monotonic if latest is not None else None
 
-        return SetpointStreamer(produce, rate_hz=self.opts.rate_hz, stall_timeout_s=stall, phase_ref=last_arrival)
+        spin_s = getattr(self.opts, "spin_s", None)
+        spin = {} if spin_s is None else {"spin_s": spin_s}
+        return SetpointStreamer(produce, rate_hz=self.opts.rate_hz, stall_timeout_s=stall, phase_ref=last_arrival,
+                                **spin)
 
     async def _drive(self) -> None:
         """The one driver of the session; restarted after a failure when ``restart_driver``."""

@@ -51,7 +51,7 @@ class SetupFailed(Exception):
 
 def _say(opts: FlightOptions, text: str) -> None:
     if opts.verbose:
-        print(f"fxt fly: {text}", file=sys.stderr, flush=True)
+        print(f"fxt fly{opts.label}: {text}", file=sys.stderr, flush=True)
 
 
 async def _fly_with_session(session: VehicleSession, scenario: Scenario, opts: FlightOptions,

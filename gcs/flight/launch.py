@@ -118,7 +118,8 @@ async def open_vehicle_link(opts: FlightOptions, *, sim_payload_g: float = 0.0,
     url = opts.connect_url
     if opts.launches_emulator:
         url = f"udpin:127.0.0.1:{free_udp_port()}"
-    session = VehicleSession(url, baud=opts.baud, signing=signing_config(opts.signing_key_file))
+    session = VehicleSession(url, baud=opts.baud, signing=signing_config(opts.signing_key_file),
+                             target_system=opts.target_system)
     link = VehicleLink(session, url)
     try:
         await session.start()

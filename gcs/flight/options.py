@@ -72,7 +72,8 @@ class FlightOptions:
     Link: connect_url, baud, signing_key_file, vehicle_timeout_s, log_dir. Control: controller,
     setpoint, rate_hz (Hz), autopilot, max_thrust_n (thrust scale override, N; None: from the
     vehicle's parameters), tuning (the vehicle tuning: controllers.tuning), thrust_ceiling, accept_degraded.
-    Emulator launch: sim (start the bundled emulator as a subprocess on
+    target_system: the vehicle's system id (None: the first autopilot heard); label: prefix of
+    progress lines. Emulator launch: sim (start the bundled emulator as a subprocess on
     loopback), sim_in_process (run it in this process instead, on the engine's loop: tests,
     screenshots), lockstep, seed, noise, personality, sim_extra_args.
     """
@@ -101,8 +102,17 @@ class FlightOptions:
     # After a link drop, how long the landing re-sends LAND until the vehicle acknowledges it, s
     # (``fxt fly --recover-timeout``); the landing itself then has LAND_TIMEOUT_S.
     recover_timeout_s: float = 60.0
+    # The vehicle's system id when several share the link (``--sysid``; None: the first autopilot heard).
+    target_system: int | None = None
+    label: str = ""  # prefixed to progress lines (a fleet's " [vehicle 2]")
+    # The real-time loop's busy-wait before each deadline, s (None: link.streamer's default); a fleet
+    # of loops on one event loop spins less, or the spins would fill the period.
+    spin_s: float | None = None
 
     def __post_init__(self) -> None:
+        ts = self.target_system
+        if ts is not None and (isinstance(ts, bool) or not isinstance(ts, int) or not 1 <= ts <= 254):
+            raise ValueError(f"--sysid must be an integer 1..254, got {ts!r}")
         if not (isinstance(self.thrust_ceiling, (int, float)) and math.isfinite(self.thrust_ceiling)
                 and 0.2 <= self.thrust_ceiling <= 1.0):
             raise ValueError(f"--thrust-ceiling must be in [0.2, 1], got {self.thrust_ceiling!r}")

@@ -12,7 +12,8 @@ Built-ins live in ``gcs/scenarios/builtin/*.json`` (package data, one file per s
       "metrics_from_s": 5,
       "references": {"x": 0, "y": 0, "h": <axis spec>, "yaw": <axis spec>},
       "step_events": [{"axis": "h", "t_s": 5, "from": 0.5, "to": 1.0, "until_s": null, "deg": false}],
-      "payload_event_t_s": null
+      "payload_event_t_s": null,
+      "formation": {"rotation": <axis spec>}  # optional: a fleet formation's heading about its centre
     }
 
 Axis specs are those of ``controllers.references.from_spec``. Every loaded scenario's references must stay
@@ -36,7 +37,7 @@ from pathlib import Path
 from typing import Any
 
 from controllers.envelope import FlightEnvelope, check_trajectory
-from controllers.references import ReferenceTrajectory
+from controllers.references import AxisTrajectory, ReferenceTrajectory, from_spec as axis_from_spec
 
 __all__ = [
     "MAX_FILE_BYTES", "MAX_NESTING", "Scenario", "ScenarioError", "StepEvent", "builtin_names", "load_scenario", "parse_payload_schedule",
@@ -161,6 +162,8 @@ class Scenario:
     step_events: tuple[StepEvent, ...] = ()
     payload_event_t_s: float | None = None
     source: str = field(default="", compare=False)
+    # A fleet flight's formation heading about its centre (the x/y references), rad; None: fixed.
+    formation_rotation: AxisTrajectory | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name.strip():
@@ -190,6 +193,8 @@ class Scenario:
             if e.t_s >= self.duration_s:
                 raise ScenarioError(f"{self.name}: step event on {e.axis} at {e.t_s} s is not before the end")
         object.__setattr__(self, "step_events", events)
+        if self.formation_rotation is not None and not isinstance(self.formation_rotation, AxisTrajectory):
+            raise ScenarioError(f"{self.name}: formation_rotation must be an AxisTrajectory or None")
         p = self.payload_event_t_s
         if p is not None and not (_num(p) and 0 <= p < self.duration_s):
             raise ScenarioError(f"{self.name}: payload_event_t_s must be in [0, duration_s), got {p!r}")
@@ -224,6 +229,7 @@ class Scenario:
 _KEYS_REQUIRED = ("duration_s", "start", "references")
 _KEYS_OPTIONAL = (
     "name", "description", "payload_schedule", "metrics_from_s", "step_events", "step_event", "payload_event_t_s",
+    "formation",
 )
 _EVENT_KEYS = {"axis", "t_s", "from", "to", "until_s", "deg"}
 
@@ -291,6 +297,7 @@ def scenario_from_dict(d: Any, source: str = "<dict>", default_name: str | None 
             step_events=events,
             payload_event_t_s=d.get("payload_event_t_s"),
             source=source,
+            formation_rotation=_formation_from_dict(d.get("formation")),
         )
         envelope = envelope or FlightEnvelope.mambo()
         check_trajectory(scenario.references, scenario.duration_s, envelope)
@@ -302,6 +309,16 @@ def scenario_from_dict(d: Any, source: str = "<dict>", default_name: str | None 
         return scenario
     except ValueError as exc:  # ScenarioError and the references' ValueError
         raise ScenarioError(f"{source}: {exc}") from None
+
+
+def _formation_from_dict(d: Any) -> AxisTrajectory | None:
+    """``"formation": {"rotation": <axis spec>}``: the formation's heading about its centre (a fleet
+    flight, ``fxt fly --vehicles N``; a single vehicle sits at the centre). None when absent."""
+    if d is None:
+        return None
+    if not isinstance(d, dict) or set(d) - {"rotation"}:
+        raise ScenarioError("formation: must be an object with 'rotation' (an axis spec, e.g. deg: true)")
+    return axis_from_spec(d.get("rotation", 0.0), where="formation.rotation")
 
 
 def _builtin_dir():
