@@ -177,8 +177,15 @@ BENCHES: dict[str, Callable[[bool], dict]] = {
     "memory": _bench_memory,
     "tui": _bench_tui,
     "load": lambda quick: bench_load(quick),  # the CLI passes --load-flights / --load-hogs
+    "fleet": lambda quick: _bench_fleet(quick),  # issue 15; the CLI passes --fleet-vehicles
 }
-DEFAULT_BENCHES = ("cascade", "sim", "codec", "loop", "lockstep", "memory")  # tui, load: on request (--only)
+DEFAULT_BENCHES = ("cascade", "sim", "codec", "loop", "lockstep", "memory")  # tui, load, fleet: on request (--only)
+
+
+def _bench_fleet(quick: bool, vehicles: int | None = None) -> dict:
+    from gcs.bench_fleet import bench_fleet
+
+    return bench_fleet(quick, vehicles)
 
 
 def format_table(results: dict) -> str:
@@ -186,6 +193,10 @@ def format_table(results: dict) -> str:
     for key, value in results.items():
         if key == "load_per_flight":
             lines.append(format_load_flights(value))
+        elif key == "fleet_per_vehicle":
+            from gcs.bench_fleet import format_fleet_rows
+
+            lines.append(format_fleet_rows(value))
         elif isinstance(value, float):
             lines.append(f"{key:34s} {value:12.3f}")
         else:

@@ -8,7 +8,7 @@ import os
 import platform
 
 from gcs import exit_codes
-from gcs.bench import BENCHES, DEFAULT_BENCHES, bench_load, format_table
+from gcs.bench import BENCHES, DEFAULT_BENCHES, _bench_fleet, bench_load, format_table
 from gcs.cli.common import UsageError, nonnegative_int, positive_int
 
 
@@ -16,13 +16,15 @@ def add_bench_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quick", action="store_true", help="shorter runs (about 20 s in all)")
     p.add_argument("--json", action="store_true", help="print one JSON object with every figure")
     p.add_argument("--only", default=None,
-                   help="comma-separated subset of cascade,sim,codec,loop,lockstep,memory,tui,load "
-                        "(default: all but tui, which adds a headless dashboard run, and load)")
+                   help="comma-separated subset of cascade,sim,codec,loop,lockstep,memory,tui,load,fleet "
+                        "(default: all but tui, which adds a headless dashboard run, load and fleet)")
     p.add_argument("--load-flights", type=positive_int, default=None, metavar="N",
                    help="load: real-time `fxt fly --sim` flights, paper-30g and step alternating, one after "
                         "the other (default 4; 2 with --quick)")
     p.add_argument("--load-hogs", type=nonnegative_int, default=3, metavar="K",
                    help="load: CPU busy-loop processes running during the flights (default 3)")
+    p.add_argument("--fleet-vehicles", type=positive_int, default=None, metavar="N",
+                   help="fleet: vehicles of the real-time fleet flight (default 10; 4 with --quick)")
 
 
 def run_bench(args: argparse.Namespace) -> int:
@@ -36,6 +38,8 @@ def run_bench(args: argparse.Namespace) -> int:
     for name in selected:
         if name == "load":
             results.update(bench_load(args.quick, flights=args.load_flights, hogs=args.load_hogs))
+        elif name == "fleet":
+            results.update(_bench_fleet(args.quick, args.fleet_vehicles))
         else:
             results.update(BENCHES[name](args.quick))
     results["machine"] = f"{platform.processor() or platform.machine()}, {os.cpu_count()} cpu, Python {platform.python_version()}"
