@@ -50,6 +50,7 @@ def build_parser() -> argparse.ArgumentParser:
                        help="the Textual dashboard: live references, errors, commands, payload",
                        description="Fly and watch a vehicle (or the bundled emulator with --sim) in a terminal dashboard.")
     tui.add_tui_arguments(p)
+    tui.add_fleet_tui_arguments(p)
     p.set_defaults(run=tui.run_tui)
 
     p = sub.add_parser("campaign", help="scenario x controller x payload matrix with a report and figures",
