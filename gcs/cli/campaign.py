@@ -45,6 +45,9 @@ def add_campaign_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--mavlink", action="store_true",
                    help="fly the matrix through the bundled emulator over loopback MAVLink in lockstep "
                         "(gcs.flight.headless.fly_scenario) instead of in process; nominal plant only")
+    p.add_argument("--vehicles", type=positive_int, default=1, metavar="N",
+                   help="with --mavlink: fly each scenario's payload variants as one fleet flight of up to N "
+                        "vehicles (one emulator process, fxt fly --vehicles), instead of one after the other")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures (report and metrics only)")
     p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
                    help="progress bar on stderr (default: when stderr is a terminal)")
@@ -59,7 +62,13 @@ def run_campaign(args: argparse.Namespace) -> int:
                               setpoint=args.setpoint)
         out = prepare_out(args.out, args.preset)
         workers = args.workers
+        if args.vehicles > 1 and not args.mavlink:
+            raise ValueError("--vehicles needs --mavlink (fleet flights go over MAVLink)")
         executor = make_executor(workers, args.scheduler, args.scheduler_timeout)
+        if args.vehicles > 1:
+            from gcs.campaign.fleet import FleetCampaignExecutor
+
+            executor = FleetCampaignExecutor(executor, args.vehicles)
     except (ValueError, CampaignSetupError) as exc:  # CampaignUsageError is a ValueError too
         print(f"fxt campaign: error: {exc}", file=sys.stderr)
         return exit_codes.USAGE
@@ -73,7 +82,8 @@ def run_campaign(args: argparse.Namespace) -> int:
     t_tasks = time.perf_counter() - t_start
     info = {
         "preset": preset.name, "description": preset.description, "tasks": len(tasks), "executor": executor.description,
-        "seed": args.seed, "setpoint": args.setpoint, "transport": "mavlink (lockstep)" if args.mavlink else "in-process",
+        "seed": args.seed, "setpoint": args.setpoint, "transport": ("mavlink (lockstep)" + (f", fleets of up to {args.vehicles}" if args.vehicles > 1 else "")
+                      if args.mavlink else "in-process"),
         "monte_carlo": preset.monte_carlo, "tasks_wall_s": t_tasks, "python": platform.python_version(),
     }
     written = write_outputs(out, preset, tasks, results, info, figures=not args.no_figures)
