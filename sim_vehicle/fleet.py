@@ -23,7 +23,7 @@ from dataclasses import dataclass, replace
 from typing import Callable, Sequence
 
 from link.transport import MavEndpoint, parse_url
-from sim_vehicle.mavlink_server import SimServer
+from sim_vehicle.mavlink_server import SimServer, run_until_stopped
 from sim_vehicle.personality.common import Event, Severity
 from sim_vehicle.server_config import SimServerConfig
 
@@ -366,25 +366,5 @@ async def serve_fleet(config: FleetConfig, *, on_event: Callable[[SimServer, Eve
                       on_started: Callable[[FleetServer], None] | None = None) -> FleetServer:
     """Run a fleet until SIGINT/SIGTERM, ``request_stop()`` or every vehicle's duration; the stopped
     fleet (counters readable)."""
-    import signal
-
-    fleet = FleetServer(config, on_event=on_event)
-    await fleet.start()
-    if on_started is not None:
-        on_started(fleet)
-    loop = asyncio.get_running_loop()
-    installed = []
-    if handle_signals:
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            try:
-                loop.add_signal_handler(sig, fleet.request_stop)
-                installed.append(sig)
-            except (NotImplementedError, RuntimeError, ValueError):
-                pass
-    try:
-        await fleet.wait()
-    finally:
-        for sig in installed:
-            loop.remove_signal_handler(sig)
-        await fleet.stop()
-    return fleet
+    return await run_until_stopped(FleetServer(config, on_event=on_event), handle_signals=handle_signals,
+                                   on_started=on_started)

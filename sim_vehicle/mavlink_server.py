@@ -716,9 +716,16 @@ async def serve(config: SimServerConfig | None = None, *, on_event: Callable[[Ev
     """Run a SimServer until SIGINT/SIGTERM (when ``handle_signals``), ``request_stop()`` or the
     duration; ``on_started(server)`` runs once the links are open. Returns the stopped server
     (its counters and vehicle stay readable)."""
+    return await run_until_stopped(SimServer(config, on_event=on_event), handle_signals=handle_signals,
+                                   on_started=on_started)
+
+
+async def run_until_stopped(server: Any, *, handle_signals: bool = True,
+                            on_started: Callable[[Any], None] | None = None) -> Any:
+    """Start ``server`` (a SimServer or a fleet: start / request_stop / wait / stop), run it until
+    SIGINT/SIGTERM (when ``handle_signals``), ``request_stop()`` or its duration, stop it; return it."""
     import signal
 
-    server = SimServer(config, on_event=on_event)
     await server.start()
     if on_started is not None:
         on_started(server)

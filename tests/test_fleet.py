@@ -279,3 +279,29 @@ def test_three_vehicle_lockstep_fleet_flight_reports_each_vehicle_and_the_worst_
     assert f["distance_samples"] > 50
     assert 1.7 < f["min_separation_m"] <= 2.05
     assert f["formation_error_rms_m"] < 0.1
+
+
+def test_tui_and_campaign_fleet_flags_refuse_bad_input(tmp_path):
+    for argv, msg in ((("tui", "--sim", "--vehicles", "2", "--payload-g", "1,2,3"), "3 values for 2 vehicles"),
+                      (("tui", "--vehicles", "2", "--payload-g", "10"), "--payload-g needs --sim"),
+                      (("tui", "--sim", "--payload-g", "10"), "--payload-g is for --sim --vehicles N"),
+                      (("campaign", "--preset", "smoke", "--vehicles", "2", "--out", str(tmp_path / "c")),
+                       "--vehicles needs --mavlink")):
+        r = subprocess.run([sys.executable, "-m", "gcs", *argv], capture_output=True, text=True, timeout=60)
+        assert r.returncode == 2, (argv, r.stdout, r.stderr)
+        assert msg in r.stderr, (argv, r.stderr)
+
+
+def test_campaign_groups_only_payload_variants_over_mavlink():
+    from gcs.campaign.fleet import fleet_groups
+    from gcs.campaign.presets import FlightTask
+
+    def task(i, payload, transport="mavlink", controller="fxt", family="step"):
+        return FlightTask(task_id=f"t{i}", group="g", family=family, scenario=family, controller=controller,
+                          payload_g=payload, payload_schedule=((0.0, payload),), transport=transport)
+
+    tasks = [task(0, 0.0), task(1, 10.0), task(2, 20.0), task(3, 30.0), task(4, 0.0, controller="pid"),
+             task(5, 10.0, transport="inprocess"), task(6, 0.0, family="hover")]
+    groups, others = fleet_groups(tasks, 3)
+    assert groups == [[0, 1, 2]]  # 3 at most; the fourth payload alone is a single flight
+    assert others == [3, 4, 5, 6]

@@ -62,6 +62,9 @@ def add_fly_arguments(p: argparse.ArgumentParser) -> None:
     f.add_argument("--spawn", default=None, metavar="JSON|FILE",
                    help="each vehicle's local-frame origin (where it booted) in the fleet frame: a JSON list of "
                         "[N, E] m (default: its slot, where --sim spawns it)")
+    p.add_argument("--loop-spin", type=nonnegative_float, default=None, metavar="MS",
+                   help="busy-wait of the real-time loop before each deadline, ms (default 0.5 for one vehicle, "
+                        "0 in a fleet flight, whose vehicles' telemetry keeps the event loop awake)")
     p.add_argument("--recover-timeout", type=nonnegative_float, default=60.0, metavar="S",
                    help="after a link drop, keep re-sending LAND until the vehicle acknowledges it for up to S s "
                         "(default 60); a vehicle left armed is reported (VEHICLE STILL ARMED) with exit status 3")
@@ -120,19 +123,13 @@ def run_fly(args: argparse.Namespace) -> int:
                                  max_thrust_n=args.max_thrust, personality=args.personality, tuning=args.tuning,
                                  thrust_ceiling=args.thrust_ceiling, accept_degraded=args.accept_degraded,
                                  recover_timeout_s=args.recover_timeout,
-                                 target_system=args.sysid if plan is None else None)
+                                 target_system=args.sysid if plan is None else None,
+                                 spin_s=None if args.loop_spin is None else args.loop_spin * 1e-3)
     except ValueError as exc:
         raise UsageError(str(exc)) from None
     if plan is not None:
         return _run_fleet(scenario, opts, plan, args.json)
-    loop = asyncio.new_event_loop()
-    interrupts = Interrupts(lambda: task.cancel())
-    task = loop.create_task(fly_async(scenario, opts, interrupts=interrupts))
-    # The first Ctrl-C / SIGTERM lands (cancels the flight, whose finally lands); while landing the
-    # next says how to stop waiting, the one after stops waiting (gcs.flight.interrupts).
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        with contextlib.suppress(NotImplementedError, RuntimeError):
-            loop.add_signal_handler(sig, interrupts)
+    loop, task = _flight_on_new_loop(lambda interrupts: fly_async(scenario, opts, interrupts=interrupts))
     try:
         outcome = loop.run_until_complete(_shielded(task))
     except VehicleTimeout as exc:
@@ -154,6 +151,19 @@ def run_fly(args: argparse.Namespace) -> int:
     return outcome.exit_code
 
 
+def _flight_on_new_loop(make_flight):
+    """A new event loop with ``make_flight(interrupts)`` as its task. The first Ctrl-C / SIGTERM lands
+    (cancels the flight, whose finally lands); while landing the next says how to stop waiting, the
+    one after stops waiting (gcs.flight.interrupts)."""
+    loop = asyncio.new_event_loop()
+    interrupts = Interrupts(lambda: task.cancel())
+    task = loop.create_task(make_flight(interrupts))
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        with contextlib.suppress(NotImplementedError, RuntimeError):
+            loop.add_signal_handler(sig, interrupts)
+    return loop, task
+
+
 def _run_fleet(scenario, opts, plan, as_json: bool) -> int:
     """``fxt fly --vehicles N``: every vehicle's flight on this loop; the fleet's report."""
     import json
@@ -161,12 +171,7 @@ def _run_fleet(scenario, opts, plan, as_json: bool) -> int:
     from gcs.flight.fleet import fly_fleet_async, format_fleet_summary
     from gcs.scenarios import ScenarioError
 
-    loop = asyncio.new_event_loop()
-    interrupts = Interrupts(lambda: task.cancel())
-    task = loop.create_task(fly_fleet_async(scenario, opts, plan, interrupts=interrupts))
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        with contextlib.suppress(NotImplementedError, RuntimeError):
-            loop.add_signal_handler(sig, interrupts)
+    loop, task = _flight_on_new_loop(lambda interrupts: fly_fleet_async(scenario, opts, plan, interrupts=interrupts))
     try:
         outcome = loop.run_until_complete(_shielded(task))
     except ScenarioError as exc:

@@ -54,6 +54,7 @@ WORST_METRICS = (
 # exit status of the fleet: the most serious of the vehicles'
 _SEVERITY = {exit_codes.OK: 0, exit_codes.DEGRADED: 1, exit_codes.FAILED: 2, exit_codes.USAGE: 3,
              exit_codes.VEHICLE_ARMED: 4, exit_codes.INTERRUPTED: 5}
+FLEET_SPIN_S = 0.0  # each fleet loop's busy-wait before its deadline (a single flight: 0.5 ms)
 _AIRBORNE_M = 0.5  # distances are taken while every vehicle is above this altitude
 _SAMPLE_S = 0.05
 
@@ -193,7 +194,11 @@ def format_fleet_summary(summary: dict) -> str:
 def _vehicle_opts(opts: FlightOptions, plan: FleetPlan, i: int, url: str) -> FlightOptions:
     sid = plan.first_system_id + i
     log_dir = os.path.join(opts.log_dir, f"vehicle-{sid}") if opts.log_dir else None
-    return replace(opts, connect_url=url, target_system=sid, label=f" [vehicle {sid}]", log_dir=log_dir)
+    # N loops on one event loop: the telemetry of N vehicles wakes the loop every fraction of a period,
+    # so the loops need not busy-wait for their deadlines (N spins of 0.5 ms would fill the period)
+    spin = opts.spin_s if opts.spin_s is not None else FLEET_SPIN_S
+    return replace(opts, connect_url=url, target_system=sid, label=f" [vehicle {sid}]", log_dir=log_dir,
+                   spin_s=spin)
 
 
 def free_udp_port_block(n: int) -> int:

@@ -113,6 +113,10 @@ class FlightOptions:
         ts = self.target_system
         if ts is not None and (isinstance(ts, bool) or not isinstance(ts, int) or not 1 <= ts <= 254):
             raise ValueError(f"--sysid must be an integer 1..254, got {ts!r}")
+        sp = self.spin_s
+        if sp is not None and not (isinstance(sp, (int, float)) and math.isfinite(sp) and 0 <= sp <= 0.005):
+            shown = f"{sp * 1e3:.6g}" if isinstance(sp, (int, float)) else repr(sp)
+            raise ValueError(f"--loop-spin must be in [0, 5] ms, got {shown}")
         if not (isinstance(self.thrust_ceiling, (int, float)) and math.isfinite(self.thrust_ceiling)
                 and 0.2 <= self.thrust_ceiling <= 1.0):
             raise ValueError(f"--thrust-ceiling must be in [0.2, 1], got {self.thrust_ceiling!r}")
