@@ -168,8 +168,15 @@ def _run_fleet(scenario, opts, plan, as_json: bool) -> int:
     """``fxt fly --vehicles N``: every vehicle's flight on this loop; the fleet's report."""
     import json
 
+    import gc
+
     from gcs.flight.fleet import fly_fleet_async, format_fleet_summary
     from gcs.scenarios import ScenarioError
+
+    # N flights allocate N times the messages: keep the cyclic GC's full passes off everything imported
+    # so far (as the dashboard's engine process does), so a collection stalls the loops for less
+    gc.collect()
+    gc.freeze()
 
     loop, task = _flight_on_new_loop(lambda interrupts: fly_fleet_async(scenario, opts, plan, interrupts=interrupts))
     try:
