@@ -100,10 +100,13 @@ def fleet_flight(n: int, payloads_g: tuple[float, ...], scenario: str = _SCENARI
     if duration_s is not None:
         app_cmd += ["--duration", f"{duration_s:g}"]
     # the app listens first (udpin), then the emulator sends to it
+    # each in its own session, as two terminals would start them (with autogroup scheduling a session
+    # shares its CPU among its processes)
     app = subprocess.Popen(app_cmd, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
-                           text=True)
+                           text=True, start_new_session=True)
     time.sleep(1.5)
-    emu = subprocess.Popen(emu_cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    emu = subprocess.Popen(emu_cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                           start_new_session=True)
     t0 = time.monotonic()
     try:
         out = app.stdout.read() if app.stdout else ""
@@ -125,7 +128,8 @@ def single_flight(payload_g: float, scenario: str = _SCENARIO, noise: float = 1.
            "--noise", f"{noise:g}", "--json", "--accept-degraded"]
     if duration_s is not None:
         cmd += ["--duration", f"{duration_s:g}"]
-    r = subprocess.run(cmd, stdin=subprocess.DEVNULL, capture_output=True, text=True, timeout=300)
+    r = subprocess.run(cmd, stdin=subprocess.DEVNULL, capture_output=True, text=True, timeout=300,
+                       start_new_session=True)
     try:
         return json.loads(r.stdout)
     except json.JSONDecodeError:

@@ -36,6 +36,7 @@ MAX_VEHICLES = 64
 _EARTH_R_M = 6378137.0
 _HOUSEKEEPING_S = 0.01
 _COLLISION_CHECK_S = 0.02
+_YIELD_AFTER_S = 0.002  # one clock turn longer than this yields to the links between vehicles
 
 
 def instance_url(url: str, k: int) -> str:
@@ -295,19 +296,26 @@ class FleetServer:
         for i, s in enumerate(servers):
             s.pacer.next_deadline_s = now + s.pacer.period_s * i / len(servers)
         while not self._halted:
-            now = mono()
-            delay = 0.05
+            t_turn = mono()
+            due = t_turn + 0.05
             live = 0
             for s in servers:
-                if not s._halted:
-                    live += 1
-                    d = s.clock_step(now)
-                    if d < delay:
-                        delay = d
+                if s._halted:
+                    continue
+                live += 1
+                now = mono()
+                d = s.clock_step(now)
+                if now + d < due:
+                    due = now + d
+                if mono() - t_turn > _YIELD_AFTER_S:
+                    # a catch-up after a stall: let the links be read between vehicles, or N vehicles'
+                    # owed periods would block the loop (and every vehicle's setpoints) at once
+                    await sleep(0)
+                    t_turn = mono()
             if live == 0:  # every vehicle reached its duration
                 self.request_stop()
                 return
-            await sleep(delay)
+            await sleep(max(0.0, due - mono()))
 
     async def _housekeeping(self) -> None:
         while True:

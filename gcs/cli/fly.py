@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import concurrent.futures
 import contextlib
 import signal
 import sys
@@ -151,6 +152,9 @@ def run_fly(args: argparse.Namespace) -> int:
     return outcome.exit_code
 
 
+FLEET_GIL_SWITCH_S = 0.0005  # sys.setswitchinterval during a fleet flight (Python's default: 5 ms)
+
+
 def _flight_on_new_loop(make_flight):
     """A new event loop with ``make_flight(interrupts)`` as its task. The first Ctrl-C / SIGTERM lands
     (cancels the flight, whose finally lands); while landing the next says how to stop waiting, the
@@ -179,6 +183,10 @@ def _run_fleet(scenario, opts, plan, as_json: bool) -> int:
     gc.freeze()
 
     loop, task = _flight_on_new_loop(lambda interrupts: fly_fleet_async(scenario, opts, plan, interrupts=interrupts))
+    # N flights end together, and each computes its metrics in the loop's executor: one worker, and a
+    # short GIL switch interval, so those threads never hold the N control loops off for 5 ms slices
+    loop.set_default_executor(concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="fxt-fleet"))
+    sys.setswitchinterval(FLEET_GIL_SWITCH_S)
     try:
         outcome = loop.run_until_complete(_shielded(task))
     except ScenarioError as exc:
