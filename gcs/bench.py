@@ -221,8 +221,9 @@ BENCHES: dict[str, Callable[[bool], dict]] = {
     "tui": _bench_tui,
     "load": lambda quick: bench_load(quick),  # the CLI passes --load-flights / --load-hogs
     "core": lambda quick: bench_core(quick),  # the CLI passes --baseline
+    "fleet": lambda quick: _bench_fleet(quick),  # issue 15; the CLI passes --fleet-vehicles
 }
-DEFAULT_BENCHES = ("cascade", "sim", "codec", "loop", "lockstep", "memory")  # tui, load, core: on request (--only)
+DEFAULT_BENCHES = ("cascade", "sim", "codec", "loop", "lockstep", "memory")  # tui, load, core, fleet: on request (--only)
 
 
 def format_core(results: dict) -> list[str]:
@@ -248,6 +249,12 @@ def format_core(results: dict) -> list[str]:
     return lines
 
 
+def _bench_fleet(quick: bool, vehicles: int | None = None) -> dict:
+    from gcs.bench_fleet import bench_fleet
+
+    return bench_fleet(quick, vehicles)
+
+
 def format_table(results: dict) -> str:
     lines = [f"{'figure':34s} value"]
     if "core_reference" in results:
@@ -257,6 +264,10 @@ def format_table(results: dict) -> str:
             continue
         if key == "load_per_flight":
             lines.append(format_load_flights(value))
+        elif key == "fleet_per_vehicle":
+            from gcs.bench_fleet import format_fleet_rows
+
+            lines.append(format_fleet_rows(value))
         elif isinstance(value, float):
             lines.append(f"{key:34s} {value:12.3f}")
         elif isinstance(value, dict):  # e.g. per-scenario figures

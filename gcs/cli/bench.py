@@ -15,9 +15,9 @@ def add_bench_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quick", action="store_true", help="shorter runs (about 20 s in all)")
     p.add_argument("--json", action="store_true", help="print one JSON object with every figure")
     p.add_argument("--only", default=None,
-                   help="comma-separated subset of cascade,sim,codec,loop,lockstep,memory,tui,load,core "
-                        "(default: all but tui, which adds a headless dashboard run, load and core; core: the "
-                        "compiled core beside a reference, with the paper campaign unless --quick)")
+                   help="comma-separated subset of cascade,sim,codec,loop,lockstep,memory,tui,load,core,fleet "
+                        "(default: all but tui, which adds a headless dashboard run, load, core and fleet; core: "
+                        "the compiled core beside a reference, with the paper campaign unless --quick)")
     p.add_argument("--baseline", default=None, metavar="DIR",
                    help="core: the reference is this fxt checkout (e.g. the pure-Python core before issue 14) "
                         "instead of the same kernels interpreted")
@@ -29,12 +29,14 @@ def add_bench_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-load-baseline", dest="load_baseline", action="store_false",
                    help="load: skip the idle flight of each scenario flown first (the baseline the load's "
                         "cost is measured against)")
+    p.add_argument("--fleet-vehicles", type=positive_int, default=None, metavar="N",
+                   help="fleet: vehicles of the real-time fleet flight (default 10; 4 with --quick)")
 
 
 def run_bench(args: argparse.Namespace) -> int:
     # imported here: the benchmarks pull in the emulator, the MAVLink stack and every path they time,
     # which `fxt simulate` and the other commands need not load (their start-up is measured)
-    from gcs.bench import BENCHES, DEFAULT_BENCHES, bench_core, bench_load, format_table
+    from gcs.bench import BENCHES, DEFAULT_BENCHES, _bench_fleet, bench_core, bench_load, format_table
 
     selected = list(DEFAULT_BENCHES)
     if args.only:
@@ -49,6 +51,8 @@ def run_bench(args: argparse.Namespace) -> int:
                                       baseline=args.load_baseline))
         elif name == "core":
             results.update(bench_core(args.quick, baseline=args.baseline))
+        elif name == "fleet":
+            results.update(_bench_fleet(args.quick, args.fleet_vehicles))
         else:
             results.update(BENCHES[name](args.quick))
     results["machine"] = f"{platform.processor() or platform.machine()}, {os.cpu_count()} cpu, Python {platform.python_version()}"
