@@ -7,6 +7,9 @@ ATC_ACCEL_Y_MAX. The laws stay the paper's (same structure, same switching, same
 machinery); a tuning only
 
 * makes a channel's law slower by a time-scale factor (FixedTimeGains/PidGains.time_scaled),
+* strengthens the altitude law's integral action (ki) and widens the FxT boundary layer (epsilon):
+  more rejection of slow errors (an estimator's low-frequency wander) with no more gain at a
+  vehicle's limit-cycle frequency,
 * sets the yaw carriage: what q's yaw carries (YawQ), the yaw-rate loop gain the lead term
   assumes (1/s) and the yaw-acceleration bound (rad/s^2) the vehicle follows.
 
@@ -28,7 +31,10 @@ class VehicleTuning:
     """name: the preset's name. source: one line on how the figures were obtained.
     yaw_q: what q's yaw carries. yaw_rate_loop_kp_per_s: the vehicle's yaw-rate loop as the lead
     term assumes it (1/s; 0 = no lead). yaw_accel_limit_rad_s2: the yaw-acceleration bound (None =
-    the nominal model's). yaw_time_scale, altitude_time_scale: slow-down factors (>= 1 slower)."""
+    the nominal model's). yaw_time_scale, altitude_time_scale: slow-down factors (>= 1 slower).
+    altitude_integral_scale: factor on the altitude laws' ki (FxT surface and PID), after the time
+    scaling. altitude_layer_scale: factor on the altitude FxT's boundary layer epsilon (the slope
+    k1/epsilon inside it falls by the same factor)."""
 
     name: str
     source: str
@@ -37,10 +43,12 @@ class VehicleTuning:
     yaw_accel_limit_rad_s2: float | None = None
     yaw_time_scale: float = 1.0
     altitude_time_scale: float = 1.0
+    altitude_integral_scale: float = 1.0
+    altitude_layer_scale: float = 1.0
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "yaw_q", YawQ(self.yaw_q))
-        for name in ("yaw_time_scale", "altitude_time_scale"):
+        for name in ("yaw_time_scale", "altitude_time_scale", "altitude_integral_scale", "altitude_layer_scale"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0):
                 raise ValueError(f"tuning {name} must be a finite number > 0, got {v!r}")
@@ -61,8 +69,10 @@ class VehicleTuning:
             yaw_accel_limit_rad_s2=self.yaw_accel_limit_rad_s2,
             yaw_fxt=b.yaw_fxt.time_scaled(self.yaw_time_scale),
             yaw_pid=b.yaw_pid.time_scaled(self.yaw_time_scale),
-            altitude_fxt=b.altitude_fxt.time_scaled(self.altitude_time_scale),
-            altitude_pid=b.altitude_pid.time_scaled(self.altitude_time_scale),
+            altitude_fxt=_altitude_fxt(b.altitude_fxt.time_scaled(self.altitude_time_scale),
+                                       self.altitude_integral_scale, self.altitude_layer_scale),
+            altitude_pid=_scaled_integral(b.altitude_pid.time_scaled(self.altitude_time_scale),
+                                          self.altitude_integral_scale),
         )
 
     @classmethod
@@ -87,15 +97,27 @@ class VehicleTuning:
         return d
 
 
+def _altitude_fxt(g, integral_scale: float, layer_scale: float):
+    if integral_scale == 1.0 and layer_scale == 1.0:
+        return g
+    return dataclasses.replace(g, ki=g.ki * integral_scale, epsilon=g.epsilon * layer_scale)
+
+
+def _scaled_integral(g, integral_scale: float):
+    return g if integral_scale == 1.0 else dataclasses.replace(g, ki=g.ki * integral_scale)
+
+
 MAMBO = VehicleTuning(
     "mambo", "the nominal design: the bundled emulator's Mambo (15 1/s yaw-rate loop, 20 ms motor lag)")
 PX4_SIH = VehicleTuning(
     "px4-sih",
     "PX4 SITL SIH quad (PX4 main 2026-03), gcs/ident steps: yaw-rate step 0.5 rad/s with q = measured yaw "
     "rises in 0.59 s after 0.12 s; yaw-angle step through q overshoots 31 %; thrust cycles at 3.7 Hz with "
-    "the nominal altitude law",
+    "the nominal altitude law; hover altitude rms (EKF estimate, which wanders below 0.5 Hz) 7.3-8.2 mm "
+    "with the altitude ki as scaled, 3.4-5.2 mm at 2x ki (thrust cycle up to 6 %: 1.5x boundary layer "
+    "keeps it at 2-4 %, hover 4.1-4.6 mm, paper-30g 4.9-5.1 mm); PID hover 4.6-6.8 -> 3.7-4.2 mm at 2x ki",
     yaw_q=YawQ.MEASURED, yaw_rate_loop_kp_per_s=2.9, yaw_accel_limit_rad_s2=2.0,
-    yaw_time_scale=4.0, altitude_time_scale=1.3)
+    yaw_time_scale=4.0, altitude_time_scale=1.3, altitude_integral_scale=2.0, altitude_layer_scale=1.5)
 
 MAMBO_ARDUPILOT = VehicleTuning(
     "mambo-ardupilot",

@@ -1,6 +1,7 @@
 """Vehicle tunings (controllers/tuning.py) and time-scaled gains."""
 
 import math
+from dataclasses import replace
 
 import pytest
 
@@ -36,7 +37,9 @@ def test_a_tuning_sets_the_carriage_and_slows_only_its_channels():
     base = CascadeGains()
     assert g.yaw_q is YawQ.MEASURED and g.yaw_rate_loop_kp == 2.9 and g.yaw_accel_limit_rad_s2 == 2.0
     assert g.yaw_fxt == base.yaw_fxt.time_scaled(4.0) and g.yaw_pid == base.yaw_pid.time_scaled(4.0)
-    assert g.altitude_fxt == base.altitude_fxt.time_scaled(1.3)
+    slow = base.altitude_fxt.time_scaled(1.3)  # and its integral action doubled, its layer 1.5x wider
+    assert g.altitude_fxt == replace(slow, ki=2.0 * slow.ki, epsilon=1.5 * slow.epsilon)
+    assert g.altitude_pid == replace(base.altitude_pid.time_scaled(1.3), ki=2.0 * base.altitude_pid.time_scaled(1.3).ki)
     assert g.position == base.position and g.attitude == base.attitude
     assert set(PRESETS) >= {"mambo", "px4-sih"}
 
@@ -46,7 +49,8 @@ def test_tunings_from_json_objects_are_validated():
     assert t.yaw_q is YawQ.INTEGRATED and t.source == "mine.json"
     assert VehicleTuning.from_mapping(t.as_dict()) == t
     for bad, word in (({"name": "x", "yaw_tme_scale": 2}, "unknown tuning key"), ({"yaw_time_scale": 2}, "needs a name"),
-                      ({"name": "x", "yaw_time_scale": 0}, "> 0"), ({"name": "x", "yaw_q": "sideways"}, "sideways"),
+                      ({"name": "x", "yaw_time_scale": 0}, "> 0"), ({"name": "x", "altitude_integral_scale": -1}, "> 0"),
+                      ({"name": "x", "altitude_layer_scale": float("nan")}, "> 0"), ({"name": "x", "yaw_q": "sideways"}, "sideways"),
                       ({"name": "x", "yaw_accel_limit_rad_s2": -1}, "> 0 or null"), ([], "JSON object")):
         with pytest.raises(ValueError, match=word):
             VehicleTuning.from_mapping(bad, "f.json")
