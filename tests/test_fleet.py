@@ -278,7 +278,7 @@ def test_three_vehicle_lockstep_fleet_flight_reports_each_vehicle_and_the_worst_
     # the formation held while translating: neighbours stay ~2 m apart
     assert f["distance_samples"] > 50
     assert 1.7 < f["min_separation_m"] <= 2.05
-    assert f["formation_error_rms_m"] < 0.1
+    assert f["formation_error_rms_m"] < 0.02  # positions of one instant (~5 mm); mismatched instants gave 40-140 mm
 
 
 def test_tui_and_campaign_fleet_flags_refuse_bad_input(tmp_path):

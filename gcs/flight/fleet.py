@@ -14,6 +14,7 @@ each pair's distance strays from its slots' distance).
 from __future__ import annotations
 
 import asyncio
+import collections
 import contextlib
 import json
 import math
@@ -56,7 +57,9 @@ _SEVERITY = {exit_codes.OK: 0, exit_codes.DEGRADED: 1, exit_codes.FAILED: 2, exi
              exit_codes.VEHICLE_ARMED: 4, exit_codes.INTERRUPTED: 5}
 FLEET_SPIN_S = 0.0  # each fleet loop's busy-wait before its deadline (a single flight: 0.5 ms)
 _AIRBORNE_M = 0.5  # distances are taken while every vehicle is above this altitude
-_SAMPLE_S = 0.05
+_SAMPLE_S = 0.05  # of vehicle time between two distance samples
+_MAX_SKEW_MS = 15  # a vehicle's sample nearest an instant must lie within this of it
+_POLL_S = 0.005  # of wall time between two looks at the sessions (they sample at 125-200 Hz)
 
 
 @dataclass(frozen=True)
@@ -315,14 +318,60 @@ class _DistanceMeter:
         self.err_sq = 0.0
         self.err_n = 0
         self.err_max = 0.0
+        self._history: list[collections.deque] = [collections.deque() for _ in sessions]
+        self._last_ms: int | None = None  # vehicle time (ms) of the last distance sample
+        self._shared_clock: bool | None = None
 
     def sample(self) -> None:
-        pts = []
-        for s, (n0, e0) in zip(self.sessions, self.spawns):
+        """Record each vehicle's newest position; take one distance sample per _SAMPLE_S of vehicle
+        time, at instants every vehicle has passed, from each vehicle's sample nearest that instant.
+        Vehicles of one emulator share its clock, and in lockstep each advances at its own pace
+        (their clocks 0.3-0.9 s apart at any moment): comparing the newest positions compared
+        different instants. Separate autopilots (clocks apart by their boot times) fly in real time:
+        their newest positions are compared, one sample per _SAMPLE_S of the first one's clock."""
+        newest = []
+        for k, (s, (n0, e0)) in enumerate(zip(self.sessions, self.spawns)):
             smp = s.latest_sample
-            if smp is None or -smp.z < _AIRBORNE_M:
+            if smp is None:
                 return
-            pts.append((n0 + smp.x, e0 + smp.y, -smp.z))
+            hist = self._history[k]
+            if not hist or hist[-1][0] != smp.time_boot_ms:
+                hist.append((smp.time_boot_ms, (n0 + smp.x, e0 + smp.y, -smp.z)))
+            newest.append(hist[-1])
+        ts = [t for t, _ in newest]
+        if self._shared_clock is None:
+            self._shared_clock = max(ts) - min(ts) < 1000
+        step_ms = int(_SAMPLE_S * 1e3)
+        if not self._shared_clock:
+            for hist in self._history:  # only the newest is compared here
+                while len(hist) > 1:
+                    hist.popleft()
+            if self._last_ms is None or not 0 <= ts[0] - self._last_ms < step_ms:
+                self._last_ms = ts[0]
+                self._add([p for _, p in newest])
+            return
+        horizon = min(ts)
+        if self._last_ms is None:
+            self._last_ms = horizon - step_ms
+        while self._last_ms + step_ms <= horizon:
+            self._last_ms += step_ms
+            at = self._last_ms
+            pts = []
+            for hist in self._history:
+                while len(hist) > 1 and abs(hist[1][0] - at) <= abs(hist[0][0] - at):
+                    hist.popleft()  # keep the entry nearest `at` first
+                t, p = hist[0]
+                if abs(t - at) > _MAX_SKEW_MS:
+                    pts = None
+                    break
+                pts.append(p)
+            if pts is not None:
+                self._add(pts)
+
+    def _add(self, pts: list[tuple[float, float, float]]) -> None:
+        """One distance sample from positions of one instant, taken while every vehicle is airborne."""
+        if any(h < _AIRBORNE_M for _, _, h in pts):
+            return
         self.samples += 1
         for (i, j), d0 in self.nominal.items():
             d = math.dist(pts[i], pts[j])
@@ -336,7 +385,7 @@ class _DistanceMeter:
     async def run(self) -> None:
         while True:
             self.sample()
-            await asyncio.sleep(_SAMPLE_S)
+            await asyncio.sleep(_POLL_S)
 
     def report(self) -> dict:
         if len(self.sessions) < 2:
