@@ -278,7 +278,11 @@ def test_three_vehicle_lockstep_fleet_flight_reports_each_vehicle_and_the_worst_
     # the formation held while translating: neighbours stay ~2 m apart
     assert f["distance_samples"] > 50
     assert 1.7 < f["min_separation_m"] <= 2.05
-    assert f["formation_error_rms_m"] < 0.02  # positions of one instant (~5 mm); mismatched instants gave 40-140 mm
+    # the formation error is taken at common instants while every vehicle flies the scenario (one
+    # sample per 50 ms of its 10 s): mismatched instants gave 40-140 mm, and the landings (each vehicle
+    # lands when its own flight ends, in lockstep at different vehicle times) up to 220 mm
+    assert 190 <= f["formation_samples"] <= 201 and f["formation_samples"] < f["distance_samples"]
+    assert f["formation_error_rms_m"] < 0.01 and f["formation_error_max_m"] < 0.03  # ~5 / 15 mm
 
 
 def test_tui_and_campaign_fleet_flags_refuse_bad_input(tmp_path):

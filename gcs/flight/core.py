@@ -149,8 +149,9 @@ class FlightCore(FlightActions):
                  land_on_failure: bool = False, live_bounds: bool = False, driver_stall_timeout_s: float | None = None,
                  say: Callable[[str], None] | None = None, board: "Board | None" = None,
                  max_payload_g_value: float | None = None, thrust_scale: ThrustScale | None = None,
-                 gains: CascadeGains | None = None) -> None:
+                 gains: CascadeGains | None = None, on_phase: Callable[[Phase], None] | None = None) -> None:
         self.session = session
+        self.on_phase = on_phase
         self.opts = opts
         self.model = model
         self.payload_via_param = payload_via_param
@@ -306,6 +307,8 @@ class FlightCore(FlightActions):
         self.phase = phase
         self.changed.set()
         self.board.phase(phase, phase in CONTROLLED, self.airborne)
+        if self.on_phase is not None:
+            self.on_phase(phase)
 
     def _check_epoch(self, epoch: int) -> None:
         """An action awaiting the vehicle gives up once land / emergency disarm superseded it."""

@@ -7,8 +7,8 @@ Vehicle i follows the PX4 multi-instance convention: system id ``first_system_id
 ``--connect``'s port + i (14540 + i). With ``--sim`` one bundled emulator process serves the N
 vehicles (``fxt sim --vehicles N``), spawned in their formation slots. The report holds every
 vehicle's summary, the fleet's worst case of the main figures (which vehicle), and the
-inter-vehicle distances while all are airborne (smallest separation; the formation error: how far
-each pair's distance strays from its slots' distance).
+inter-vehicle distances: the smallest separation while all are airborne, the formation error (how
+far each pair's distance strays from its slots' distance) while all fly the scenario.
 """
 
 from __future__ import annotations
@@ -32,6 +32,7 @@ from gcs.flight.headless import SetupFailed, _fly_with_session, _say
 from gcs.flight.interrupts import Interrupts
 from gcs.flight.launch import VehicleLink, _close_link, server_config, sim_argv
 from gcs.flight.options import FlightOptions
+from gcs.flight.phases import Phase
 from gcs.flight.result import FlightOutcome
 from gcs.flight.setup import signing_config
 from gcs.scenarios import Scenario
@@ -58,8 +59,9 @@ _SEVERITY = {exit_codes.OK: 0, exit_codes.DEGRADED: 1, exit_codes.FAILED: 2, exi
 FLEET_SPIN_S = 0.0  # each fleet loop's busy-wait before its deadline (a single flight: 0.5 ms)
 _AIRBORNE_M = 0.5  # distances are taken while every vehicle is above this altitude
 _SAMPLE_S = 0.05  # of vehicle time between two distance samples
-_MAX_SKEW_MS = 15  # a vehicle's sample nearest an instant must lie within this of it
-_POLL_S = 0.005  # of wall time between two looks at the sessions (they sample at 125-200 Hz)
+_MAX_GAP_MS = 30  # a position is interpolated only between two samples at most this far apart
+_HISTORY_MAX = 4096  # samples kept per vehicle (lockstep clocks of one emulator stay < 1 s apart)
+_POLL_S = 0.02  # of wall time between two distance passes (the samples are recorded as they arrive)
 
 
 @dataclass(frozen=True)
@@ -186,9 +188,13 @@ def format_fleet_summary(summary: dict) -> str:
     parts = [f"{k} {d['value']:.4g} (vehicle {d['system_id']})" for k, d in w.items() if d]
     lines.append("worst: " + ", ".join(parts))
     if f.get("min_separation_m") is not None:
-        lines.append(f"min separation {f['min_separation_m']:.2f} m (vehicles {f['min_separation_pair'][0]} and "
-                     f"{f['min_separation_pair'][1]}); formation error rms {f['formation_error_rms_m'] * 1e3:.0f} mm, "
-                     f"max {f['formation_error_max_m'] * 1e3:.0f} mm over {f['distance_samples']} samples")
+        line = (f"min separation {f['min_separation_m']:.2f} m (vehicles {f['min_separation_pair'][0]} and "
+                f"{f['min_separation_pair'][1]}, {f['distance_samples']} samples while all airborne)")
+        if f.get("formation_error_rms_m") is not None:
+            line += (f"; formation error rms {f['formation_error_rms_m'] * 1e3:.0f} mm, max "
+                     f"{f['formation_error_max_m'] * 1e3:.0f} mm over {f['formation_samples']} samples while all "
+                     f"flew the scenario")
+        lines.append(line)
     return "\n".join(lines)
 
 
@@ -304,8 +310,28 @@ async def open_fleet_links(opts: FlightOptions, plan: FleetPlan, payloads_g: lis
 
 # ---- distances --------------------------------------------------------------------------------
 
+def _position_at(hist: collections.deque, at: int) -> tuple[tuple[float, float, float], bool] | None:
+    """The position at vehicle time ``at`` (ms), linear between the two samples around it (dropping
+    the ones before them), and whether the vehicle flew the scenario at both; None when no two
+    samples at most _MAX_GAP_MS apart bracket it."""
+    while len(hist) > 1 and hist[1][0] <= at:
+        hist.popleft()
+    t0, p0, f0 = hist[0]
+    if t0 == at:
+        return p0, f0
+    if t0 > at or len(hist) < 2:
+        return None
+    t1, p1, f1 = hist[1]
+    if t1 - t0 > _MAX_GAP_MS:
+        return None
+    w = (at - t0) / (t1 - t0)
+    return (p0[0] + w * (p1[0] - p0[0]), p0[1] + w * (p1[1] - p0[1]), p0[2] + w * (p1[2] - p0[2])), f0 and f1
+
+
 class _DistanceMeter:
-    """Samples every vehicle's position in the fleet frame (spawn + local) while all are airborne."""
+    """Inter-vehicle distances in the fleet frame (spawn + local): the smallest separation while
+    every vehicle is airborne (take-off and landing included: that is when they may collide), the
+    formation error while every vehicle flies the scenario (each lands when its own flight ends)."""
 
     def __init__(self, sessions: list[VehicleSession], plan: FleetPlan) -> None:
         self.sessions = sessions
@@ -313,42 +339,62 @@ class _DistanceMeter:
         self.nominal = nominal_distances(plan.slots)
         self.ids = [plan.first_system_id + i for i in range(plan.vehicles)]
         self.samples = 0
+        self.formation_samples = 0
         self.min_sep = math.inf
         self.min_pair: tuple[int, int] | None = None
         self.err_sq = 0.0
         self.err_n = 0
         self.err_max = 0.0
-        self._history: list[collections.deque] = [collections.deque() for _ in sessions]
+        # every sample each vehicle reported (vehicle ms, fleet-frame position, flying the scenario),
+        # oldest first: a poll of the newest one alone misses samples when the event loop is late,
+        # and the nearest of the ones seen could lie 15 ms from the instant compared
+        self._history: list[collections.deque] = [collections.deque(maxlen=_HISTORY_MAX) for _ in sessions]
+        self._in_scenario = [False] * len(sessions)
         self._last_ms: int | None = None  # vehicle time (ms) of the last distance sample
         self._shared_clock: bool | None = None
 
-    def sample(self) -> None:
-        """Record each vehicle's newest position; take one distance sample per _SAMPLE_S of vehicle
-        time, at instants every vehicle has passed, from each vehicle's sample nearest that instant.
-        Vehicles of one emulator share its clock, and in lockstep each advances at its own pace
-        (their clocks 0.3-0.9 s apart at any moment): comparing the newest positions compared
-        different instants. Separate autopilots (clocks apart by their boot times) fly in real time:
-        their newest positions are compared, one sample per _SAMPLE_S of the first one's clock."""
-        newest = []
+    def phase_hook(self, k: int) -> Callable[[Phase], None]:
+        """The ``on_phase`` hook of vehicle k's flight."""
+        def on_phase(phase: Phase) -> None:
+            self._in_scenario[k] = phase is Phase.SCENARIO
+        return on_phase
+
+    def attach(self) -> None:
+        """Record each session's every sample from its reader (``on_sample``); detach() undoes it."""
         for k, (s, (n0, e0)) in enumerate(zip(self.sessions, self.spawns)):
-            smp = s.latest_sample
-            if smp is None:
-                return
             hist = self._history[k]
-            if not hist or hist[-1][0] != smp.time_boot_ms:
-                hist.append((smp.time_boot_ms, (n0 + smp.x, e0 + smp.y, -smp.z)))
-            newest.append(hist[-1])
-        ts = [t for t, _ in newest]
+
+            def record(smp, k=k, hist=hist, n0=n0, e0=e0) -> None:
+                if not hist or smp.time_boot_ms > hist[-1][0]:
+                    hist.append((smp.time_boot_ms, (n0 + smp.x, e0 + smp.y, -smp.z), self._in_scenario[k]))
+            s.on_sample = record
+
+    def detach(self) -> None:
+        for s in self.sessions:
+            s.on_sample = None
+
+    def sample(self) -> None:
+        """Take one distance sample per _SAMPLE_S of vehicle time, at instants every vehicle has
+        passed, from each vehicle's position interpolated at that instant between the two samples
+        around it. Vehicles of one emulator share its clock, and in lockstep each advances at its
+        own pace (their clocks 0.3-0.9 s apart at any moment): comparing the newest positions
+        compared different instants. Separate autopilots (clocks apart by their boot times) fly in
+        real time: their newest positions are compared, one sample per _SAMPLE_S of the first one's
+        clock."""
+        if any(not hist for hist in self._history):
+            return
+        ts = [hist[-1][0] for hist in self._history]
         if self._shared_clock is None:
             self._shared_clock = max(ts) - min(ts) < 1000
         step_ms = int(_SAMPLE_S * 1e3)
         if not self._shared_clock:
+            newest = [hist[-1] for hist in self._history]
             for hist in self._history:  # only the newest is compared here
                 while len(hist) > 1:
                     hist.popleft()
             if self._last_ms is None or not 0 <= ts[0] - self._last_ms < step_ms:
                 self._last_ms = ts[0]
-                self._add([p for _, p in newest])
+                self._add([p for _, p, _ in newest], all(f for _, _, f in newest))
             return
         horizon = min(ts)
         if self._last_ms is None:
@@ -356,31 +402,33 @@ class _DistanceMeter:
         while self._last_ms + step_ms <= horizon:
             self._last_ms += step_ms
             at = self._last_ms
-            pts = []
+            pts, formation = [], True
             for hist in self._history:
-                while len(hist) > 1 and abs(hist[1][0] - at) <= abs(hist[0][0] - at):
-                    hist.popleft()  # keep the entry nearest `at` first
-                t, p = hist[0]
-                if abs(t - at) > _MAX_SKEW_MS:
+                got = _position_at(hist, at)
+                if got is None:
                     pts = None
                     break
-                pts.append(p)
+                pts.append(got[0])
+                formation = formation and got[1]
             if pts is not None:
-                self._add(pts)
+                self._add(pts, formation)
 
-    def _add(self, pts: list[tuple[float, float, float]]) -> None:
-        """One distance sample from positions of one instant, taken while every vehicle is airborne."""
+    def _add(self, pts: list[tuple[float, float, float]], formation: bool) -> None:
+        """One distance sample from positions of one instant, taken while every vehicle is airborne;
+        ``formation``: every vehicle flew the scenario then."""
         if any(h < _AIRBORNE_M for _, _, h in pts):
             return
         self.samples += 1
+        self.formation_samples += formation
         for (i, j), d0 in self.nominal.items():
             d = math.dist(pts[i], pts[j])
             if d < self.min_sep:
                 self.min_sep, self.min_pair = d, (self.ids[i], self.ids[j])
-            e = abs(d - d0)
-            self.err_sq += e * e
-            self.err_n += 1
-            self.err_max = max(self.err_max, e)
+            if formation:
+                e = abs(d - d0)
+                self.err_sq += e * e
+                self.err_n += 1
+                self.err_max = max(self.err_max, e)
 
     async def run(self) -> None:
         while True:
@@ -392,19 +440,20 @@ class _DistanceMeter:
             return {}
         if not self.samples:
             return {"min_separation_m": None, "min_separation_pair": None, "formation_error_rms_m": None,
-                    "formation_error_max_m": None, "distance_samples": 0}
+                    "formation_error_max_m": None, "distance_samples": 0, "formation_samples": 0}
+        rms = math.sqrt(self.err_sq / self.err_n) if self.err_n else None
         return {"min_separation_m": self.min_sep, "min_separation_pair": list(self.min_pair),
-                "formation_error_rms_m": math.sqrt(self.err_sq / self.err_n), "formation_error_max_m": self.err_max,
-                "distance_samples": self.samples}
+                "formation_error_rms_m": rms, "formation_error_max_m": self.err_max if self.err_n else None,
+                "distance_samples": self.samples, "formation_samples": self.formation_samples}
 
 
 # ---- the flight -------------------------------------------------------------------------------
 
 async def _fly_one(link: VehicleLink, scenario: Scenario, opts: FlightOptions, report: VehicleReport,
-                   interrupts: Interrupts | None) -> None:
+                   interrupts: Interrupts | None, on_phase: Callable[[Phase], None] | None = None) -> None:
     try:
         out = await _fly_with_session(link.session, scenario, opts, payload_via_param=opts.launches_emulator,
-                                      interrupts=interrupts)
+                                      interrupts=interrupts, on_phase=on_phase)
         report.outcome = out
         report.exit_code = out.exit_code
     except VehicleTimeout as exc:
@@ -437,9 +486,10 @@ async def fly_fleet_async(scenario: Scenario, opts: FlightOptions, plan: FleetPl
     say = (lambda text: _say(opts, text))
     async with open_fleet_links(opts, plan, payloads, say=say) as links:
         meter = _DistanceMeter([link.session for link in links], plan)
+        meter.attach()
         meter_task = asyncio.create_task(meter.run(), name="fxt-fleet-distances")
         tasks = [asyncio.create_task(_fly_one(link, scenarios[i], _vehicle_opts(opts, plan, i, link.url), reports[i],
-                                              interrupts), name=f"fxt-fleet-vehicle-{reports[i].system_id}")
+                                              interrupts, meter.phase_hook(i)), name=f"fxt-fleet-vehicle-{reports[i].system_id}")
                  for i, link in enumerate(links)]
         try:
             try:
@@ -455,4 +505,5 @@ async def fly_fleet_async(scenario: Scenario, opts: FlightOptions, plan: FleetPl
             meter_task.cancel()
             with contextlib.suppress(asyncio.CancelledError):
                 await meter_task
+            meter.detach()
     return FleetOutcome(scenario, plan, reports, meter.report())

@@ -22,6 +22,7 @@ import asyncio
 import os
 import sys
 import time
+from typing import Callable
 
 from controllers.types import SetpointMode
 from gcs import exit_codes
@@ -31,7 +32,7 @@ from gcs.flight.interrupts import Interrupts
 from gcs.flight.left_armed import VehicleLeft
 from gcs.flight.launch import open_vehicle_link
 from gcs.flight.options import FlightOptions
-from gcs.flight.phases import FlightError
+from gcs.flight.phases import FlightError, Phase
 from gcs.flight.result import FlightOutcome, SimulationResult, result_from_core
 from gcs.flight.setup import prepare_vehicle
 from gcs.scenarios import Scenario
@@ -55,7 +56,8 @@ def _say(opts: FlightOptions, text: str) -> None:
 
 
 async def _fly_with_session(session: VehicleSession, scenario: Scenario, opts: FlightOptions,
-                            *, payload_via_param: bool, interrupts: Interrupts | None = None) -> FlightOutcome:
+                            *, payload_via_param: bool, interrupts: Interrupts | None = None,
+                            on_phase: Callable[[Phase], None] | None = None) -> FlightOutcome:
     state = await session.wait_vehicle(opts.vehicle_timeout_s)
     _say(opts, f"vehicle {state.system_id} found (autopilot {state.autopilot}, type {state.vehicle_type}, "
                f"mode {state.mode_name})")
@@ -84,7 +86,7 @@ async def _fly_with_session(session: VehicleSession, scenario: Scenario, opts: F
     outcome = None
     try:
         outcome = await _fly_prepared(session, scenario, opts, setup, payload_via_param=payload_via_param,
-                                      interrupts=interrupts)
+                                      interrupts=interrupts, on_phase=on_phase)
     finally:
         # After the disarm (the flight's own finally), on success, failure or interrupt; never while
         # the vehicle is armed (GUID_OPTIONS restored under a hovering ArduPilot makes thrust a climb rate).
@@ -110,13 +112,14 @@ def _report_left(session: VehicleSession, outcome: FlightOutcome, params: Flight
 
 
 async def _fly_prepared(session: VehicleSession, scenario: Scenario, opts: FlightOptions, setup,
-                        *, payload_via_param: bool, interrupts: Interrupts | None = None) -> FlightOutcome:
+                        *, payload_via_param: bool, interrupts: Interrupts | None = None,
+                        on_phase: Callable[[Phase], None] | None = None) -> FlightOutcome:
     model = setup.model
     profile = setup.profile
     csv_path = os.path.join(opts.log_dir, "control.csv") if opts.log_dir else None
     core = FlightCore(session, opts, model, payload_via_param=payload_via_param and setup.is_emulator,
                       scenario_csv=csv_path, say=lambda text: _say(opts, text), thrust_scale=setup.scale,
-                      gains=setup.gains(opts))
+                      gains=setup.gains(opts), on_phase=on_phase)
     if core.payload_via_param:
         await core.probe_payload()
     # One driver for the whole flight: proof of life, take-off, the scenario, the hold before LAND.
