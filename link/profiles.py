@@ -420,10 +420,13 @@ def select_profile(heartbeat_autopilot: int | None, requested: str = "auto",
 class ThrustScale:
     """Newtons <-> the wire's normalised thrust: ``norm = thrust_n / max_thrust_n`` (linear, as the
     controller assumes; PX4's THR_MDL_FAC / ArduPilot's MOT_THST_EXPO must linearise the motors).
-    ``source`` says where max_thrust_n came from (shown in the TUI and the flight summary)."""
+    ``source`` says where max_thrust_n came from (shown in the TUI and the flight summary);
+    ``nominal_airframe`` is False when the vehicle's own figures say it is not the nominal model's
+    airframe (its max thrust would hover another mass: the bundled emulator's px4-sih quadrotor)."""
 
     max_thrust_n: float
     source: str
+    nominal_airframe: bool = True
 
     def __post_init__(self) -> None:
         v = self.max_thrust_n
@@ -443,11 +446,18 @@ class ThrustScale:
         return mass_kg * gravity_m_s2 / self.max_thrust_n
 
 
+# A max-thrust parameter whose hover thrust for the nominal mass is off the vehicle's own hover
+# thrust by more than this factor belongs to another airframe (a payload moves it by < 1.5x).
+AIRFRAME_MISMATCH_RATIO = 2.0
+
+
 def thrust_scale(profile: AutopilotProfile, params: Mapping[str, float], *, mass_kg: float,
                  gravity_m_s2: float = 9.81, override_max_thrust_n: float | None = None) -> ThrustScale:
     """The vehicle's thrust scale: the user's override, else a max-thrust parameter the vehicle
     reports (exact), else its hover-thrust parameter with the nominal ``mass_kg``:
-    ``T_max = mass_kg g / hover`` (hover measured on the empty vehicle: payload stays unknown).
+    ``T_max = mass_kg g / hover`` (hover measured on the empty vehicle: payload stays unknown). The
+    hover-thrust parameter wins over a max-thrust one that belongs to another airframe
+    (AIRFRAME_MISMATCH_RATIO; ``nominal_airframe`` False).
     ``params`` holds what was read from the vehicle (missing names are skipped).
     UnsupportedSetup if nothing usable is there, or the scale cannot lift ``mass_kg``."""
     weight = mass_kg * gravity_m_s2
@@ -457,13 +467,22 @@ def thrust_scale(profile: AutopilotProfile, params: Mapping[str, float], *, mass
         scale = ThrustScale(float(override_max_thrust_n), f"--max-thrust {override_max_thrust_n:g} N (user)")
     else:
         scale = None
+        hover = params.get(profile.hover_thrust_param)
         for name in profile.max_thrust_params:
             v = params.get(name)
             if v is not None and math.isfinite(v) and v > 0:
                 scale = ThrustScale(float(v), f"{name} = {v:.4g} N (vehicle)")
                 break
+        if scale is not None and hover is not None and math.isfinite(hover) and 0.05 <= hover < 1.0:
+            implied = weight / scale.max_thrust_n
+            if not 1.0 / AIRFRAME_MISMATCH_RATIO <= hover / implied <= AIRFRAME_MISMATCH_RATIO:
+                # The max thrust is exact for the vehicle's own mass, which is not the nominal one:
+                # T_max from the hover thrust keeps the normalised command m (g + v) / T_max right.
+                scale = ThrustScale(
+                    weight / hover, f"{profile.hover_thrust_param} = {hover:.4g} with {mass_kg * 1e3:g} g -> "
+                    f"{weight / hover:.4g} N (vehicle; its {scale.source.split(' (')[0]} would hover "
+                    f"{implied:.3g} for the nominal {mass_kg * 1e3:g} g: another airframe)", nominal_airframe=False)
         if scale is None:
-            hover = params.get(profile.hover_thrust_param)
             if hover is None or not (math.isfinite(hover) and 0.05 <= hover < 1.0):
                 raise UnsupportedSetup(
                     f"no thrust scale: {profile.hover_thrust_param} = {hover!r} "

@@ -85,13 +85,15 @@ def load_tuning(spec: str) -> VehicleTuning:
     return VehicleTuning.from_mapping(data, spec)
 
 
-def auto_tuning(profile: AutopilotProfile, is_emulator: bool) -> VehicleTuning:
+def auto_tuning(profile: AutopilotProfile, is_emulator: bool, nominal_airframe: bool = True) -> VehicleTuning:
     """The tuning for a vehicle nobody named: the bundled emulator's Mambo (behind its PX4 or
     ArduPilot personality), else the SITL-identified preset of its autopilot (a real airframe needs
-    its own: identify it with ``fxt ident`` and pass a tuning file)."""
+    its own: identify it with ``fxt ident`` and pass a tuning file). The emulator flying another
+    airframe than the Mambo (``fxt sim --vehicle px4-sih``) gets its autopilot's SITL preset."""
+    mambo = is_emulator and nominal_airframe
     if profile.name == "ardupilot":
-        return PRESETS["mambo-ardupilot" if is_emulator else "arducopter-sitl"]
-    return PRESETS["mambo" if is_emulator else "px4-sih"]
+        return PRESETS["mambo-ardupilot" if mambo else "arducopter-sitl"]
+    return PRESETS["mambo" if mambo else "px4-sih"]
 
 
 async def measure_sample_rate(session: VehicleSession, window_s: float = 1.0) -> float:
@@ -119,7 +121,7 @@ async def prepare_vehicle(session: VehicleSession, opts: FlightOptions,
         say(f"requested {n} telemetry streams (SET_MESSAGE_INTERVAL; control rate {opts.rate_hz:g} Hz)")
     model, scale, is_emulator = await model_from_vehicle(session, profile, override_max_thrust_n=opts.max_thrust_n)
     say(f"thrust scale {scale.max_thrust_n:.4g} N: {scale.source}")
-    tuning = auto_tuning(profile, is_emulator) if opts.tuning == "auto" else load_tuning(opts.tuning)
+    tuning = auto_tuning(profile, is_emulator, scale.nominal_airframe) if opts.tuning == "auto" else load_tuning(opts.tuning)
     say(f"tuning {tuning.name}: {tuning.source}")
     rate = None
     if not opts.lockstep and session.sample_count:
