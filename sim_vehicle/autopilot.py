@@ -573,18 +573,25 @@ class Autopilot:
             self._yaw_ref = math.atan2(math.sin(y), math.cos(y)) if abs(y) > math.pi else y
 
     def update(self, mode: FlightMode, est: StateEstimate, dt: float, *, armed: bool, landed: bool,
-               ground_contact: bool, mass_kg: float) -> AutopilotOutput:
+               ground_contact: bool, mass_kg: float, accel_up_m_s2: float | None = None) -> AutopilotOutput:
         """One period: the command for ``mode`` from the measured state ``est``.
 
         armed/landed/ground_contact come from the commander; mass_kg is the hover-thrust mass
-        estimate (kg). OFFBOARD (not flown here) returns idle and forgets the capture. A
-        non-finite estimate holds the previous command (never applies NaN).
+        estimate (kg); accel_up_m_s2 the vehicle's vertical acceleration as its estimator has it
+        (m/s^2, up; None: differentiated from est's climb rate). OFFBOARD (not flown here)
+        returns idle and forgets the capture. A non-finite estimate holds the previous command
+        (never applies NaN).
         """
         out = self.out
         vh_meas = -est.vz_m_s
-        if math.isfinite(vh_meas):  # measured vertical acceleration, 25 ms low-pass, in every mode
-            if self._prev_vh is not None:
-                self._a_up += dt / (dt + 0.025) * ((vh_meas - self._prev_vh) / dt - self._a_up)
+        # measured vertical acceleration, 25 ms low-pass, in every mode (LAND starts from it). An
+        # autopilot's estimator has it from the accelerometer: differentiating a noisy climb rate
+        # (0.03 m/s per sample) gave ~3 m/s^2 of noise, and LANDs that climbed 0.2-0.9 m at random
+        if accel_up_m_s2 is not None and math.isfinite(accel_up_m_s2):
+            self._a_up += dt / (dt + 0.025) * (accel_up_m_s2 - self._a_up)
+        elif math.isfinite(vh_meas) and self._prev_vh is not None:
+            self._a_up += dt / (dt + 0.025) * ((vh_meas - self._prev_vh) / dt - self._a_up)
+        if math.isfinite(vh_meas):
             self._prev_vh = vh_meas
         target = self._target if mode is FlightMode.OFFBOARD else (
             self._hold_target if mode is FlightMode.HOLD else None)

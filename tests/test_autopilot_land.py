@@ -41,3 +41,32 @@ def test_land_entered_while_accelerating_up_climbs_first():
 def test_land_from_a_steady_hover_does_not_climb():
     refs = _land_refs(accel_up=0.0, v0=0.0)
     assert max(refs) - refs[0] < 1e-9 and refs[-1] < refs[0] - 0.1
+
+
+def _noisy_hover_land_climb(seed: int, with_accel: bool) -> float:
+    """LAND from a steady hover measured with the noisy estimator's climb rate (0.03 m/s std per
+    sample, fxt sim --noise 1): the highest reference above the start (m)."""
+    import random
+
+    rng = random.Random(seed)
+    ap = Autopilot(1.31)
+    kw = {"accel_up_m_s2": 0.0} if with_accel else {}
+
+    def est() -> StateEstimate:
+        return _est(1.0 + rng.gauss(0.0, 0.003), rng.gauss(0.0, 0.03))
+
+    for _ in range(200):
+        ap.update(FlightMode.OFFBOARD, est(), DT, armed=True, landed=False, ground_contact=False,
+                  mass_kg=0.069, **kw)
+    refs = []
+    for _ in range(400):
+        ap.update(FlightMode.LAND, est(), DT, armed=True, landed=False, ground_contact=False, mass_kg=0.069, **kw)
+        refs.append(ap.reference[2])
+    return max(refs) - 1.0
+
+
+def test_land_starts_from_the_estimators_acceleration_not_a_differentiated_noisy_climb_rate():
+    # the personalities pass the vehicle's acceleration (an autopilot's estimator has it from the
+    # accelerometer); differentiating the noisy climb rate made LAND climb 0.2-0.9 m at random
+    assert max(_noisy_hover_land_climb(seed, with_accel=True) for seed in range(20)) < 0.02
+    assert max(_noisy_hover_land_climb(seed, with_accel=False) for seed in range(20)) > 0.1

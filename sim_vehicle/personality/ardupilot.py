@@ -681,7 +681,8 @@ class ArduPilotPersonality(Personality):
         if ap.target is not want:
             ap.set_target(want)
         out = ap.update(ap_mode, est, self.dt_s, armed=armed, landed=c.landed,
-                        ground_contact=c.ground_contact, mass_kg=self.mass_kg)
+                        ground_contact=c.ground_contact, mass_kg=self.mass_kg,
+                        accel_up_m_s2=-v.accel_ned[2])
         if not armed:
             self.thrust_cmd = 0.0
             return

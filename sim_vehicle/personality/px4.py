@@ -495,7 +495,8 @@ class Px4Personality(Personality):
             self.autopilot.set_target(self.stick_target(mode is FlightMode.ALTCTL, est))
             ap_mode = FlightMode.OFFBOARD
         out = self.autopilot.update(ap_mode, est, self.dt_s, armed=armed, landed=c.landed,
-                                    ground_contact=c.ground_contact, mass_kg=self.mass_kg)
+                                    ground_contact=c.ground_contact, mass_kg=self.mass_kg,
+                                    accel_up_m_s2=-v.accel_ned[2])
         if mode is FlightMode.OFFBOARD and sp.kind == "position":
             if armed:
                 out.apply(v)
