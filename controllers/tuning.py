@@ -34,7 +34,8 @@ class VehicleTuning:
     the nominal model's). yaw_time_scale, altitude_time_scale: slow-down factors (>= 1 slower).
     altitude_integral_scale: factor on the altitude laws' ki (FxT surface and PID), after the time
     scaling. altitude_layer_scale: factor on the altitude FxT's boundary layer epsilon (the slope
-    k1/epsilon inside it falls by the same factor)."""
+    k1/epsilon inside it falls by the same factor). yaw_integral_scale: factor on the yaw laws' ki
+    (FxT surface and PID), after the time scaling."""
 
     name: str
     source: str
@@ -45,10 +46,12 @@ class VehicleTuning:
     altitude_time_scale: float = 1.0
     altitude_integral_scale: float = 1.0
     altitude_layer_scale: float = 1.0
+    yaw_integral_scale: float = 1.0
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "yaw_q", YawQ(self.yaw_q))
-        for name in ("yaw_time_scale", "altitude_time_scale", "altitude_integral_scale", "altitude_layer_scale"):
+        for name in ("yaw_time_scale", "altitude_time_scale", "altitude_integral_scale", "altitude_layer_scale",
+                     "yaw_integral_scale"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0):
                 raise ValueError(f"tuning {name} must be a finite number > 0, got {v!r}")
@@ -67,9 +70,9 @@ class VehicleTuning:
             yaw_q=self.yaw_q,
             yaw_rate_loop_kp=float(self.yaw_rate_loop_kp_per_s),
             yaw_accel_limit_rad_s2=self.yaw_accel_limit_rad_s2,
-            yaw_fxt=b.yaw_fxt.time_scaled(self.yaw_time_scale),
-            yaw_pid=b.yaw_pid.time_scaled(self.yaw_time_scale),
-            altitude_fxt=_altitude_fxt(b.altitude_fxt.time_scaled(self.altitude_time_scale),
+            yaw_fxt=_scaled_fxt(b.yaw_fxt.time_scaled(self.yaw_time_scale), self.yaw_integral_scale, 1.0),
+            yaw_pid=_scaled_integral(b.yaw_pid.time_scaled(self.yaw_time_scale), self.yaw_integral_scale),
+            altitude_fxt=_scaled_fxt(b.altitude_fxt.time_scaled(self.altitude_time_scale),
                                        self.altitude_integral_scale, self.altitude_layer_scale),
             altitude_pid=_scaled_integral(b.altitude_pid.time_scaled(self.altitude_time_scale),
                                           self.altitude_integral_scale),
@@ -97,7 +100,7 @@ class VehicleTuning:
         return d
 
 
-def _altitude_fxt(g, integral_scale: float, layer_scale: float):
+def _scaled_fxt(g, integral_scale: float, layer_scale: float):
     if integral_scale == 1.0 and layer_scale == 1.0:
         return g
     return dataclasses.replace(g, ki=g.ki * integral_scale, epsilon=g.epsilon * layer_scale)
@@ -115,9 +118,13 @@ PX4_SIH = VehicleTuning(
     "rises in 0.59 s after 0.12 s; yaw-angle step through q overshoots 31 %; thrust cycles at 3.7 Hz with "
     "the nominal altitude law; hover altitude rms (EKF estimate, which wanders below 0.5 Hz) 7.3-8.2 mm "
     "with the altitude ki as scaled, 3.4-5.2 mm at 2x ki (thrust cycle up to 6 %: 1.5x boundary layer "
-    "keeps it at 2-4 %, hover 4.1-4.6 mm, paper-30g 4.9-5.1 mm); PID hover 4.6-6.8 -> 3.7-4.2 mm at 2x ki",
+    "keeps it at 2-4 %, hover 4.1-4.6 mm, paper-30g 4.9-5.1 mm); PID hover 4.6-6.8 -> 3.7-4.2 mm at 2x ki; "
+    "raw 0.5 rad yaw step: the surface's integral (a critically damped PID surface overshoots 13.5 % on its "
+    "own) behind PX4's lagging rate loop overshot 16-18.5 % at 4x slower, 0.5x ki and 3x slower: FxT 6.8 %, "
+    "PID 11.3 % (the emulator's px4-sih airframe: 18.4 -> 11.5 %)",
     yaw_q=YawQ.MEASURED, yaw_rate_loop_kp_per_s=2.9, yaw_accel_limit_rad_s2=2.0,
-    yaw_time_scale=4.0, altitude_time_scale=1.3, altitude_integral_scale=2.0, altitude_layer_scale=1.5)
+    yaw_time_scale=3.0, yaw_integral_scale=0.5,
+    altitude_time_scale=1.3, altitude_integral_scale=2.0, altitude_layer_scale=1.5)
 
 MAMBO_ARDUPILOT = VehicleTuning(
     "mambo-ardupilot",

@@ -157,7 +157,7 @@ def test_thrust_scale_from_max_thrust_hover_or_override():
     # Newtons -> wire, clamped.
     assert s.to_wire(1.0) == 0.5 and s.to_wire(-1.0) == 0.0 and s.to_wire(5.0) == 1.0
     assert s.to_newtons(0.5) == 1.0
-    # A max-thrust parameter of another airframe loses to another airframe: `fxt sim --vehicle px4-sih` (1 kg, 20 N, hover 0.49)
+    # A max-thrust parameter of another airframe loses: `fxt sim --vehicle px4-sih` (1 kg, 20 N, hover 0.49)
     # would be flown at 0.069 kg x g / 20 N = 3 % thrust (it never left the ground, then climbed 81 m)
     s = thrust_scale(PX4, {"SIM_THR_MAX_N": 20.0, "MPC_THR_HOVER": 0.4905}, mass_kg=m)
     assert not s.nominal_airframe and "another airframe" in s.source and "MPC_THR_HOVER" in s.source

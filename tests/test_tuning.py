@@ -36,7 +36,8 @@ def test_a_tuning_sets_the_carriage_and_slows_only_its_channels():
     g = PX4_SIH.gains()
     base = CascadeGains()
     assert g.yaw_q is YawQ.MEASURED and g.yaw_rate_loop_kp == 2.9 and g.yaw_accel_limit_rad_s2 == 2.0
-    assert g.yaw_fxt == base.yaw_fxt.time_scaled(4.0) and g.yaw_pid == base.yaw_pid.time_scaled(4.0)
+    yaw_fxt, yaw_pid = base.yaw_fxt.time_scaled(3.0), base.yaw_pid.time_scaled(3.0)  # and half the yaw ki
+    assert g.yaw_fxt == replace(yaw_fxt, ki=0.5 * yaw_fxt.ki) and g.yaw_pid == replace(yaw_pid, ki=0.5 * yaw_pid.ki)
     slow = base.altitude_fxt.time_scaled(1.3)  # and its integral action doubled, its layer 1.5x wider
     assert g.altitude_fxt == replace(slow, ki=2.0 * slow.ki, epsilon=1.5 * slow.epsilon)
     assert g.altitude_pid == replace(base.altitude_pid.time_scaled(1.3), ki=2.0 * base.altitude_pid.time_scaled(1.3).ki)
