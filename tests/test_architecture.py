@@ -160,3 +160,14 @@ def test_sim_vehicle_uses_only_the_wire_and_transport_of_link():
                        for n in deps if n.startswith("link")
                        and not any(n == p or n.startswith(p + ".") for p in ("link.wire", "link.transport")))
     assert not offenders, offenders
+
+
+def test_a_subcommand_imports_only_its_own_module():
+    """``fxt simulate`` / ``fxt scenarios`` start without the dashboard, the campaign engine, the
+    benchmarks or the flight CLI (their imports cost ~0.7 s of every start)."""
+    code = ("import contextlib, io, sys\nfrom gcs.cli.main import main\n"
+            "with contextlib.redirect_stdout(io.StringIO()):\n    rc = main(['scenarios'])\n"
+            "print(rc, ' '.join(sorted(m for m in sys.modules if m.startswith(('gcs.cli.', 'textual', 'gcs.campaign', 'dask')))))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True).stdout.split()
+    assert out[0] == "0"
+    assert set(out[1:]) <= {"gcs.cli.main", "gcs.cli.simulate", "gcs.cli.common"}, out
