@@ -16,6 +16,8 @@ import time
 from dataclasses import dataclass
 from typing import Awaitable, Callable, Protocol
 
+from link.precise_sleep import TimerFdSleep, precise_sleep_available
+
 log = logging.getLogger(__name__)
 
 
@@ -86,7 +88,8 @@ class SetpointStreamer:
     Measured at 200 Hz on the 2-vCPU dev box, idle loop: spin 0.5 ms (default) -> period error p99
     0.6 ms, ~2 % CPU; spin 1 ms -> p99 0.005 ms but ~19 % CPU (the spin is a busy yield).
     A wake-up more than one period late skips the stale deadlines (counted in ``missed``); there is
-    never a catch-up burst. A produce call longer than ``stall_timeout_s`` (default two periods) or an
+    never a catch-up burst. ``precise``: sleep to each deadline on a timerfd instead (Linux; no
+    spin, ~0.1 ms late at worst on an idle machine; link.precise_sleep). A produce call longer than ``stall_timeout_s`` (default two periods) or an
     exception from it stops the streamer with ``failed`` set; ``produce`` returning a falsy value
     stops it normally. ``sleep`` is injectable with ``clock`` for deterministic tests.
     """
@@ -103,6 +106,7 @@ class SetpointStreamer:
         history: int = 4096,
         phase_ref: Callable[[], float | None] | None = None,
         phase_lead_s: float = 0.0005,
+        precise: bool = False,
     ) -> None:
         if not (isinstance(rate_hz, (int, float)) and math.isfinite(rate_hz) and rate_hz > 0):
             raise ValueError(f"rate_hz must be a finite positive number, got {rate_hz!r}")
@@ -124,6 +128,10 @@ class SetpointStreamer:
         self.rate_hz = float(rate_hz)
         self.stall_timeout_s = float(stall_timeout_s)
         self.spin_s = min(float(spin_s), self.period_s)
+        # precise: sleep to each deadline on a timerfd (link.precise_sleep) instead of sleeping to
+        # spin_s before it and yielding in a busy loop; only with the real clock and sleep, and
+        # where a timerfd exists (else the spin, as without it)
+        self.precise = bool(precise) and clock is time.monotonic and sleep is None and precise_sleep_available()
         self._produce = produce
         self._clock = clock
         self._sleep = sleep if sleep is not None else asyncio.sleep
@@ -198,6 +206,13 @@ class SetpointStreamer:
         self.stop_reason = ""
         # Number of deadlines in [0, duration): k * period < duration (tolerant of float rounding).
         end_k = None if duration_s is None else math.ceil(duration_s / period - 1e-9)
+        timer = None
+        if self.precise:
+            try:
+                timer = TimerFdSleep()
+                spin = 0.0
+            except OSError as exc:  # no timerfd after all (seccomp, fd limit): spin as before
+                log.warning("precise sleep unavailable (%s): spinning %.2f ms before each deadline", exc, spin * 1e3)
         t0 = clock()
         k = 0
         last_call = -1.0
@@ -208,7 +223,11 @@ class SetpointStreamer:
                     break
                 deadline = t0 + k * period
                 now = clock()
-                if deadline - now > spin:
+                if timer is not None:
+                    if deadline > now:
+                        await timer.until(deadline)
+                        now = clock()
+                elif deadline - now > spin:
                     await sleep(deadline - now - spin)
                     now = clock()
                 while now < deadline and not self._stop:
@@ -254,6 +273,8 @@ class SetpointStreamer:
                     t0 += self._phase_correction(t0 + k * period, period)
         finally:
             self.running = False
+            if timer is not None:
+                timer.close()
         return self.stats()
 
     PHASE_GAIN = 0.1

@@ -64,8 +64,8 @@ def add_fly_arguments(p: argparse.ArgumentParser) -> None:
                    help="each vehicle's local-frame origin (where it booted) in the fleet frame: a JSON list of "
                         "[N, E] m (default: its slot, where --sim spawns it)")
     p.add_argument("--loop-spin", type=nonnegative_float, default=None, metavar="MS",
-                   help="busy-wait of the real-time loop before each deadline, ms (default 0.5 for one vehicle, "
-                        "0 in a fleet flight, whose vehicles' telemetry keeps the event loop awake)")
+                   help="busy-wait of the real-time loop before each deadline, ms (default: none, each deadline "
+                        "is slept to on a timerfd where Linux has one; else 0.5 for one vehicle, 0 in a fleet flight)")
     p.add_argument("--recover-timeout", type=nonnegative_float, default=60.0, metavar="S",
                    help="after a link drop, keep re-sending LAND until the vehicle acknowledges it for up to S s "
                         "(default 60); a vehicle left armed is reported (VEHICLE STILL ARMED) with exit status 3")

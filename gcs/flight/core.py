@@ -616,10 +616,12 @@ class FlightCore(FlightActions):
             latest = session.latest_sample
             return latest.rx_monotonic if latest is not None else None
 
-        spin_s = getattr(self.opts, "spin_s", None)
-        spin = {} if spin_s is None else {"spin_s": spin_s}
+        # no --loop-spin: sleep to each deadline on a timerfd (link.precise_sleep; the streamer
+        # spins its default 0.5 ms where there is none); a given spin is used as it is
+        spin_s = self.opts.spin_s
+        wait = {"precise": True} if spin_s is None else {"spin_s": spin_s}
         return SetpointStreamer(produce, rate_hz=self.opts.rate_hz, stall_timeout_s=stall, phase_ref=last_arrival,
-                                **spin)
+                                **wait)
 
     async def _drive(self) -> None:
         """The one driver of the session; restarted after a failure when ``restart_driver``."""

@@ -37,6 +37,7 @@ from gcs.flight.result import FlightOutcome
 from gcs.flight.setup import signing_config
 from gcs.scenarios import Scenario
 from gcs.tlog import TlogWriter
+from link.precise_sleep import precise_sleep_available
 from link.session import VehicleSession, VehicleTimeout
 from sim_vehicle.cli import start_sim_subprocess
 from sim_vehicle.fleet import MAX_VEHICLES, instance_url
@@ -56,7 +57,7 @@ WORST_METRICS = (
 # exit status of the fleet: the most serious of the vehicles'
 _SEVERITY = {exit_codes.OK: 0, exit_codes.DEGRADED: 1, exit_codes.FAILED: 2, exit_codes.USAGE: 3,
              exit_codes.VEHICLE_ARMED: 4, exit_codes.INTERRUPTED: 5}
-FLEET_SPIN_S = 0.0  # each fleet loop's busy-wait before its deadline (a single flight: 0.5 ms)
+FLEET_SPIN_S = 0.0  # each fleet loop's busy-wait before its deadline where no timerfd (a single flight: 0.5 ms)
 _AIRBORNE_M = 0.5  # distances are taken while every vehicle is above this altitude
 _SAMPLE_S = 0.05  # of vehicle time between two distance samples
 _MAX_GAP_MS = 30  # a position is interpolated only between two samples at most this far apart
@@ -203,9 +204,9 @@ def format_fleet_summary(summary: dict) -> str:
 def _vehicle_opts(opts: FlightOptions, plan: FleetPlan, i: int, url: str) -> FlightOptions:
     sid = plan.first_system_id + i
     log_dir = os.path.join(opts.log_dir, f"vehicle-{sid}") if opts.log_dir else None
-    # N loops on one event loop: the telemetry of N vehicles wakes the loop every fraction of a period,
-    # so the loops need not busy-wait for their deadlines (N spins of 0.5 ms would fill the period)
-    spin = opts.spin_s if opts.spin_s is not None else FLEET_SPIN_S
+    # N loops on one event loop: each sleeps to its deadlines on a timerfd (spin_s None), or, where
+    # there is none, does not busy-wait (N spins of 0.5 ms would fill the period)
+    spin = opts.spin_s if opts.spin_s is not None else (None if precise_sleep_available() else FLEET_SPIN_S)
     return replace(opts, connect_url=url, target_system=sid, label=f" [vehicle {sid}]", log_dir=log_dir,
                    spin_s=spin)
 

@@ -105,8 +105,9 @@ class FlightOptions:
     # The vehicle's system id when several share the link (``--sysid``; None: the first autopilot heard).
     target_system: int | None = None
     label: str = ""  # prefixed to progress lines (a fleet's " [vehicle 2]")
-    # The real-time loop's busy-wait before each deadline, s (None: link.streamer's default); a fleet
-    # of loops on one event loop spins less, or the spins would fill the period.
+    # The real-time loop's busy-wait before each deadline, s (None: none, the deadlines are slept to
+    # on a timerfd where there is one, else link.streamer's default spin; a fleet of loops on one
+    # event loop spins less, or the spins would fill the period).
     spin_s: float | None = None
 
     def __post_init__(self) -> None:
