@@ -334,10 +334,16 @@ class FlightActions:
         self._say(f"lift-off {time.monotonic() - t0:.2f} s after the spool-up began: the altitude law starts now")
 
     SETTLE_MAX_S, SETTLE_HOLD_S = 2.0, 0.3
-    # The descent LAND is handed over in (m/s, s, m): the middle of a quintic descent, where the
-    # climb rate is HANDOVER_DESCENT_M_S down and the commanded acceleration zero; below
-    # HANDOVER_MIN_H_M it is handed over from the hover.
-    HANDOVER_DESCENT_M_S, HANDOVER_DESCENT_S, HANDOVER_MIN_H_M = 0.4, 1.5, 0.5
+    # The descent LAND is handed over in (m/s, s, m): the middle third of a quintic descent, where
+    # the climb rate is ~HANDOVER_DESCENT_M_S down and the commanded acceleration near zero, at the
+    # first instant the vehicle follows it steadily (HANDOVER_STEADY_*), at the window's end if it
+    # never does; below HANDOVER_MIN_H_M it is handed over from the hover.
+    HANDOVER_DESCENT_M_S, HANDOVER_DESCENT_S, HANDOVER_MIN_H_M = 0.4, 2.5, 0.7
+    HANDOVER_WINDOW = (0.35, 0.65)  # of the descent's duration
+    # steady: climb rate within 0.1 m/s of the reference's and the law's acceleration within
+    # 0.5 m/s^2 of its, for 0.1 s. PX4's LAND starts from the measured acceleration: handed over
+    # while the law braked a descent 0.15 m/s too fast (thrust 0.40 -> 0.54) it climbed 0.18 m
+    HANDOVER_STEADY_V_M_S, HANDOVER_STEADY_A_M_S2, HANDOVER_STEADY_S = 0.1, 0.5, 0.1
 
     async def _settle_before_land(self) -> None:
         """Hover until the vehicle is steady (|climb rate| < 0.1 m/s and the law asks < 1 m/s^2 for
@@ -364,8 +370,9 @@ class FlightActions:
         return False
 
     async def _descend_for_land(self) -> None:
-        """Fly a quintic descent and return at its middle (descending at HANDOVER_DESCENT_M_S, no
-        commanded acceleration), the setpoints still streaming: LAND is sent from there. PX4 SIH's
+        """Fly a quintic descent and return in its middle third once the vehicle follows it steadily
+        (descending at ~HANDOVER_DESCENT_M_S, little commanded acceleration; at the third's end
+        if it never does), the setpoints still streaming: LAND is sent from there. PX4 SIH's
         acceleration estimate scatters by ~0.9 m/s^2 (1 sigma) even at a steady thrust, and its LAND
         starts from it: from a hover that climbed 0.15-1.1 m (ULog), from a 0.4 m/s descent the
         initial velocity absorbs up to ~2.5 sigma of it."""
@@ -375,9 +382,33 @@ class FlightActions:
         target = Reference(AxisRef(start.x.pos), AxisRef(start.y.pos), AxisRef(start.h.pos - drop),
                            AxisRef(start.yaw.pos))
         self._start_segment(move_references(start, target, t_total), t_total, Phase.TRANSITION, None)
-        half = 0.5 * t_total
-        await wait_for(lambda: self.phase is not Phase.TRANSITION
-                       or (self._seg_t0 is not None and self.t - self._seg_t0 >= half), t_total + 2.0, poll_s=0.002)
+        lo, hi = (f * t_total for f in self.HANDOVER_WINDOW)
+        since: list[float] = []
+
+        def ready() -> bool:
+            if self.phase is not Phase.TRANSITION:
+                return True
+            if self._seg_t0 is None:
+                return False
+            into = self.t - self._seg_t0
+            return into >= hi or (into >= lo and self._steady_descent(since))
+
+        await wait_for(ready, t_total + 2.0, poll_s=0.002)
+
+    def _steady_descent(self, since: list[float]) -> bool:
+        """The vehicle follows the descent: its climb rate and the law's acceleration near the
+        reference's for HANDOVER_STEADY_S (``since``: when it began)."""
+        s, sp, ref = self.session.latest_sample, self.cascade.last_setpoint, self._ref
+        if s is None or sp is None or ref is None:
+            return False
+        now = time.monotonic()
+        if (abs(-s.vz - ref.h.vel) < self.HANDOVER_STEADY_V_M_S
+                and abs(sp.v_h_m_s2 - ref.h.acc) < self.HANDOVER_STEADY_A_M_S2):
+            if not since:
+                since.append(now)
+            return now - since[0] >= self.HANDOVER_STEADY_S
+        since.clear()
+        return False
 
     @command
     async def start_scenario(self, scenario: Scenario | str) -> ActionResult:
