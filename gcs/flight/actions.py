@@ -338,12 +338,15 @@ class FlightActions:
     # the climb rate is ~HANDOVER_DESCENT_M_S down and the commanded acceleration near zero, at the
     # first instant the vehicle follows it steadily (HANDOVER_STEADY_*), at the window's end if it
     # never does; below HANDOVER_MIN_H_M it is handed over from the hover.
-    HANDOVER_DESCENT_M_S, HANDOVER_DESCENT_S, HANDOVER_MIN_H_M = 0.4, 2.5, 0.7
+    # 0.7 m/s: PX4's MPC_LAND_SPEED, and the margin against its LAND starting from its noisy
+    # acceleration estimate (ULog: a trajectory starting at 2.8 m/s^2 up from a 0.25 m/s descent
+    # climbed 0.56 m; at 0.7 m/s down the same start turns ~0.3 m/s up, a 1-sigma one not at all)
+    HANDOVER_DESCENT_M_S, HANDOVER_DESCENT_S, HANDOVER_MIN_H_M = 0.7, 1.5, 0.7
     HANDOVER_WINDOW = (0.35, 0.65)  # of the descent's duration
-    # steady: climb rate within 0.1 m/s of the reference's and the law's acceleration within
-    # 0.5 m/s^2 of its, for 0.1 s. PX4's LAND starts from the measured acceleration: handed over
+    # steady: climb rate within 0.15 m/s of the reference's and the law's acceleration within
+    # 1 m/s^2 of its, for 0.05 s (PX4 SIH's 3 Hz thrust cycle moves it by +-1.5 m/s^2). PX4's LAND starts from the measured acceleration: handed over
     # while the law braked a descent 0.15 m/s too fast (thrust 0.40 -> 0.54) it climbed 0.18 m
-    HANDOVER_STEADY_V_M_S, HANDOVER_STEADY_A_M_S2, HANDOVER_STEADY_S = 0.1, 0.5, 0.1
+    HANDOVER_STEADY_V_M_S, HANDOVER_STEADY_A_M_S2, HANDOVER_STEADY_S = 0.15, 1.0, 0.05
 
     async def _settle_before_land(self) -> None:
         """Hover until the vehicle is steady (|climb rate| < 0.1 m/s and the law asks < 1 m/s^2 for
