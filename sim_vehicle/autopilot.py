@@ -15,7 +15,9 @@ corrected eqs. 4-5, E4/E5); the result drives ``SimVehicle.set_attitude_target``
   ``takeoff_alt_m`` above home (h = 0), x/y/yaw held where the climb started; the commander switches
   to HOLD near the top.
 - HOLD: hold the position and yaw captured on entry (after TAKEOFF: the take-off altitude).
-- LAND: the altitude reference descends at ``land_speed_m_s`` (kept within ``land_lead_m`` below the
+- LAND: the altitude reference descends at PX4's land speed (FlightTaskAuto::_getLandSpeed:
+  ``land_speed_m_s`` [MPC_LAND_SPEED] below ``land_alt2_m`` [MPC_LAND_ALT2], ``rtl_descend_speed_m_s``
+  [MPC_Z_V_AUTO_DN] above ``land_alt1_m`` [MPC_LAND_ALT1], linear in between; kept within ``land_lead_m`` below the
   vehicle so the error stays bounded at touchdown), its smoothed trajectory starting from the
   measured vertical velocity and acceleration as PX4's FlightTaskAuto does (jerk-limited by
   ``land_jerk_m_s3``, MPC_JERK_AUTO): entering LAND while accelerating upward climbs first; once the land detector reports ground contact,
@@ -23,7 +25,8 @@ corrected eqs. 4-5, E4/E5); the result drives ``SimVehicle.set_attitude_target``
 - RTL (PX4 RTL::calculate_return_alt_from_cone_half_angle, cone 45 deg; to home, or to what
   ``rtl_destination`` chooses, e.g. the nearest rally point): climb to the return
   altitude (never down: ``rtl_return_alt_m`` far from home, less inside the RTL_MIN_DIST cone,
-  twice the distance within NAV_ACC_RAD), fly home at ``rtl_speed_m_s``, descend at
+  twice the distance within NAV_ACC_RAD) at ``rtl_climb_speed_m_s``, fly home at ``rtl_speed_m_s``
+  (accelerating and braking at ``target_accel_m_s2``), descend at
   ``rtl_descend_speed_m_s`` to ``rtl_descend_alt_m`` if above it (RTL_DESCEND_ALT), hover
   ``rtl_land_delay_s`` (RTL_LAND_DELAY; < 0 hovers for ever), then land as LAND does. A
   personality with another rule for the return altitude (ArduPilot's RTL_ALT and cone slope) sets
@@ -91,9 +94,14 @@ class AutopilotConfig:
     xy_gains, z_gains: PID gains of the horizontal and vertical channels.
     rtl_return_alt_m [RTL_RETURN_ALT] (m above home), rtl_min_dist_m [RTL_MIN_DIST] (m),
     rtl_cone_deg [RTL_CONE_ANG] (deg), nav_acc_rad_m [NAV_ACC_RAD] (m): PX4's return altitude;
-    rtl_speed_m_s: ground speed of the return leg (m/s); home_tol_m: "at home" radius (m).
+    rtl_speed_m_s [MPC_XY_CRUISE]: ground speed of the return leg (m/s; PX4's RTL resets the
+    cruise speed to it, whatever a mission's DO_CHANGE_SPEED set); home_tol_m: "at home" radius (m).
+    rtl_climb_speed_m_s [MPC_Z_V_AUTO_UP]: RTL's climb to the return altitude (m/s).
     rtl_descend_alt_m [RTL_DESCEND_ALT] (m above home), rtl_descend_speed_m_s [MPC_Z_V_AUTO_DN]
-    (m/s), rtl_land_delay_s [RTL_LAND_DELAY] (s; < 0: hover above home, never land).
+    (m/s; also LAND's speed above land_alt1_m), rtl_land_delay_s [RTL_LAND_DELAY] (s; < 0: hover
+    above home, never land). land_alt1_m [MPC_LAND_ALT1], land_alt2_m [MPC_LAND_ALT2]: LAND
+    descends at rtl_descend_speed_m_s above land_alt1_m, at land_speed_m_s below land_alt2_m
+    (m above home; PX4 raises ALT1 to ALT2 when set lower).
     land_jerk_m_s3 [MPC_JERK_AUTO]: jerk limit of LAND's vertical trajectory (m/s^3).
     target_xy_speed_m_s [MPC_XY_VEL_MAX / WPNAV_SPEED], target_up_speed_m_s [MPC_Z_VEL_MAX_UP /
     WPNAV_SPEED_UP], target_down_speed_m_s [MPC_Z_VEL_MAX_DN / WPNAV_SPEED_DN]: how fast the
@@ -117,11 +125,14 @@ class AutopilotConfig:
     rtl_min_dist_m: float = 10.0
     rtl_cone_deg: float = 45.0
     nav_acc_rad_m: float = 10.0
-    rtl_speed_m_s: float = 1.0
+    rtl_speed_m_s: float = 5.0
     home_tol_m: float = 0.2
+    rtl_climb_speed_m_s: float = 3.0
     rtl_descend_alt_m: float = 30.0
     rtl_descend_speed_m_s: float = 1.5
     rtl_land_delay_s: float = 0.0
+    land_alt1_m: float = 10.0
+    land_alt2_m: float = 5.0
     target_xy_speed_m_s: float = 2.0
     target_up_speed_m_s: float = 1.0
     target_down_speed_m_s: float = 0.7
@@ -132,12 +143,17 @@ class AutopilotConfig:
         for name in ("takeoff_alt_m", "climb_speed_m_s", "land_speed_m_s", "land_lead_m", "land_ramp_s",
                      "vertical_accel_m_s2", "rtl_return_alt_m", "rtl_min_dist_m", "rtl_cone_deg",
                      "nav_acc_rad_m", "rtl_speed_m_s", "home_tol_m", "land_jerk_m_s3", "rtl_descend_alt_m",
+                     "rtl_climb_speed_m_s",
                      "rtl_descend_speed_m_s", "target_xy_speed_m_s", "target_up_speed_m_s",
                      "target_down_speed_m_s", "target_accel_m_s2", "target_lead_m"):
             require_positive(name, getattr(self, name))
         d = self.rtl_land_delay_s
         if not (isinstance(d, (int, float)) and not isinstance(d, bool) and math.isfinite(d)):
             raise ValueError(f"rtl_land_delay_s must be a finite number (s, < 0 = never land), got {d!r}")
+        for name in ("land_alt1_m", "land_alt2_m"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v >= 0.0):
+                raise ValueError(f"{name} must be a finite altitude >= 0 (m), got {v!r}")
         for name in ("max_tilt_rad", "tilt_floor_rad"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and 0.0 < v < math.pi / 2):
@@ -431,6 +447,20 @@ class Autopilot:
             alt = max(alt, 2.0 * c.nav_acc_rad_m)
         return min(max(alt, h_m), max(top, h_m))
 
+    def land_speed(self, h_m: float) -> float:
+        """LAND's descent speed (m/s) at altitude ``h_m`` above home (PX4
+        FlightTaskAuto::_getLandSpeed: math::gradual(h, MPC_LAND_ALT2, MPC_LAND_ALT1,
+        MPC_LAND_SPEED, MPC_Z_V_AUTO_DN), ALT1 raised to ALT2 if set lower)."""
+        c = self.config
+        lo = c.land_alt2_m
+        hi = max(c.land_alt1_m, lo)
+        slow, fast = c.land_speed_m_s, c.rtl_descend_speed_m_s
+        if not math.isfinite(h_m) or h_m <= lo:
+            return slow
+        if h_m >= hi:
+            return fast
+        return slow + (fast - slow) * (h_m - lo) / (hi - lo)
+
     def _advance_reference(self, mode: FlightMode, est: StateEstimate, dt: float, ground_contact: bool) -> None:
         """Move the mode's references one period: TAKEOFF's climb, RTL's climb / return / descent,
         LAND's jerk-limited descent (and the thrust ramp-down after ground contact), HOLD holds."""
@@ -462,33 +492,42 @@ class Autopilot:
                     self._rtl_phase = "land"
             elif self._rtl_phase == "climb":
                 to_go = self._rtl_alt - self._h_ref
-                v_max = min(c.climb_speed_m_s, math.sqrt(2.0 * c.vertical_accel_m_s2 * to_go)) if to_go > 0 else 0.0
+                v_max = min(c.rtl_climb_speed_m_s, math.sqrt(2.0 * c.vertical_accel_m_s2 * to_go)) \
+                    if to_go > 0 else 0.0
                 self._vh_ref = min(self._vh_ref + dv, v_max)
                 self._h_ref = min(self._rtl_alt, self._h_ref + self._vh_ref * dt)
                 if self._h_ref >= self._rtl_alt - 1e-6 and h >= self._rtl_alt - 0.1:
                     self._rtl_phase = "return"
             else:
+                # the return leg: towards the destination at rtl_speed_m_s, accelerating and
+                # braking at target_accel_m_s2 (v^2 = 2 a d), the reference's velocity flown too
                 self._vh_ref = 0.0
                 px, py = self._rtl_dest
-                ex, ey = self._x_ref - px, self._y_ref - py
+                ex, ey = px - self._x_ref, py - self._y_ref
                 d = math.hypot(ex, ey)
-                step = c.rtl_speed_m_s * dt
-                if d > step:
-                    self._x_ref -= ex / d * step
-                    self._y_ref -= ey / d * step
+                acc = c.target_accel_m_s2
+                s = min(self._xy_speed + acc * dt, c.rtl_speed_m_s, math.sqrt(2.0 * acc * d))
+                step = min(s * dt, d)
+                if d > 0.0 and step < d:
+                    self._xy_speed = step / dt
+                    self._x_ref += ex / d * step
+                    self._y_ref += ey / d * step
+                    self._vx_ref, self._vy_ref = ex / d * self._xy_speed, ey / d * self._xy_speed
                 else:
                     self._x_ref, self._y_ref = px, py
+                    self._vx_ref = self._vy_ref = self._xy_speed = 0.0
                     if math.hypot(est.x_m - px, est.y_m - py) < c.home_tol_m:
                         self._rtl_phase = "descend" if self._h_ref > c.rtl_descend_alt_m else "delay"
         elif mode is FlightMode.LAND or mode is FlightMode.RTL:
             # jerk-limited towards the descent at land_speed: decelerate at vertical_accel_m_s2
             # while above it, from whatever acceleration the trajectory started with
-            a_want = -c.vertical_accel_m_s2 if self._vh_ref > -c.land_speed_m_s else 0.0
+            speed = self.land_speed(h)
+            a_want = -c.vertical_accel_m_s2 if self._vh_ref > -speed else 0.0
             dj = c.land_jerk_m_s3 * dt
             a = self._ah_ref
             a = a - dj if a_want < a - dj else (a + dj if a_want > a + dj else a_want)
             self._ah_ref = a
-            vr = max(self._vh_ref + a * dt, -c.land_speed_m_s)
+            vr = max(self._vh_ref + a * dt, -speed)
             self._vh_ref = vr
             self._h_ref = max(self._h_ref + vr * dt, h - c.land_lead_m)
             if ground_contact:
@@ -617,8 +656,10 @@ class Autopilot:
         if target is None:
             self._advance_reference(mode, est, dt, ground_contact)
             v_up = self._pz.update(h - self._h_ref, vh - self._vh_ref, 0.0, dt, -g, math.inf)
-            ax = self._px.update(est.x_m - self._x_ref, est.vx_m_s, 0.0, dt)
-            ay = self._py.update(est.y_m - self._y_ref, est.vy_m_s, 0.0, dt)
+            # the reference moves (has a velocity) only on RTL's return leg
+            vxr, vyr = (self._vx_ref, self._vy_ref) if mode is FlightMode.RTL else (0.0, 0.0)
+            ax = self._px.update(est.x_m - self._x_ref, est.vx_m_s - vxr, 0.0, dt)
+            ay = self._py.update(est.y_m - self._y_ref, est.vy_m_s - vyr, 0.0, dt)
         else:
             self._advance_target(target, est, dt)
             ff = self._ff

@@ -252,3 +252,59 @@ def test_px4_offboard_loss_by_default_returns_lands_and_disarms():
     assert "land" in {s[4] for s in track}
     t, x, y, h, _ = track[-1]
     assert math.hypot(x, y) < 0.3
+
+
+# ---- PX4's auto speeds: the MAVSDK mission example's RTL after mission ----------------------------
+
+def test_px4_land_speed_follows_mpc_land_alt1_alt2():
+    ap = Autopilot(1.31, config=AutopilotConfig(land_speed_m_s=0.5))  # MPC_LAND_ALT1 10, ALT2 5, Z_V_AUTO_DN 1.5
+    assert [ap.land_speed(h) for h in (0.0, 5.0, 7.5, 10.0, 40.0)] == pytest.approx([0.5, 0.5, 1.0, 1.5, 1.5])
+    ap.set_config(AutopilotConfig(land_speed_m_s=0.5, land_alt1_m=2.0, land_alt2_m=4.0))  # ALT1 raised to ALT2
+    assert [ap.land_speed(h) for h in (3.9, 4.1)] == pytest.approx([0.5, 1.5])
+
+
+def test_px4_rtl_after_a_mavsdk_mission_climbs_returns_and_lands_at_px4_auto_speeds():
+    """MAVSDK's set_return_to_launch_after_mission(True) appends a NAV_RETURN_TO_LAUNCH item
+    (mission_impl.cpp); the MAVSDK-Python mission example's three 25 m waypoints end ~47 m from
+    home, past RTL_MIN_DIST: PX4 climbs to RTL_RETURN_ALT (60 m) at MPC_Z_V_AUTO_UP (3 m/s),
+    returns at MPC_XY_CRUISE (5 m/s, the mission's DO_CHANGE_SPEED 10 m/s reset), descends at
+    MPC_Z_V_AUTO_DN to RTL_DESCEND_ALT (30 m) and lands at MPC_Z_V_AUTO_DN above MPC_LAND_ALT1
+    (10 m), MPC_LAND_SPEED below MPC_LAND_ALT2 (5 m). At the Mambo's take-off climb (0.5 m/s),
+    1 m/s return and 0.5 m/s landing from 30 m the RTL took 200 s (the example, waiting for the
+    landing, outlasted a 200 s run)."""
+    from tests.offline_server import offline_server
+    from tests.test_mission_protocol import Wire, item, upload
+
+    server = offline_server()
+    link, wire = server.links[0], Wire()
+    pts = ((47.39803986, 8.54557254), (47.39803622, 8.54501464), (47.39782562, 8.54500928))
+    items = []
+    for lat, lon in pts:  # as MAVSDK packs them: waypoint (hold 0, radius NaN), then the speed
+        items.append(item(len(items), 16, 6, lat, lon, 25.0, p1=0.0, p2=math.nan))
+        items.append(item(len(items), 178, 2, 0.0, 0.0, math.nan, p1=1.0, p2=10.0))
+    items.append(item(len(items), 20, 2, 0.0, 0.0, 0.0, p1=math.nan, p2=math.nan))
+    assert upload(server, wire, items) == 0
+    assert _cmd(server, link, 400, 1.0) is CommandResult.ACCEPTED
+    assert _cmd(server, link, 300, 0.0, 0.0) is CommandResult.ACCEPTED  # MAV_CMD_MISSION_START
+    track = _fly(server, 120.0, until=lambda: server.commander.mode is FlightMode.RTL)
+    assert server.commander.mode is FlightMode.RTL
+    t0 = server.vehicle.t_s
+    track = _fly(server, 150.0, until=lambda: not server.commander.armed)
+    assert not server.commander.armed and not server.vehicle.crashed and server.vehicle.on_ground
+    assert server.vehicle.t_s - t0 < 100.0  # PX4's speeds: ~80 s from 47 m away at 25 m
+    t, x, y, h, _ = track[-1]
+    assert math.hypot(x, y) < 0.3
+
+    def rate(phase, lo, hi, axis):
+        """The mean speed (m/s) of ``phase`` while h is within (lo, hi): vertical or horizontal."""
+        seg = [s for s in track if s[4] == phase and lo < s[3] < hi]
+        a, b = seg[len(seg) // 4], seg[-len(seg) // 4]  # the middle half: not the ramps
+        d = abs(b[3] - a[3]) if axis == "v" else math.hypot(b[1] - a[1], b[2] - a[2])
+        return d / (b[0] - a[0])
+
+    assert max(s[3] for s in track) == pytest.approx(60.0, abs=0.5)  # RTL_RETURN_ALT
+    assert rate("climb", 26.0, 59.0, "v") == pytest.approx(3.0, abs=0.15)  # MPC_Z_V_AUTO_UP
+    assert rate("return", 59.0, 61.0, "h") == pytest.approx(5.0, abs=0.3)  # MPC_XY_CRUISE
+    assert rate("descend", 31.0, 59.0, "v") == pytest.approx(1.5, abs=0.1)  # MPC_Z_V_AUTO_DN
+    assert rate("land", 11.0, 29.0, "v") == pytest.approx(1.5, abs=0.1)  # above MPC_LAND_ALT1
+    assert rate("land", 0.5, 4.5, "v") == pytest.approx(0.5, abs=0.05)  # MPC_LAND_SPEED below ALT2

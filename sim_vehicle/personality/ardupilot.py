@@ -223,8 +223,12 @@ class ArduPilotPersonality(Personality):
         self.rtl_alt_m, self.rtl_climb_min_m, self.rtl_cone_slope = 15.0, 0.0, 3.0
         self.autopilot.return_altitude_rule = self._return_altitude
         self.autopilot.targets_take_off = False  # GUIDED leaves the ground only by NAV_TAKEOFF
-        self.autopilot.set_config(replace(self.autopilot.config, rtl_descend_alt_m=NO_DESCEND_ALT_M,
-                                          rtl_land_delay_s=5.0))
+        # (PX4's auto speeds and MPC_LAND_ALT1/2 land profile are not ArduCopter's: RTL climbs at
+        # the take-off climb rate, returns at 1 m/s and lands at LAND_SPEED all the way down)
+        a = self.autopilot.config
+        self.autopilot.set_config(replace(a, rtl_descend_alt_m=NO_DESCEND_ALT_M, rtl_land_delay_s=5.0,
+                                          rtl_climb_speed_m_s=a.climb_speed_m_s, rtl_speed_m_s=1.0,
+                                          land_alt1_m=NO_DESCEND_ALT_M, land_alt2_m=NO_DESCEND_ALT_M))
         # missions and the fence (AC_WPNav, AC_Fence defaults): WPNAV_RADIUS m; FENCE_ENABLE,
         # FENCE_TYPE bits (1 max alt, 2 circle, 4 polygon), FENCE_ACTION (0 report, 1 RTL or
         # land, 2 land, 3 SmartRTL -> RTL, 4 brake -> loiter), FENCE_ALT_MAX / FENCE_RADIUS m

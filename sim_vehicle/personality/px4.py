@@ -18,7 +18,8 @@
   not a setpoint (PX4 PR #27627); a q that is not a rotation is unusable.
 - Parameters bytewise; COM_OF_LOSS_T, COM_OBL_RC_ACT, COM_DISARM_*, MIS_TAKEOFF_ALT, MPC_LAND_SPEED,
   RTL_RETURN_ALT / RTL_DESCEND_ALT / RTL_LAND_DELAY / RTL_MIN_DIST / RTL_CONE_ANG (AUTO.RTL, also by
-  MAV_CMD_NAV_RETURN_TO_LAUNCH); with ``strict_attitude`` PX4's yaw tracking and yaw-rate loop and their MC_*
+  MAV_CMD_NAV_RETURN_TO_LAUNCH), MPC_Z_V_AUTO_UP / MPC_Z_V_AUTO_DN (RTL's climb and descent) and
+  MPC_LAND_ALT1 / MPC_LAND_ALT2 (LAND fast above ALT1, at MPC_LAND_SPEED below ALT2); with ``strict_attitude`` PX4's yaw tracking and yaw-rate loop and their MC_*
   parameters (px4_attitude.py); with ``strict_streams`` PX4's stream rates per link (px4_streams.py).
 """
 
@@ -124,6 +125,15 @@ class Px4Personality(Personality):
             ParamSpec("RTL_CONE_ANG", I, int(a.rtl_cone_deg), 0, 90, "deg",
                       "RTL: half angle of the return-altitude cone above home (0: no cone)",
                       choices=(0, 25, 45, 65, 80, 90)),
+            # the auto modes' vertical speeds and land profile (mc_pos_control_params.c, v1.15)
+            ParamSpec("MPC_Z_V_AUTO_UP", R, a.rtl_climb_speed_m_s, 0.5, 8.0, "m/s",
+                      "Auto: climb speed (RTL's climb to the return altitude)"),
+            ParamSpec("MPC_Z_V_AUTO_DN", R, a.rtl_descend_speed_m_s, 0.5, 4.0, "m/s",
+                      "Auto: descent speed (RTL's descent; LAND above MPC_LAND_ALT1)"),
+            ParamSpec("MPC_LAND_ALT1", R, a.land_alt1_m, 0.0, 122.0, "m",
+                      "LAND: above this altitude descend at MPC_Z_V_AUTO_DN"),
+            ParamSpec("MPC_LAND_ALT2", R, a.land_alt2_m, 0.0, 122.0, "m",
+                      "LAND: below this altitude descend at MPC_LAND_SPEED"),
         ]
         bp = self.battery.params
         bat = [
@@ -183,7 +193,9 @@ class Px4Personality(Personality):
         table.bind("MPC_MAN_Y_MAX", lambda v: self.set_stick_config(max_yaw_rate_rad_s=math.radians(v)))
         table.bind("COM_RC_LOSS_T", self.commander_setter(rc_loss_timeout_s=float))
         for name, fld in (("RTL_RETURN_ALT", "rtl_return_alt_m"), ("RTL_DESCEND_ALT", "rtl_descend_alt_m"),
-                          ("RTL_LAND_DELAY", "rtl_land_delay_s"), ("RTL_MIN_DIST", "rtl_min_dist_m")):
+                          ("RTL_LAND_DELAY", "rtl_land_delay_s"), ("RTL_MIN_DIST", "rtl_min_dist_m"),
+                          ("MPC_Z_V_AUTO_UP", "rtl_climb_speed_m_s"), ("MPC_Z_V_AUTO_DN", "rtl_descend_speed_m_s"),
+                          ("MPC_LAND_ALT1", "land_alt1_m"), ("MPC_LAND_ALT2", "land_alt2_m")):
             table.bind(name, lambda v, fld=fld: self.autopilot.set_config(
                 replace(self.autopilot.config, **{fld: float(v)})))
         # PX4 constrains the half angle to [1, 89] deg: 0 acts as 1 deg, a cone so narrow that the
