@@ -2,13 +2,17 @@
 autopilots' simple limits, checked against the vehicle's position; the personality takes the
 configured action on a breach. Pure: local NED metres around home, no MAVLink.
 
-- PX4 (geofence.cpp): every uploaded inclusion polygon / circle must contain the vehicle and no
-  exclusion one may; GF_MAX_HOR_DIST (m from home, 0 = off) and GF_MAX_VER_DIST (m above home,
-  0 = off). GF_ACTION: 0 none, 1 warning, 2 Hold (default), 3 Return, 4 Terminate, 5 Land.
-- ArduPilot (AC_Fence): only with FENCE_ENABLE = 1; FENCE_TYPE bits 1 max altitude
-  (FENCE_ALT_MAX, 100 m), 2 circle around home (FENCE_RADIUS, 300 m), 4 the uploaded polygons /
-  circles (default 7: all three). FENCE_ACTION: 0 report only, 1 RTL or Land (default), 2 Land,
-  3 SmartRTL (flown as RTL here), 4 Brake (flown as Hold).
+- PX4 (geofence.cpp checkPointAgainstPolygonCircle): the vehicle must be inside at least one of
+  the uploaded inclusion polygons / circles (if there are any) and inside no exclusion one; a
+  circle contains the points closer than its radius (so a radius of 0 contains none: PX4 accepts
+  such a circle on upload, MAVSDK's geofence example sends one as "no circle");
+  GF_MAX_HOR_DIST (m from home, 0 = off) and GF_MAX_VER_DIST (m above home, 0 = off). GF_ACTION:
+  0 none, 1 warning, 2 Hold (default), 3 Return, 4 Terminate, 5 Land.
+- ArduPilot (AC_Fence, AC_PolyFence_loader::breached): only with FENCE_ENABLE = 1; FENCE_TYPE
+  bits 1 max altitude (FENCE_ALT_MAX, 100 m), 2 circle around home (FENCE_RADIUS, 300 m), 4 the
+  uploaded polygons / circles (default 7: all three), every inclusion one containing the vehicle.
+  FENCE_ACTION: 0 report only, 1 RTL or Land (default), 2 Land, 3 SmartRTL (flown as RTL here),
+  4 Brake (flown as Hold).
 
 A breach is reported once when it starts (the action once); back inside clears it.
 """
@@ -29,13 +33,16 @@ class FenceLimits:
 
     max_hor_m: distance from home (PX4 GF_MAX_HOR_DIST, ArduPilot FENCE_RADIUS with the circle bit);
     max_ver_m: altitude above home (GF_MAX_VER_DIST / FENCE_ALT_MAX with the altitude bit);
-    use_plan: the uploaded polygons and circles are checked; enabled: the fence is checked at all.
+    use_plan: the uploaded polygons and circles are checked; enabled: the fence is checked at all;
+    any_inclusion: inside one inclusion region is enough (PX4), else every one must contain the
+    vehicle (ArduPilot).
     """
 
     max_hor_m: float = 0.0
     max_ver_m: float = 0.0
     use_plan: bool = True
     enabled: bool = True
+    any_inclusion: bool = False
 
 
 def point_in_polygon(x: float, y: float, vertices: list[tuple[float, float]]) -> bool:
@@ -92,13 +99,23 @@ class Geofence:
             return f"max altitude {lim.max_ver_m:g} m"
         if lim.max_hor_m and math.hypot(x, y) > lim.max_hor_m:
             return f"max distance {lim.max_hor_m:g} m"
-        if lim.use_plan:
-            for inclusion, verts in self.polygons:
-                if point_in_polygon(x, y, verts) != inclusion:
-                    return "inclusion polygon" if inclusion else "exclusion polygon"
-            for inclusion, cx, cy, r in self.circles:
-                if (math.hypot(x - cx, y - cy) <= r) != inclusion:
-                    return "inclusion circle" if inclusion else "exclusion circle"
+        if not lim.use_plan:
+            return ""
+        any_inclusion = lim.any_inclusion
+        regions = [(inc, point_in_polygon(x, y, verts), "polygon") for inc, verts in self.polygons]
+        for inc, cx, cy, r in self.circles:
+            d = math.hypot(x - cx, y - cy)
+            regions.append((inc, d < r if any_inclusion else d <= r, "circle"))  # PX4: strictly inside
+        inside_some, missed = False, ""  # inside one inclusion region; the first one that misses
+        for inclusion, inside, kind in regions:
+            if inside != inclusion:
+                if not inclusion or not any_inclusion:
+                    return f"{'inclusion' if inclusion else 'exclusion'} {kind}"
+                missed = missed or f"inclusion {kind}"
+            elif inclusion:
+                inside_some = True
+        if missed and not inside_some:
+            return missed
         return ""
 
     def update(self, x: float, y: float, h: float, active: bool) -> str:

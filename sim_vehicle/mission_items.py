@@ -151,6 +151,8 @@ class MissionRules:
     MAV_MISSION_TYPE_ALL clears every plan (PX4; ArduPilot answers UNSUPPORTED). int_frames: a
     downloaded MISSION_ITEM_INT carries the *_INT frames (PX4), else the frame as uploaded.
     partial_writes: MISSION_WRITE_PARTIAL_LIST is served (ArduPilot; PX4 ignores it).
+    circle_radius_check: a fence circle's radius must be > 0 (ArduPilot; PX4's mavlink_mission.cpp
+    stores param1 unchecked: only a polygon's vertex count is checked).
     """
 
     max_items: dict = field(default_factory=dict)
@@ -166,6 +168,7 @@ class MissionRules:
     all_type: bool = True
     int_frames: bool = True
     partial_writes: bool = False
+    circle_radius_check: bool = True
 
     def limit(self, mission_type: int) -> int:
         return int(self.max_items.get(mission_type, 0))
@@ -175,7 +178,8 @@ class MissionRules:
         of another plan (PX4: fence/rally items in a mission, ERROR), an unknown command
         (UNSUPPORTED), a frame it does not fly (UNSUPPORTED_FRAME), NaN altitude of a positioned
         item (INVALID_PARAM7), latitude/longitude out of range (INVALID_PARAM5_X / 6_Y), a polygon
-        vertex count under 3 or a circle radius not > 0 (INVALID_PARAM1)."""
+        vertex count under 3 (ERROR; NaN INVALID_PARAM1) or, with ``circle_radius_check``, a
+        circle radius not > 0 (INVALID_PARAM1)."""
         t, cmd = item.mission_type, item.command
         if t == MissionType.MISSION and self.home_item and item.seq == 0:
             return MissionResult.ACCEPTED  # ArduPilot: item 0 is home, overwritten by the real one
@@ -199,7 +203,8 @@ class MissionRules:
             return MissionResult.UNSUPPORTED_FRAME
         if cmd in (FENCE_POLY_IN, FENCE_POLY_OUT) and not (math.isfinite(item.param1) and item.param1 >= 2.5):
             return MissionResult.INVALID_PARAM1 if not math.isfinite(item.param1) else MissionResult.ERROR
-        if cmd in (FENCE_CIRCLE_IN, FENCE_CIRCLE_OUT) and not (math.isfinite(item.param1) and item.param1 > 0):
+        if (self.circle_radius_check and cmd in (FENCE_CIRCLE_IN, FENCE_CIRCLE_OUT)
+                and not (math.isfinite(item.param1) and item.param1 > 0)):
             return MissionResult.INVALID_PARAM1
         if cmd in (NAV_WAYPOINT, NAV_LOITER_TIME) and math.isfinite(item.param1) and item.param1 < 0:
             return MissionResult.INVALID_PARAM1  # a hold / loiter time (s) < 0; NaN is "not given"
@@ -213,7 +218,7 @@ _FLOWN = frozenset({NAV_WAYPOINT, NAV_LOITER_UNLIM, NAV_LOITER_TIME, NAV_RTL, NA
 # PX4: dataman's limits (DM_KEY_WAYPOINTS_OFFBOARD, DM_KEY_FENCE_POINTS, DM_KEY_SAFE_POINTS sizes)
 PX4_RULES = MissionRules(
     max_items={MissionType.MISSION: 2000, MissionType.FENCE: 64, MissionType.RALLY: 8},
-    mission_commands=_FLOWN)
+    mission_commands=_FLOWN, circle_radius_check=False)
 # ArduPilot: storage-dependent limits (SITL-sized here), item 0 home, INVALID_SEQUENCE, DENIED when busy
 ARDUPILOT_RULES = MissionRules(
     max_items={MissionType.MISSION: 700, MissionType.FENCE: 84, MissionType.RALLY: 20},

@@ -274,3 +274,36 @@ def test_ardupilot_partial_write_replaces_a_range_and_px4_ignores_it():
         send(server, wire, mavlink.MAVLink_mission_write_partial_list_message(1, 1, 3, 9, 0))  # past the end
         assert [a.type for a in sent(server, kind="MISSION_ACK", since=mark)] == [MissionResult.ERROR]
         assert server.personality.missions.items(0) == stored
+
+
+def _mavsdk_example_fence(lat=LAT0, lon=LON0):
+    """What MAVSDK's geofence example uploads: a 4-vertex inclusion polygon ~11 m around home and,
+    as "no circle", an inclusion circle of radius 0 at 0, 0 (geofence_impl.cpp packs both)."""
+    d = 1e-4
+    corners = ((-d, -d), (d, -d), (d, d), (-d, d))
+    poly = [item(i, 5001, 5, lat + a, lon + b, 0.0, 1, p1=4.0) for i, (a, b) in enumerate(corners)]
+    return poly + [item(4, 5003, 5, 0.0, 0.0, 0.0, 1, p1=0.0)]
+
+
+def test_px4_accepts_a_zero_radius_fence_circle_and_inside_one_inclusion_area_is_inside():
+    """PX4 stores a fence circle's radius unchecked (mavlink_mission.cpp checks only a polygon's
+    vertex count) and is inside the fence when inside any inclusion area (geofence.cpp), so the
+    MAVSDK example's fence is accepted and home, inside its polygon, is not a breach; ArduPilot
+    refuses the circle (radius not > 0) and needs every inclusion area to contain the vehicle."""
+    server = offline_server()
+    wire = Wire()
+    assert upload(server, wire, _mavsdk_example_fence(), 1) == MissionResult.ACCEPTED
+    assert server.personality.missions.count(1) == 5
+    fence = server.personality.geofence
+    assert fence.check(0.0, 0.0, 2.0) == ""  # inside the polygon, outside the empty circle
+    assert fence.check(20.0, 0.0, 2.0) == "inclusion polygon"  # outside both inclusion areas
+    got = download(server, wire, 1)
+    assert [(m.command, m.param1) for m in got][-1] == (5003, 0.0)
+    server = offline_server(personality="ardupilot")
+    assert upload(server, wire, _mavsdk_example_fence(), 1) == MissionResult.INVALID_PARAM1
+    assert server.personality.missions.count(1) == 0
+    ok = _mavsdk_example_fence()[:4] + [item(4, 5003, 5, LAT0, LON0, 0.0, 1, p1=3.0)]
+    assert upload(server, wire, ok, 1) == MissionResult.ACCEPTED
+    assert server.params.set("FENCE_ENABLE", 1).ok
+    fence = server.personality.geofence
+    assert fence.check(0.0, 0.0, 2.0) == "" and fence.check(6.0, 0.0, 2.0) == "inclusion circle"  # every one

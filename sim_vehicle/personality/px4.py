@@ -246,7 +246,7 @@ class Px4Personality(Personality):
                               implicit_takeoff_m=c.takeoff_alt_m, first_seq=0, rtl_switches_mode=True)
 
     def fence_limits(self) -> FenceLimits:
-        return FenceLimits(max_hor_m=self.gf_max_hor_m, max_ver_m=self.gf_max_ver_m)
+        return FenceLimits(max_hor_m=self.gf_max_hor_m, max_ver_m=self.gf_max_ver_m, any_inclusion=True)
 
     def mission_mode_active(self) -> bool:
         return self.commander.mode is FlightMode.MISSION
