@@ -20,6 +20,7 @@ CMD_NAV_LAND = 21
 CMD_NAV_TAKEOFF = 22
 CMD_DO_SET_MODE = 176
 CMD_DO_REPOSITION = 192
+CMD_DO_ORBIT = 34
 CMD_DO_FLIGHTTERMINATION = 185
 CMD_PREFLIGHT_REBOOT_SHUTDOWN = 246
 CMD_COMPONENT_ARM_DISARM = 400
@@ -29,7 +30,7 @@ CMD_REQUEST_MESSAGE = 512
 CMD_REQUEST_AUTOPILOT_CAPABILITIES = 520
 # Commands whose accepted result changes armed state or mode: a HEARTBEAT follows the ACK at once.
 _STATE_COMMANDS = frozenset({CMD_COMPONENT_ARM_DISARM, CMD_DO_SET_MODE, CMD_NAV_TAKEOFF, CMD_NAV_LAND,
-                             CMD_NAV_RETURN_TO_LAUNCH, CMD_DO_REPOSITION,
+                             CMD_NAV_RETURN_TO_LAUNCH, CMD_DO_REPOSITION, CMD_DO_ORBIT,
                              CMD_DO_FLIGHTTERMINATION})
 
 
@@ -54,9 +55,10 @@ class CommandProtocol:
         the new state."""
         self.counters["commands"] += 1
         mode_before = self.commander.mode
-        if command == CMD_DO_REPOSITION:  # needs to know COMMAND_INT (lat/lon x 1e7, its frame) from _LONG
+        if command in (CMD_DO_REPOSITION, CMD_DO_ORBIT):  # COMMAND_INT (lat/lon x 1e7, its frame) or _LONG
             frame = getattr(m, "frame", None)  # COMMAND_LONG has none
-            result, reply = self.personality.reposition_command(self.vehicle.t_s, p, frame), None
+            act = self.personality.reposition_command if command == CMD_DO_REPOSITION else self.personality.orbit_command
+            result, reply = act(self.vehicle.t_s, p, frame), None
         else:
             result, reply = self._execute(link, command, p)
         if self.commander.mode is not mode_before:

@@ -225,6 +225,10 @@ class Personality(MissionSupport, abc.ABC):
             h = alt if frame in (3, 6) else alt - cfg.home_alt_m
         return x, y, -h
 
+    def orbit_command(self, t_s: float, p: tuple, frame: int | None) -> CommandResult:
+        """MAV_CMD_DO_ORBIT with params ``p`` (``frame`` as for DO_REPOSITION)."""
+        return CommandResult.UNSUPPORTED
+
     def rtl_command(self, t_s: float) -> CommandResult:
         """MAV_CMD_NAV_RETURN_TO_LAUNCH."""
         return CommandResult.UNSUPPORTED

@@ -33,6 +33,7 @@ class FlightMode(enum.Enum):
     MISSION = (Px4MainMode.AUTO, Px4AutoSubMode.MISSION)
     POSCTL = (Px4MainMode.POSCTL, Px4AutoSubMode.NONE)  # flown on MANUAL_CONTROL sticks
     ALTCTL = (Px4MainMode.ALTCTL, Px4AutoSubMode.NONE)
+    ORBIT = (Px4MainMode.POSCTL, 1)  # PX4_CUSTOM_SUB_MODE_POSCTL_ORBIT (NAVIGATION_STATE_ORBIT)
 
     @property
     def main(self) -> int:
@@ -49,14 +50,15 @@ class FlightMode(enum.Enum):
     @classmethod
     def from_main_sub(cls, main: float, sub: float) -> "FlightMode | None":
         """The mode of a DO_SET_MODE (param2, param3); None if unsupported. For a non-AUTO main
-        mode the sub-mode byte is ignored (PX4 leaves it 0 there). NaN -> None."""
+        mode the sub-mode byte is ignored (PX4 leaves it 0 there), except POSCTL's 1: ORBIT.
+        NaN -> None."""
         if not (isinstance(main, (int, float)) and math.isfinite(main) and main == int(main)):
             return None
         m = int(main)
         if m == Px4MainMode.OFFBOARD:
             return cls.OFFBOARD
         if m == Px4MainMode.POSCTL:
-            return cls.POSCTL
+            return cls.ORBIT if sub == 1 else cls.POSCTL
         if m == Px4MainMode.ALTCTL:
             return cls.ALTCTL
         if m != Px4MainMode.AUTO:

@@ -5,7 +5,8 @@
 - DO_SET_MODE param2 main, param3 sub; OFFBOARD only while setpoints stream (the
   :class:`~sim_vehicle.personality.px4_commander.Commander`); NAV_TAKEOFF flies AUTO.TAKEOFF to
   param7 (m AMSL; NaN or lower than MIS_TAKEOFF_ALT above the vehicle: MIS_TAKEOFF_ALT, as PX4);
-  DO_REPOSITION flies to the point and holds it in HOLD.
+  DO_REPOSITION flies to the point and holds it in HOLD; DO_ORBIT flies ORBIT (POSCTL sub-mode 1)
+  around its centre (sim_vehicle/orbit.py).
 - SET_POSITION_TARGET_LOCAL_NED (LOCAL_NED, BODY_NED) and SET_POSITION_TARGET_GLOBAL_INT as PX4
   reads them (:mod:`sim_vehicle.personality.position_target`): proof of life like any setpoint,
   flown in OFFBOARD by the onboard position controller (the Autopilot TAKEOFF/LAND/RTL use;
@@ -34,6 +35,7 @@ from link.wire.frames import euler_to_quaternion, quaternion_to_euler
 from sim_vehicle.autopilot import PositionTarget
 from sim_vehicle.geofence import FenceLimits
 from sim_vehicle.mission_executor import ExecutorConfig
+from sim_vehicle.orbit import Orbit, command_centre
 from sim_vehicle.param_table import BYTEWISE, Apply, ParameterTable, ParamSpec, ParamType
 from sim_vehicle.personality.base import (
     BASE_CAPABILITIES,
@@ -109,6 +111,7 @@ class Px4Personality(Personality):
         # 5 Land; GF_MAX_HOR_DIST / GF_MAX_VER_DIST m (0 = off)
         self.gf_action, self.gf_max_hor_m, self.gf_max_ver_m = 2, 0.0, 0.0
         self.reload_limits()
+        self.orbit = Orbit()  # MAV_CMD_DO_ORBIT's circle (ORBIT mode)
 
     # ---- parameters -----------------------------------------------------------------------
     def parameter_specs(self, sim_specs: list[ParamSpec]) -> list[ParamSpec]:
@@ -165,6 +168,12 @@ class Px4Personality(Personality):
             ParamSpec("MPC_MAN_Y_MAX", R, 150.0, 1.0, 400.0, "deg/s", "POSCTL / ALTCTL: full-stick yaw rate"),
             ParamSpec("COM_RC_LOSS_T", R, self.commander.config.rc_loss_timeout_s, 0.1, 35.0, "s",
                       "Manual control loss: POSCTL / ALTCTL return after this long without sticks"),
+            # ORBIT (flight_task_orbit_params.c)
+            ParamSpec("MC_ORBIT_RAD_MAX", R, self.orbit.radius_max_m, 1.0, 10000.0, "m",
+                      "Orbit: largest radius DO_ORBIT accepts"),
+            ParamSpec("MC_ORBIT_YAW_MOD", I, self.orbit.default_yaw, 0, 4, "",
+                      "Orbit: yaw behaviour when DO_ORBIT gives none (0 front to centre, 1 initial heading, "
+                      "2 uncontrolled, 3 tangent, 4 RC)"),
         ]
         return sim_specs + rtl + bat + mis + (self.attitude.specs() if self.attitude is not None else [])
 
@@ -192,6 +201,8 @@ class Px4Personality(Personality):
         table.bind("MPC_MAN_TILT_MAX", lambda v: self.set_stick_config(max_tilt_rad=math.radians(v)))
         table.bind("MPC_MAN_Y_MAX", lambda v: self.set_stick_config(max_yaw_rate_rad_s=math.radians(v)))
         table.bind("COM_RC_LOSS_T", self.commander_setter(rc_loss_timeout_s=float))
+        table.bind("MC_ORBIT_RAD_MAX", lambda v: setattr(self.orbit, "radius_max_m", float(v)))
+        table.bind("MC_ORBIT_YAW_MOD", lambda v: setattr(self.orbit, "default_yaw", int(v)))
         for name, fld in (("RTL_RETURN_ALT", "rtl_return_alt_m"), ("RTL_DESCEND_ALT", "rtl_descend_alt_m"),
                           ("RTL_LAND_DELAY", "rtl_land_delay_s"), ("RTL_MIN_DIST", "rtl_min_dist_m"),
                           ("MPC_Z_V_AUTO_UP", "rtl_climb_speed_m_s"), ("MPC_Z_V_AUTO_DN", "rtl_descend_speed_m_s"),
@@ -269,7 +280,8 @@ class Px4Personality(Personality):
         self.commander.request_mode(self.vehicle.t_s, mode)
 
     def needs_position(self) -> bool:
-        return self.commander.mode in (FlightMode.HOLD, FlightMode.MISSION, FlightMode.RTL, FlightMode.TAKEOFF)
+        return self.commander.mode in (FlightMode.HOLD, FlightMode.MISSION, FlightMode.RTL, FlightMode.TAKEOFF,
+                                       FlightMode.ORBIT)
 
     def position_lost_action(self) -> None:
         self.commander.enter_failsafe(self.vehicle.t_s, FlightMode.LAND, "Failsafe: no global position, landing")
@@ -295,10 +307,10 @@ class Px4Personality(Personality):
         base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
         if c.mode is FlightMode.OFFBOARD:
             base |= mavlink.MAV_MODE_FLAG_GUIDED_ENABLED
-        elif c.mode is FlightMode.POSCTL or c.mode is FlightMode.ALTCTL:
-            # PX4 get_mavlink_mode_state: manual input; POSCTL also position-guided
+        elif c.mode in (FlightMode.POSCTL, FlightMode.ALTCTL, FlightMode.ORBIT):
+            # PX4 get_mavlink_mode_state: manual input; POSCTL and ORBIT also position-guided
             base |= mavlink.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
-            if c.mode is FlightMode.POSCTL:
+            if c.mode is not FlightMode.ALTCTL:
                 base |= mavlink.MAV_MODE_FLAG_GUIDED_ENABLED
         else:
             base |= mavlink.MAV_MODE_FLAG_GUIDED_ENABLED | mavlink.MAV_MODE_FLAG_AUTO_ENABLED
@@ -362,6 +374,27 @@ class Px4Personality(Personality):
         if c.mode is not FlightMode.HOLD and not c.request_mode(t_s, FlightMode.HOLD).accepted:
             return CommandResult.TEMPORARILY_REJECTED
         self.autopilot.set_hold_target(PositionTarget(x_m=point[0], y_m=point[1], z_m=point[2], yaw_rad=yaw))
+        return CommandResult.ACCEPTED
+
+    def orbit_command(self, t_s: float, p: tuple, frame: int | None) -> CommandResult:
+        """MAV_CMD_DO_ORBIT (MAVSDK do_orbit; sim_vehicle/orbit.py): ORBIT mode around p5/p6
+        (lat, lon; NaN or COMMAND_INT's INT32_MAX keep the centre: where the vehicle is for a new
+        orbit) at p7 m AMSL (the frame is not read, as PX4's FlightTaskOrbit; NaN keeps the
+        altitude), radius p1 (sign: direction), speed p2, yaw behaviour p3. Armed in the air
+        only (TEMPORARILY_REJECTED otherwise, "Orbit command rejected"); a radius outside
+        [1 m, MC_ORBIT_RAD_MAX]: DENIED ("Orbit radius limit exceeded"), nothing changes."""
+        c, est, cfg, orbit = self.commander, self.estimate(), self.config, self.orbit
+        where = command_centre(p, frame, (cfg.home_lat_deg, cfg.home_lon_deg, cfg.home_alt_m))
+        if where is None:
+            return CommandResult.DENIED
+        if not orbit.radius_ok(p[0], c.mode is FlightMode.ORBIT):
+            self.event(Severity.CRITICAL, "Orbit radius limit exceeded")
+            return CommandResult.DENIED
+        if c.mode is not FlightMode.ORBIT:
+            if not c.request_mode(t_s, FlightMode.ORBIT).accepted:
+                return CommandResult.TEMPORARILY_REJECTED
+            orbit.activate(est.x_m, est.y_m, -est.z_m, est.yaw_rad)
+        orbit.command(p[0], p[1], p[2], where[0], where[1], est.yaw_rad)
         return CommandResult.ACCEPTED
 
     def rtl_command(self, t_s: float) -> CommandResult:
@@ -505,6 +538,9 @@ class Px4Personality(Personality):
         if mode is FlightMode.POSCTL or mode is FlightMode.ALTCTL:
             # the sticks as a velocity (ALTCTL: tilt) target, flown as an external target
             self.autopilot.set_target(self.stick_target(mode is FlightMode.ALTCTL, est))
+            ap_mode = FlightMode.OFFBOARD
+        elif mode is FlightMode.ORBIT:
+            self.autopilot.set_target(self.orbit.target(est.x_m, est.y_m, -est.z_m))
             ap_mode = FlightMode.OFFBOARD
         out = self.autopilot.update(ap_mode, est, self.dt_s, armed=armed, landed=c.landed,
                                     ground_contact=c.ground_contact, mass_kg=self.mass_kg,

@@ -68,7 +68,7 @@ _OBL_MODE = {OBL_ACTION_POSITION: FlightMode.RTL, OBL_ACTION_RTL: FlightMode.RTL
 _OBL_TEXT = {FlightMode.RTL: "returning", FlightMode.LAND: "landing", FlightMode.HOLD: "holding"}
 _MANUAL_MODES = (FlightMode.POSCTL, FlightMode.ALTCTL)
 # modes that prevent arming or are take-off: never the mode after a disarm
-_NOT_AFTER_DISARM = (FlightMode.LAND, FlightMode.RTL, FlightMode.TAKEOFF)
+_NOT_AFTER_DISARM = (FlightMode.LAND, FlightMode.RTL, FlightMode.TAKEOFF, FlightMode.ORBIT)
 
 @dataclass(frozen=True, slots=True)
 class CommanderConfig:
@@ -246,6 +246,10 @@ class Commander(CommanderBase):
         if mode is FlightMode.MISSION and not self.mission_available:
             self._event(t_s, Severity.WARNING, "Mission mode not available: no valid mission")
             return CommandOutcome(CommandResult.TEMPORARILY_REJECTED, "no valid mission")
+        if mode is FlightMode.ORBIT and (not self.armed or self.landed):
+            # (PX4 also switches a landed vehicle, and ORBIT prevents arming; flown here in the air only)
+            self._event(t_s, Severity.CRITICAL, "Orbit command rejected: not flying")
+            return CommandOutcome(CommandResult.TEMPORARILY_REJECTED, "not flying")
         self._set_mode(t_s, mode)
         self.takeoff_target_m = None  # a TAKEOFF by set-mode climbs to MIS_TAKEOFF_ALT
         if mode not in _NOT_AFTER_DISARM:
