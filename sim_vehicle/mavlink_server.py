@@ -91,6 +91,7 @@ _ID_VFR = mavlink.MAVLINK_MSG_ID_VFR_HUD  # 74
 _ID_ALT = mavlink.MAVLINK_MSG_ID_ALTITUDE  # 141
 _ID_BAT = mavlink.MAVLINK_MSG_ID_BATTERY_STATUS  # 147
 _ID_POS_TGT = mavlink.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED  # 85
+_ID_IMU = mavlink.MAVLINK_MSG_ID_HIGHRES_IMU  # 105
 _NOT_BUILT = object()  # _send_streams' cache marker (a builder may return None: nothing to send)
 
 # MAV_CMD values handled.
@@ -515,6 +516,9 @@ class SimServer(MissionProtocol, CommandProtocol):
             return streams.battery_status(p.battery, p.battery_level)
         if mid == _ID_POS_TGT:
             return self.personality.position_target_local(ms)
+        if mid == _ID_IMU:
+            v = self.vehicle
+            return streams.highres_imu(v.t_s, est, v.accel_ned, self.config.vehicle.gravity_m_s2, self.config)
         raise KeyError(mid)
 
     def _sys_status(self) -> Any:

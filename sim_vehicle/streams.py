@@ -19,7 +19,7 @@ if TYPE_CHECKING:
 
 __all__ = ["LoadMeter", "attitude", "attitude_quaternion", "local_position", "global_position", "home_position",
            "sys_status", "statustext_messages", "autopilot_version", "SENSORS", "gps_raw_int", "vfr_hud",
-           "altitude", "battery_status"]
+           "altitude", "battery_status", "highres_imu"]
 
 SENSORS = (
     mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
@@ -138,6 +138,39 @@ def altitude(t_s: float, est: "StateEstimate", cfg: "SimServerConfig") -> Any:
     h = -_fin(est.z_m)
     amsl = cfg.home_alt_m + h
     return mavlink.MAVLink_altitude_message(int(t_s * 1e6), amsl, amsl, h, h, h, h)
+
+
+# Earth's field at PX4 SITL's home (Zurich: ~48 uT, inclination 63 deg, declination 3 deg), NED
+# gauss; used wherever the home is (the emulator has no field model)
+_MAG_NED_GAUSS = (0.2177, 0.0114, 0.4277)
+_HIGHRES_ALL = 0x1FFF  # fields_updated: acc, gyro, mag (3 each), abs/diff pressure, pressure alt, temperature
+
+
+def _ned_to_body(roll: float, pitch: float, yaw: float, v: tuple[float, float, float]) -> tuple[float, float, float]:
+    """``v`` (NED) in the body frame (FRD) of ZYX Euler angles (rad)."""
+    cr, sr, cp, sp, cy, sy = math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch), math.cos(yaw), math.sin(yaw)
+    n, e, d = v
+    x1, y1 = cy * n + sy * e, -sy * n + cy * e  # undo yaw
+    x2, z2 = cp * x1 - sp * d, sp * x1 + cp * d  # undo pitch
+    return x2, cr * y1 + sr * z2, -sr * y1 + cr * z2  # undo roll
+
+
+def highres_imu(t_s: float, est: "StateEstimate", accel_ned: tuple[float, float, float], gravity_m_s2: float,
+                cfg: "SimServerConfig") -> Any:
+    """HIGHRES_IMU (PX4 streams it at 50 Hz on the onboard link; MAVSDK's telemetry.imu()):
+    the accelerometer's specific force in the body frame (m/s^2, FRD: at rest z = -g) from the
+    vehicle's acceleration ``accel_ned`` and the measured attitude, the measured body rates
+    (rad/s), Earth's field rotated into the body (gauss), the ISA pressure of the altitude (hPa)
+    and that altitude (m AMSL), 20 degC; time_usec the sim time (us)."""
+    roll, pitch, yaw = _fin(est.roll_rad), _fin(est.pitch_rad), _fin(est.yaw_rad)
+    ax, ay, az = _ned_to_body(roll, pitch, yaw, (_fin(accel_ned[0]), _fin(accel_ned[1]),
+                                                 _fin(accel_ned[2]) - gravity_m_s2))
+    mx, my, mz = _ned_to_body(roll, pitch, yaw, _MAG_NED_GAUSS)
+    amsl = cfg.home_alt_m - _fin(est.z_m)
+    p_hpa = 1013.25 * max(0.0, 1.0 - 2.25577e-5 * amsl) ** 5.25588
+    return mavlink.MAVLink_highres_imu_message(
+        int(t_s * 1e6), ax, ay, az, _fin(est.p_rad_s), _fin(est.q_rad_s), _fin(est.r_rad_s), mx, my, mz,
+        p_hpa, 0.0, amsl, 20.0, _HIGHRES_ALL, 0)
 
 
 def battery_status(battery: "Battery", level: int) -> Any:

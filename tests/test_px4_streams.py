@@ -62,3 +62,35 @@ def test_without_strict_streams_the_emulator_streams_at_the_control_rate():
     for _ in range(200):
         server.tick()
     assert _rate(server.links[0], "LOCAL_POSITION_NED", 1.0) == 200.0
+
+
+def test_highres_imu_onboard_at_50_hz_and_set_rate_imu_as_mavsdk_asks():
+    """PX4's ONBOARD mode streams HIGHRES_IMU at 50 Hz (NORMAL not at all); MAVSDK's
+    telemetry.set_rate_imu(200) is a SET_MESSAGE_INTERVAL for it (ACCEPTED, PX4's loop makes
+    it 125 Hz). At rest: specific force -g along body z, no rotation, Earth's field, the ISA
+    pressure of the home's altitude."""
+    imu = mavlink.MAVLINK_MSG_ID_HIGHRES_IMU
+    server = _server(strict_streams=True)
+    for _ in range(400):  # 2 s
+        server.tick()
+    onboard, gcs = server.links
+    assert _rate(onboard, "HIGHRES_IMU", 2.0) == pytest.approx(50.0, abs=1.0)
+    assert _rate(gcs, "HIGHRES_IMU", 2.0) == 0.0
+    m = [x for x in onboard.ep.sent if x.get_type() == "HIGHRES_IMU"][-1]
+    assert (m.xacc, m.yacc, m.zacc) == pytest.approx((0.0, 0.0, -9.81), abs=0.01)
+    assert max(abs(m.xgyro), abs(m.ygyro), abs(m.zgyro)) < 0.01
+    assert m.zmag == pytest.approx(0.43, abs=0.01) and m.abs_pressure == pytest.approx(955.0, abs=2.0)
+    assert m.pressure_alt == pytest.approx(488.0, abs=0.1) and m.time_usec == pytest.approx(2e6, abs=3e4)
+    assert server._set_message_interval(onboard, imu, 1e6 / 200.0) is CommandResult.ACCEPTED
+    assert server._set_message_interval(gcs, imu, 1e6 / 10.0) is CommandResult.ACCEPTED
+    onboard.ep.sent.clear()
+    gcs.ep.sent.clear()
+    for _ in range(400):
+        server.tick()
+    assert _rate(onboard, "HIGHRES_IMU", 2.0) == pytest.approx(125.0, abs=2.0)
+    assert _rate(gcs, "HIGHRES_IMU", 2.0) == pytest.approx(10.0, abs=0.5)
+    lenient = _server()  # the emulator's own schedule: only on request
+    assert lenient._set_message_interval(lenient.links[0], imu, 1e6 / 20.0) is CommandResult.ACCEPTED
+    for _ in range(200):
+        lenient.tick()
+    assert _rate(lenient.links[0], "HIGHRES_IMU", 1.0) == pytest.approx(20.0, abs=1.0)
