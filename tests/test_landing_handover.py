@@ -1,7 +1,7 @@
 """The hand-over to the vehicle's own LAND (issue 16): PX4 starts its LAND descent from its
 measured acceleration, which scatters by ~0.9 m/s^2 on PX4 SIH even at a steady thrust; handed
 over from a hover it climbed 0.15-1.1 m. fxt hands LAND over in the middle of a quintic descent
-(0.7 m/s down, little commanded acceleration), measures the climb after the request
+(up to 0.7 m/s down, the law not pushing up), measures the climb after the request
 (``landing.climb_m``) and judges it (> 0.1 m: degraded)."""
 
 from __future__ import annotations
@@ -41,6 +41,6 @@ async def test_land_is_handed_over_descending_and_the_vehicle_does_not_climb():
         await server.stop()
     assert out.exit_code == 0, out.reason
     landing = out.result.summary()["landing"]
-    assert 0.5 <= landing["descent_m_s"] <= 0.85, landing  # handed over in the descent (0.7 m/s)
+    assert 0.3 <= landing["descent_m_s"] <= 0.85, landing  # handed over in the descent (up to 0.7 m/s)
     assert landing["climb_m"] < 0.02, landing
     assert not server.vehicle.crashed and not server.commander.armed

@@ -342,11 +342,13 @@ class FlightActions:
     # acceleration estimate (ULog: a trajectory starting at 2.8 m/s^2 up from a 0.25 m/s descent
     # climbed 0.56 m; at 0.7 m/s down the same start turns ~0.3 m/s up, a 1-sigma one not at all)
     HANDOVER_DESCENT_M_S, HANDOVER_DESCENT_S, HANDOVER_MIN_H_M = 0.7, 1.5, 0.7
-    HANDOVER_WINDOW = (0.35, 0.65)  # of the descent's duration
-    # steady: climb rate within 0.15 m/s of the reference's and the law's acceleration within
-    # 1 m/s^2 of its, for 0.05 s (PX4 SIH's 3 Hz thrust cycle moves it by +-1.5 m/s^2). PX4's LAND starts from the measured acceleration: handed over
+    # of the descent's duration: up to its middle, where the reference speeds the descent up (after
+    # it the reference brakes, up to +1 m/s^2 at 0.65: handed over there PX4 climbed 1.28 m)
+    HANDOVER_WINDOW = (0.3, 0.5)
+    # steady: climb rate within 0.15 m/s of the reference's and the law not pushing up (at most
+    # 0.3 m/s^2), for 0.05 s (PX4 SIH's 3 Hz thrust cycle moves it by +-1.5 m/s^2). PX4's LAND starts from the measured acceleration: handed over
     # while the law braked a descent 0.15 m/s too fast (thrust 0.40 -> 0.54) it climbed 0.18 m
-    HANDOVER_STEADY_V_M_S, HANDOVER_STEADY_A_M_S2, HANDOVER_STEADY_S = 0.15, 1.0, 0.05
+    HANDOVER_STEADY_V_M_S, HANDOVER_STEADY_A_M_S2, HANDOVER_STEADY_S = 0.15, 0.3, 0.05
 
     async def _settle_before_land(self) -> None:
         """Hover until the vehicle is steady (|climb rate| < 0.1 m/s and the law asks < 1 m/s^2 for
@@ -373,9 +375,9 @@ class FlightActions:
         return False
 
     async def _descend_for_land(self) -> None:
-        """Fly a quintic descent and return in its middle third once the vehicle follows it steadily
-        (descending at ~HANDOVER_DESCENT_M_S, little commanded acceleration; at the third's end
-        if it never does), the setpoints still streaming: LAND is sent from there. PX4 SIH's
+        """Fly a quintic descent and return in HANDOVER_WINDOW once the vehicle follows it steadily
+        (descending at up to HANDOVER_DESCENT_M_S, the law not pushing up; at the window's end,
+        the descent's middle, if it never does), the setpoints still streaming: LAND is sent from there. PX4 SIH's
         acceleration estimate scatters by ~0.9 m/s^2 (1 sigma) even at a steady thrust, and its LAND
         starts from it: from a hover that climbed 0.15-1.1 m (ULog), from a 0.4 m/s descent the
         initial velocity absorbs up to ~2.5 sigma of it."""
@@ -399,14 +401,13 @@ class FlightActions:
         await wait_for(ready, t_total + 2.0, poll_s=0.002)
 
     def _steady_descent(self, since: list[float]) -> bool:
-        """The vehicle follows the descent: its climb rate and the law's acceleration near the
-        reference's for HANDOVER_STEADY_S (``since``: when it began)."""
+        """The vehicle follows the descent: its climb rate near the reference's and the law's
+        acceleration not upward, for HANDOVER_STEADY_S (``since``: when it began)."""
         s, sp, ref = self.session.latest_sample, self.cascade.last_setpoint, self._ref
         if s is None or sp is None or ref is None:
             return False
         now = time.monotonic()
-        if (abs(-s.vz - ref.h.vel) < self.HANDOVER_STEADY_V_M_S
-                and abs(sp.v_h_m_s2 - ref.h.acc) < self.HANDOVER_STEADY_A_M_S2):
+        if abs(-s.vz - ref.h.vel) < self.HANDOVER_STEADY_V_M_S and sp.v_h_m_s2 <= self.HANDOVER_STEADY_A_M_S2:
             if not since:
                 since.append(now)
             return now - since[0] >= self.HANDOVER_STEADY_S
