@@ -18,6 +18,7 @@ import asyncio
 import collections
 import json
 import math
+import os
 import time
 from dataclasses import dataclass, replace
 from typing import Callable, Sequence
@@ -160,7 +161,9 @@ def fleet_config(base: SimServerConfig, n: int, *, instance: int = 0,
     for i in range(n):
         k = instance + i
         north, east, _ = spawn_ned[i]
+        logs = os.path.join(base.flight_log_dir, f"vehicle-{k + 1}") if base.flight_log_dir else None
         vehicles.append(replace(base, system_id=k + 1, mavlink_url=instance_url(base.mavlink_url, k), gcs_url=None,
+                                flight_log_dir=logs,
                                 payload_kg=float(payloads_kg[i]), sim=replace(base.sim, seed=base.sim.seed + k),
                                 **_shift_home(base, north, east)))
     return FleetConfig(tuple(vehicles), tuple(tuple(map(float, p)) for p in spawn_ned), gcs_url,

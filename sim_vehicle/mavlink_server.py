@@ -35,6 +35,8 @@ what reference/mavlink-notes.md ("Checklist for the emulator") asks of a vehicle
 - Missions: the mission, fence and rally plans over the mission protocol, AUTO.MISSION / AUTO,
   the geofence and MAV_CMD_INJECT_FAILURE (sim_vehicle/mission_protocol.py and what it uses);
   MANUAL_CONTROL sticks for POSCTL / ALTCTL (ArduPilot LOITER / ALT_HOLD; manual_protocol.py).
+- Flight logs: each armed period recorded as a .tlog (flight_recorder.py, flight_log.py) and served
+  over the log protocol (LOG_REQUEST_LIST / DATA / END, LOG_ERASE; log_protocol.py).
 - Time: real time paces control periods on absolute monotonic deadlines (period / speed) and
   never replays missed time in bursts: after a stall the owed periods run in one-period sub-steps
   (physics follows real time on the last command) with telemetry for the newest only, counted as
@@ -60,6 +62,9 @@ from typing import Any, Callable
 from link.transport import MavEndpoint, mavlink
 from sim_vehicle import streams
 from sim_vehicle.command_protocol import CommandProtocol
+from sim_vehicle.flight_log import DirectoryLogStore, LogStore, MemoryLogStore
+from sim_vehicle.flight_recorder import FlightRecorder
+from sim_vehicle.log_protocol import LOG_HANDLERS, LogService, log_rules_for
 from sim_vehicle.mavftp import ftp_reply
 from sim_vehicle.manual_protocol import MANUAL_HANDLERS
 from sim_vehicle.mission_protocol import MISSION_HANDLERS, MissionProtocol
@@ -204,6 +209,15 @@ class SimServer(MissionProtocol, CommandProtocol):
         self._overrunning = False
         self._controller: tuple[int, int] | None = None  # (sysid, compid) flying the offboard mode
         self._warned_second_source = False
+        self.flight_logs: LogStore = (DirectoryLogStore(cfg.flight_log_dir, cfg.flight_log_cap_bytes)
+                                      if cfg.flight_log_dir else MemoryLogStore(cfg.flight_log_cap_bytes))
+        self.recorder = FlightRecorder(self.flight_logs, system_id=cfg.system_id, component_id=cfg.component_id,
+                                       boot_unix_s=time.time())
+        self._log_error: str | None = None
+        self.log_service = LogService(self.flight_logs, log_rules_for(persona.name),
+                                      send=lambda link, msg: link.ep.send(msg),
+                                      armed=lambda: self.commander.armed,
+                                      warn=lambda link, text: self._send_statustext(link, Severity.ERROR, text))
 
     @property
     def _sp(self) -> Any:
@@ -331,6 +345,7 @@ class SimServer(MissionProtocol, CommandProtocol):
             except (asyncio.CancelledError, Exception):  # shutdown: the tasks only sleep and send
                 pass
         self._running = False
+        self.recorder.close()
         for link in self.links:
             if not isinstance(link.ep, SharedEndpointView):
                 link.ep.close()
@@ -400,6 +415,7 @@ class SimServer(MissionProtocol, CommandProtocol):
         if now_s >= self._next_hb_wall:
             self._send_heartbeat()
         self._mission_housekeeping(now_s)
+        self.log_service.housekeep()
         for link in self.links:
             q = link.param_queue
             for _ in range(min(_PARAMS_PER_BURST, len(q))):
@@ -422,10 +438,24 @@ class SimServer(MissionProtocol, CommandProtocol):
             self._send_streams(t, est)
         self._mission_tick(t)
         self._flush_events()
+        self._record(t, est)  # after the events: a disarm's STATUSTEXT is the log's last frame
         d = self.config.duration_s
         if d is not None and t >= d - 1e-9:
             self.request_stop()
         self._load.add(time.perf_counter() - w0)
+
+    def _record(self, t: float, est) -> None:
+        """The flight log's period: a log from arming to disarming (sim_vehicle/flight_recorder.py)."""
+        armed = self.commander.armed
+        rec = self.recorder
+        if armed or rec.log is not None:
+            ms = int(round(t * 1000.0)) & 0xFFFFFFFF
+            rec.step(t, armed, lambda mid: self.personality.heartbeat() if mid == _ID_HB else
+                     self._build(mid, ms, est), self.personality.hidden_streams())
+            err = rec.error
+            if err and err != self._log_error:  # a full or unwritable disk: said once, the vehicle flies on
+                self._log_error = err
+                self._event(Severity.WARNING, f"Flight log stopped: {err}")
 
     # ---- events / STATUSTEXT ---------------------------------------------------------------
     def _event(self, severity: Severity, text: str) -> None:
@@ -437,10 +467,13 @@ class SimServer(MissionProtocol, CommandProtocol):
             return
         batch = events[:]
         events.clear()
+        self.recorder.begin_if_armed(self.vehicle.t_s, self.commander.armed)
         for e in batch:
             self.counters["events"] += 1
             for link in self.links:
                 self._send_statustext(link, e.severity, e.text)
+            for msg in streams.statustext_messages(e.severity, e.text, self._statustext_id % 65535 + 1):
+                self.recorder.record(msg)
             if self.on_event is not None:
                 try:
                     self.on_event(e)
@@ -723,6 +756,7 @@ _HANDLERS: dict[str, Callable[[SimServer, _Link, object], None]] = {
     "TIMESYNC": SimServer._on_timesync,
     **MISSION_HANDLERS,
     **MANUAL_HANDLERS,
+    **LOG_HANDLERS,
 }
 
 

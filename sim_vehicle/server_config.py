@@ -9,6 +9,7 @@ from typing import Mapping
 
 from link.transport import SigningConfig, mavlink
 from sim_vehicle.battery import BatteryParams
+from sim_vehicle.flight_log import DEFAULT_CAP_BYTES
 from sim_vehicle.gps import GpsParams
 from sim_vehicle.params import SimConfig, VehicleParams
 from sim_vehicle.personality.registry import PERSONALITY_CLASSES
@@ -58,6 +59,9 @@ class SimServerConfig:
     home_*: the geodetic home the NED origin maps to (PX4 SITL's default, Zurich; deg, deg, m AMSL):
     GPS_RAW_INT, GLOBAL_POSITION_INT and HOME_POSITION share it. gps: the receiver (GpsParams).
     battery: the pack (BatteryParams; None = BatteryParams.for_mass of the vehicle).
+    flight_log_dir: where each armed period's flight log (a .tlog: sim_vehicle/flight_log.py) is
+    kept and served from over the log protocol, with the logs of earlier runs (None: in memory,
+    this run's only); flight_log_cap_bytes: at most this much in memory in all, or per log file.
     ardupilot_stream_rate_hz: ArduPilot only: the SRn_ stream groups' rate from boot on every link
     (Hz, 0..50; 4 = MAVProxy's streamrate, what ArduPilot SITL users see; 0 = ArduCopter's
     compiled defaults: nothing until asked).
@@ -110,6 +114,8 @@ class SimServerConfig:
     ardupilot_stream_rate_hz: float = 4.0
     gps: GpsParams = field(default_factory=GpsParams)
     battery: BatteryParams | None = None
+    flight_log_dir: str | None = None
+    flight_log_cap_bytes: int = DEFAULT_CAP_BYTES
 
     @property
     def battery_params(self) -> BatteryParams:
@@ -130,6 +136,11 @@ class SimServerConfig:
         for name in ("strict_attitude", "strict_streams", "px4_mode_after_disarm"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name} must be a bool, got {getattr(self, name)!r}")
+        if self.flight_log_dir is not None and (not isinstance(self.flight_log_dir, str) or not self.flight_log_dir):
+            raise ValueError(f"flight_log_dir must be a directory path or None, got {self.flight_log_dir!r}")
+        c = self.flight_log_cap_bytes
+        if isinstance(c, bool) or not isinstance(c, int) or c < 1024:
+            raise ValueError(f"flight_log_cap_bytes must be an integer >= 1024, got {c!r}")
         if self.personality not in PERSONALITIES:
             raise ValueError(f"personality must be one of {', '.join(PERSONALITIES)}, got {self.personality!r}")
         a = self.arming_delay_s
