@@ -1,9 +1,11 @@
 """MAVProxy (a real GCS, driven non-interactively through stdin) against the emulator: it
 connects, fetches the parameters (MAVFTP is NAKed, so it falls back to PARAM_REQUEST_LIST at
-once), shows and sets SIM_PAYLOAD_G (a rejection comes back as STATUSTEXT), arms and disarms."""
+once), shows and sets SIM_PAYLOAD_G (a rejection comes back as STATUSTEXT), arms and disarms;
+on the emulator's GCS link, a 60 s flight shows 0 % loss in MAVProxy's ``link``."""
 
 import asyncio
 import os
+import re
 import sys
 
 import pytest
@@ -67,6 +69,64 @@ async def test_mavproxy_shows_and_sets_payload_arms_and_disarms(tmp_path):
         await mp.expect("DISARMED", start=mark)
         assert not server.commander.armed
         assert (tmp_path / "run.tlog").stat().st_size > 0
+    finally:
+        await mp.close()
+        await server.stop()
+
+
+async def _mavproxy(port, tmp_path, modules="log,param,arm,mode,cmdlong,misc,ftp"):
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    proc = await asyncio.create_subprocess_exec(
+        sys.executable, "-m", "MAVProxy.mavproxy", f"--master=udpout:127.0.0.1:{port}",
+        f"--logfile={tmp_path / 'run.tlog'}", f"--default-modules={modules}",
+        stdin=asyncio.subprocess.PIPE, stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.STDOUT,
+        cwd=tmp_path, env=env)
+    return Proxy(proc)
+
+
+_LINK = re.compile(r"link \S+ (OK|DOWN) \((\d+) packets, \d+ bytes, [-\d.]+s delay, (\d+) lost, ([\d.]+)% loss")
+
+
+async def _link_stats(mp):
+    mark = len(mp.lines)
+    await mp.cmd("link")
+    m = _LINK.search(await mp.expect("% loss", start=mark))
+    assert m, mp.lines[mark:]
+    return m.group(1), int(m.group(2)), int(m.group(3)), float(m.group(4))
+
+
+@pytest.mark.realtime
+@pytest.mark.timeout(180)
+async def test_mavproxy_link_shows_no_loss_on_the_gcs_link_in_a_60_s_flight(tmp_path):
+    """Issue 13's acceptance: MAVProxy on PX4's GCS link (the NORMAL mode's streams, ~50 msg/s)
+    while the vehicle takes off and holds for 60 s under its own autopilot; the offboard link
+    beside it carries the ONBOARD mode's streams to nobody."""
+    server = SimServer(SimServerConfig(mavlink_url="udpin:127.0.0.1:0", gcs_url="udpin:127.0.0.1:0"))
+    await server.start()
+    gcs_port = server.local_addresses[1][1]
+    mp = await _mavproxy(gcs_port, tmp_path)
+    try:
+        await mp.expect("Detected vehicle 1:1")
+        await mp.expect(f"Received {len(server.params)} parameters", timeout=30)
+        mark = len(mp.lines)
+        await mp.cmd("arm throttle")
+        await mp.expect("ARMED", start=mark)
+        await mp.cmd("takeoff 3")
+        await mp.expect("NAV_TAKEOFF: ACCEPTED", start=mark)
+        _, n0, lost0, _ = await _link_stats(mp)
+        loop = asyncio.get_running_loop()
+        t0, heights = loop.time(), []
+        while loop.time() - t0 < 60.0:
+            await asyncio.sleep(1.0)
+            heights.append(server.vehicle.truth().h_m)
+            assert server.commander.armed, "the vehicle landed or disarmed mid-flight"
+        status, n1, lost1, pct = await _link_stats(mp)
+        assert max(heights) > 0.8 and min(heights[10:]) > 0.8  # took off and held
+        rate = (n1 - n0) / 60.0
+        print(f"MAVProxy link over 60 s of flight: {n1 - n0} packets ({rate:.1f}/s), "
+              f"{lost1 - lost0} lost; overall {pct:.1f}% loss")
+        assert status == "OK" and 30 < rate < 120  # PX4's NORMAL-mode rates, not the control rate
+        assert lost1 == 0 and pct == 0.0
     finally:
         await mp.close()
         await server.stop()
