@@ -15,6 +15,7 @@ from sim_vehicle.server_config import DEFAULT_STREAM_RATES_HZ
 _ID_HB = mavlink.MAVLINK_MSG_ID_HEARTBEAT  # 0
 _ID_VERSION = mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION  # 148
 _ID_POS_TGT = mavlink.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED  # 85
+_ID_ORBIT = mavlink.MAVLINK_MSG_ID_ORBIT_EXECUTION_STATUS  # 360
 CMD_NAV_RETURN_TO_LAUNCH = 20
 CMD_NAV_LAND = 21
 CMD_NAV_TAKEOFF = 22
@@ -130,6 +131,8 @@ class CommandProtocol:
             return self.personality.heartbeat
         if mid == _ID_POS_TGT and self.personality.position_target_local(0) is None:
             return None  # the position controller flies nothing now: no target to report
+        if mid == _ID_ORBIT and self.personality.orbit_execution_status(0.0) is None:
+            return None  # no orbit flown: nothing to report
         if mid in DEFAULT_STREAM_RATES_HZ:
             return lambda: self._build(mid, int(round(self.vehicle.t_s * 1000.0)) & 0xFFFFFFFF, self._est)
         return None

@@ -97,6 +97,7 @@ _ID_ALT = mavlink.MAVLINK_MSG_ID_ALTITUDE  # 141
 _ID_BAT = mavlink.MAVLINK_MSG_ID_BATTERY_STATUS  # 147
 _ID_POS_TGT = mavlink.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED  # 85
 _ID_IMU = mavlink.MAVLINK_MSG_ID_HIGHRES_IMU  # 105
+_ID_ORBIT = mavlink.MAVLINK_MSG_ID_ORBIT_EXECUTION_STATUS  # 360
 _NOT_BUILT = object()  # _send_streams' cache marker (a builder may return None: nothing to send)
 
 # MAV_CMD values handled.
@@ -552,6 +553,8 @@ class SimServer(MissionProtocol, CommandProtocol):
         if mid == _ID_IMU:
             v = self.vehicle
             return streams.highres_imu(v.t_s, est, v.accel_ned, self.config.vehicle.gravity_m_s2, self.config)
+        if mid == _ID_ORBIT:
+            return self.personality.orbit_execution_status(self.vehicle.t_s)
         raise KeyError(mid)
 
     def _sys_status(self) -> Any:

@@ -37,6 +37,8 @@ DEFAULT_STREAM_RATES_HZ: Mapping[int, float] = {
     mavlink.MAVLINK_MSG_ID_BATTERY_STATUS: 0.5,
     # what the onboard position controller tracks (sent only while it flies)
     mavlink.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED: 10.0,
+    # while an orbit is flown (PX4's ONBOARD-mode rate)
+    mavlink.MAVLINK_MSG_ID_ORBIT_EXECUTION_STATUS: 5.0,
     # on request (SET_MESSAGE_INTERVAL, MAVSDK's set_rate_imu); PX4's ONBOARD mode streams it at 50 Hz
     mavlink.MAVLINK_MSG_ID_HIGHRES_IMU: 0.0,
 }

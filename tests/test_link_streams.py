@@ -48,7 +48,7 @@ def test_px4_gcs_link_runs_normal_mode_rates_whatever_the_schedule(cfg):
     gcs, api = _rates(server, 1, 4.0), _rates(server, 0, 4.0)
     for mid, hz in PX4_NORMAL_RATES_HZ.items():
         name = mavlink.mavlink_map[mid].msgname
-        if mid == mavlink.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED:
+        if mid in (mavlink.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED, mavlink.MAVLINK_MSG_ID_ORBIT_EXECUTION_STATUS):
             assert name not in gcs  # disarmed: the position controller flies nothing to report
             continue
         assert gcs.get(name, 0.0) == pytest.approx(hz, abs=max(0.3, 0.05 * hz)), name
@@ -113,8 +113,8 @@ def test_request_message_answers_every_streamed_message(personality):
     server.tick()  # the EKF origin (ArduPilot) is set
     api = server.links[0]
     for mid in DEFAULT_STREAM_RATES_HZ:
-        if mid == mavlink.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED:
-            continue  # only while the position controller flies (test_position_targets.py)
+        if mid in (mavlink.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED, mavlink.MAVLINK_MSG_ID_ORBIT_EXECUTION_STATUS):
+            continue  # only while the position controller flies (test_position_targets.py, test_orbit.py)
         n = len(api.ep.sent)
         server._command(api, FakeMsg(), 512, (float(mid),) + (math.nan,) * 6)
         out = api.ep.sent[n:]

@@ -2,7 +2,8 @@
 MAVSDK's do_orbit sends it (COMMAND_INT, frame GLOBAL_RELATIVE_ALT with an AMSL altitude) and
 flown in simulated time (``SimServer.tick()``, no sockets): ORBIT mode (POSCTL main mode, sub-mode
 ORBIT), the approach to the circle, the circle itself at its radius, speed, direction, altitude
-and yaw behaviour; the refusals."""
+and yaw behaviour; DO_ORBIT on the ground (PX4 switches to ORBIT there too, which prevents arming;
+armed, it takes off to the circle); ORBIT_EXECUTION_STATUS while orbiting; the refusals."""
 
 import math
 
@@ -103,11 +104,76 @@ def test_do_orbit_negative_radius_is_counter_clockwise_and_a_new_command_changes
     assert orb.r == pytest.approx(3.0) and orb.v == pytest.approx(-math.sqrt(6.0))
 
 
-def test_do_orbit_refused_on_the_ground_and_outside_the_radius_limits():
+def test_do_orbit_disarmed_on_the_ground_switches_to_orbit_which_prevents_arming():
+    """PX4's Commander accepts DO_ORBIT whenever ORBIT's requirements hold (a position), on the
+    ground too; ORBIT has mode_req_prevent_arming (mode_requirements.cpp)."""
     server = offline_server(record_events=True)
     wire = Wire()
-    assert orbit_int(server, wire, 5.0, 1.0, 0, 10.0, 0.0, 5.0) is CommandResult.TEMPORARILY_REJECTED
-    assert server.commander.mode is FlightMode.HOLD
+    assert orbit_int(server, wire, 5.0, 1.0, 0, 10.0, 0.0, 5.0) is CommandResult.ACCEPTED
+    assert server.commander.mode is FlightMode.ORBIT
+    assert cmd(server, 400, 1.0) is server.commander.refusal
+    assert "Arming denied: in ORBIT mode, switch to HOLD" in [e.text for e in server.events]
+    fly(server, 1.0)
+    assert sent(server, kind="ORBIT_EXECUTION_STATUS") == []  # nothing flown, nothing reported
+    assert cmd(server, 176, 1, 4, 3) is CommandResult.ACCEPTED and cmd(server, 400, 1.0) is CommandResult.ACCEPTED
+
+
+def test_do_orbit_armed_on_the_ground_takes_off_to_the_circle():
+    """Armed and landed, the orbit's setpoint above the vehicle is a take-off (FlightTask
+    _checkTakeoff); with the altitude kept (NaN: the vehicle's own) it stays on the ground and
+    COM_DISARM_PRFLT disarms it."""
+    server = offline_server()
+    wire = Wire()
+    assert cmd(server, 400, 1.0) is CommandResult.ACCEPTED
+    fly(server, 0.5)
+    here = server.vehicle.truth()
+    assert orbit_int(server, wire, 3.0, 1.0, 0, here.x_m + 3.0, here.y_m, 3.0) is CommandResult.ACCEPTED
+    track = fly(server, 30.0)
+    assert server.commander.armed and not server.commander.landed
+    orb = server.personality.orbit
+    last = track[-1000:]
+    assert all(abs(s[3] - 3.0) < 0.3 for s in last)
+    assert all(abs(math.hypot(s[1] - orb.cx, s[2] - orb.cy) - 3.0) < 0.4 for s in last)
+    server = offline_server(record_events=True)
+    assert cmd(server, 400, 1.0) is CommandResult.ACCEPTED
+    fly(server, 0.5)
+    assert orbit_int(server, wire, 3.0, 1.0, 0, 3.0, 0.0, math.nan) is CommandResult.ACCEPTED
+    track = fly(server, 11.0)
+    assert max(s[3] for s in track) < 0.05 and not server.commander.armed
+    assert server.commander.mode is FlightMode.HOLD and "Auto-disarmed: no takeoff" in [e.text for e in server.events]
+
+
+def test_orbit_execution_status_streams_while_orbiting_at_px4s_rates():
+    """PX4: ORBIT_EXECUTION_STATUS at 5 Hz on the ONBOARD link, 2 Hz on the NORMAL (GCS) link, only
+    while FlightTaskOrbit publishes orbit_status; REQUEST_MESSAGE has nothing to send otherwise."""
+    server = offline_server(per_link_rates=True)
+    wire = Wire()
+    assert cmd(server, 22) is CommandResult.ACCEPTED and cmd(server, 400, 1.0) is CommandResult.ACCEPTED
+    fly(server, 8.0)
+    assert sent(server, 0, "ORBIT_EXECUTION_STATUS") == sent(server, 1, "ORBIT_EXECUTION_STATUS") == []
+    assert cmd(server, 512, float(mavlink.MAVLINK_MSG_ID_ORBIT_EXECUTION_STATUS)) is CommandResult.DENIED
+    cx, cy = 4.0, 0.0
+    assert orbit_int(server, wire, -4.0, 1.0, 0, cx, cy, 2.0) is CommandResult.ACCEPTED
+    marks = [len(server.links[i].ep.sent) for i in (0, 1)]
+    fly(server, 10.0)
+    onboard = sent(server, 0, "ORBIT_EXECUTION_STATUS", marks[0])
+    normal = sent(server, 1, "ORBIT_EXECUTION_STATUS", marks[1])
+    assert len(onboard) == pytest.approx(50, abs=1) and len(normal) == pytest.approx(20, abs=1)
+    cfg = server.config
+    lat, lon, _ = ned_to_geodetic(cx, cy, 0.0, cfg.home_lat_deg, cfg.home_lon_deg, cfg.home_alt_m)
+    m = onboard[-1]
+    assert m.radius == pytest.approx(-4.0) and m.frame == mavlink.MAV_FRAME_GLOBAL  # counter-clockwise
+    assert (m.x, m.y) == (int(round(lat * 1e7)), int(round(lon * 1e7)))
+    assert m.z == pytest.approx(cfg.home_alt_m + 2.0, abs=0.05)  # the setpoint's altitude, AMSL
+    assert m.time_usec == pytest.approx(server.vehicle.t_s * 1e6, abs=0.25e6)
+    assert cmd(server, 20) is CommandResult.ACCEPTED  # RTL: the orbit ends, so does the stream
+    mark = len(server.links[0].ep.sent)
+    fly(server, 2.0)
+    assert sent(server, 0, "ORBIT_EXECUTION_STATUS", mark) == []
+
+
+def test_do_orbit_refused_outside_the_radius_limits():
+    wire = Wire()
     server = flying()
     assert orbit_int(server, wire, 0.5, 1.0, 0, 10.0, 0.0, 5.0) is CommandResult.DENIED
     assert server.params.set("MC_ORBIT_RAD_MAX", 50.0).ok

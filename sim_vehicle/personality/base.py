@@ -279,6 +279,10 @@ class Personality(MissionSupport, abc.ABC):
         if v.armed != c.armed:
             v.armed = c.armed
 
+    def orbit_execution_status(self, t_s: float) -> Any:
+        """ORBIT_EXECUTION_STATUS while an orbit is flown (PX4 only), else None."""
+        return None
+
     def position_target_local(self, ms: int) -> Any:
         """POSITION_TARGET_LOCAL_NED: what the onboard position controller tracks now (its
         references: position, velocity, acceleration feed-forward, yaw; the channels flown on an

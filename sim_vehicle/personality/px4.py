@@ -6,7 +6,8 @@
   :class:`~sim_vehicle.personality.px4_commander.Commander`); NAV_TAKEOFF flies AUTO.TAKEOFF to
   param7 (m AMSL; NaN or lower than MIS_TAKEOFF_ALT above the vehicle: MIS_TAKEOFF_ALT, as PX4);
   DO_REPOSITION flies to the point and holds it in HOLD; DO_ORBIT flies ORBIT (POSCTL sub-mode 1)
-  around its centre (sim_vehicle/orbit.py).
+  around its centre (sim_vehicle/orbit.py), also commanded on the ground (ORBIT prevents arming;
+  armed, the circle above is a take-off), with ORBIT_EXECUTION_STATUS while it flies.
 - SET_POSITION_TARGET_LOCAL_NED (LOCAL_NED, BODY_NED) and SET_POSITION_TARGET_GLOBAL_INT as PX4
   reads them (:mod:`sim_vehicle.personality.position_target`): proof of life like any setpoint,
   flown in OFFBOARD by the onboard position controller (the Autopilot TAKEOFF/LAND/RTL use;
@@ -34,6 +35,7 @@ from link.transport import mavlink
 from link.wire.frames import euler_to_quaternion, quaternion_to_euler
 from sim_vehicle.autopilot import PositionTarget
 from sim_vehicle.geofence import FenceLimits
+from sim_vehicle.gps import ned_to_geodetic
 from sim_vehicle.mission_executor import ExecutorConfig
 from sim_vehicle.orbit import Orbit, command_centre
 from sim_vehicle.param_table import BYTEWISE, Apply, ParameterTable, ParamSpec, ParamType
@@ -380,8 +382,9 @@ class Px4Personality(Personality):
         """MAV_CMD_DO_ORBIT (MAVSDK do_orbit; sim_vehicle/orbit.py): ORBIT mode around p5/p6
         (lat, lon; NaN or COMMAND_INT's INT32_MAX keep the centre: where the vehicle is for a new
         orbit) at p7 m AMSL (the frame is not read, as PX4's FlightTaskOrbit; NaN keeps the
-        altitude), radius p1 (sign: direction), speed p2, yaw behaviour p3. Armed in the air
-        only (TEMPORARILY_REJECTED otherwise, "Orbit command rejected"); a radius outside
+        altitude), radius p1 (sign: direction), speed p2, yaw behaviour p3. On the ground too,
+        as PX4's Commander (the mode's requirements are a position, not flight): disarmed,
+        ORBIT then refuses arming; armed, an orbit above the vehicle takes off. A radius outside
         [1 m, MC_ORBIT_RAD_MAX]: DENIED ("Orbit radius limit exceeded"), nothing changes."""
         c, est, cfg, orbit = self.commander, self.estimate(), self.config, self.orbit
         where = command_centre(p, frame, (cfg.home_lat_deg, cfg.home_lon_deg, cfg.home_alt_m))
@@ -396,6 +399,24 @@ class Px4Personality(Personality):
             orbit.activate(est.x_m, est.y_m, -est.z_m, est.yaw_rad)
         orbit.command(p[0], p[1], p[2], where[0], where[1], est.yaw_rad)
         return CommandResult.ACCEPTED
+
+    def orbit_execution_status(self, t_s: float) -> Any:
+        """ORBIT_EXECUTION_STATUS while ORBIT flies (PX4's FlightTaskOrbit publishes orbit_status
+        only then, so the stream is silent otherwise): the radius signed by the direction (> 0
+        clockwise), frame 0 (MAV_FRAME_GLOBAL), the centre's latitude/longitude (degE7) and the
+        altitude (m AMSL) of the position setpoint the controller tracks (the vehicle's when it has
+        none), time_usec since boot."""
+        c = self.commander
+        if c.mode is not FlightMode.ORBIT or not c.armed:
+            return None
+        cfg, orbit = self.config, self.orbit
+        lat, lon, _ = ned_to_geodetic(orbit.cx, orbit.cy, 0.0, cfg.home_lat_deg, cfg.home_lon_deg, cfg.home_alt_m)
+        h = self.autopilot.reference[2]
+        if not math.isfinite(h):
+            h = -self.estimate().z_m
+        return mavlink.MAVLink_orbit_execution_status_message(
+            int(t_s * 1e6), math.copysign(orbit.r, orbit.v), 0, int(round(lat * 1e7)), int(round(lon * 1e7)),
+            cfg.home_alt_m + h)
 
     def rtl_command(self, t_s: float) -> CommandResult:
         """MAV_CMD_NAV_RETURN_TO_LAUNCH: AUTO.RTL."""

@@ -67,6 +67,8 @@ _OBL_MODE = {OBL_ACTION_POSITION: FlightMode.RTL, OBL_ACTION_RTL: FlightMode.RTL
              OBL_ACTION_LAND: FlightMode.LAND, OBL_ACTION_HOLD: FlightMode.HOLD}
 _OBL_TEXT = {FlightMode.RTL: "returning", FlightMode.LAND: "landing", FlightMode.HOLD: "holding"}
 _MANUAL_MODES = (FlightMode.POSCTL, FlightMode.ALTCTL)
+# modes that prevent arming (PX4 mode_requirements.cpp: mode_req_prevent_arming)
+_PREVENT_ARMING = (FlightMode.LAND, FlightMode.RTL, FlightMode.ORBIT)
 # modes that prevent arming or are take-off: never the mode after a disarm
 _NOT_AFTER_DISARM = (FlightMode.LAND, FlightMode.RTL, FlightMode.TAKEOFF, FlightMode.ORBIT)
 
@@ -214,7 +216,7 @@ class Commander(CommanderBase):
             return "not on the ground"
         if not (math.isfinite(payload_kg) and 0.0 <= payload_kg <= max_payload_kg):
             return f"payload {payload_kg * 1e3:.0f} g out of limits"
-        if self.mode in (FlightMode.LAND, FlightMode.RTL):
+        if self.mode in _PREVENT_ARMING:
             return f"in {self.mode.name} mode, switch to HOLD"
         if self.mode is FlightMode.OFFBOARD and not self.offboard_signal_ok(t_s):
             return "no offboard setpoint stream"
@@ -246,10 +248,6 @@ class Commander(CommanderBase):
         if mode is FlightMode.MISSION and not self.mission_available:
             self._event(t_s, Severity.WARNING, "Mission mode not available: no valid mission")
             return CommandOutcome(CommandResult.TEMPORARILY_REJECTED, "no valid mission")
-        if mode is FlightMode.ORBIT and (not self.armed or self.landed):
-            # (PX4 also switches a landed vehicle, and ORBIT prevents arming; flown here in the air only)
-            self._event(t_s, Severity.CRITICAL, "Orbit command rejected: not flying")
-            return CommandOutcome(CommandResult.TEMPORARILY_REJECTED, "not flying")
         self._set_mode(t_s, mode)
         self.takeoff_target_m = None  # a TAKEOFF by set-mode climbs to MIS_TAKEOFF_ALT
         if mode not in _NOT_AFTER_DISARM:
