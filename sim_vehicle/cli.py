@@ -190,8 +190,9 @@ def add_sim_arguments(parser: argparse.ArgumentParser) -> None:
                     help="keep each armed period's flight log (a MAVLink .tlog of what the vehicle sends a ground "
                          "station, not a ULog) as DIR/YYYY-MM-DD/HH_MM_SS.tlog and serve DIR's logs, earlier runs' "
                          "too (default: in memory, this run's only); with --vehicles N, DIR/vehicle-S")
-    lg.add_argument("--flight-log-cap-mb", type=positive_float, default=16.0, metavar="MB",
-                    help="at most MB MiB of flight logs in memory in all, or per log file (default 16: ~3 h armed)")
+    lg.add_argument("--flight-log-cap-mb", type=nonnegative_float, default=16.0, metavar="MB",
+                    help="at most MB MiB of flight logs in memory in all, or per log file (default 16: ~3 h armed; "
+                         "0: record none)")
     t = parser.add_argument_group("time")
     t.add_argument("--speed", type=positive_float, default=1.0,
                    help="real-time factor of the paced clock (default 1.0)")
@@ -240,10 +241,10 @@ def config_from_args(args: argparse.Namespace):
                                                   raw=bool(getattr(args, "signing_key_raw", False)))
         except (OSError, ValueError) as exc:
             raise ValueError(f"--signing-key: {exc}") from None
-    cap_mb = float(getattr(args, "flight_log_cap_mb", 16.0) or 16.0)
+    cap_mb = float(getattr(args, "flight_log_cap_mb", 16.0))
     return SimServerConfig(
         flight_log_dir=getattr(args, "flight_logs", None) or None,
-        flight_log_cap_bytes=max(1024, int(cap_mb * 1024 * 1024)),
+        flight_log_cap_bytes=0 if cap_mb == 0 else max(1024, int(cap_mb * 1024 * 1024)),
         mavlink_url=mav_url, gcs_url=gcs_url, vehicle=vehicle, sim=sim, payload_kg=payload_g * 1e-3,
         speed=float(getattr(args, "speed", 1.0)), lockstep=bool(getattr(args, "lockstep", False)),
         duration_s=getattr(args, "duration", None), signing=signing, personality=personality,

@@ -9,7 +9,7 @@ emulator has no ULog writer) whatever name a client saves it under; ``mavlogdump
 
 - :class:`MemoryLogStore`: the logs of this run, at most ``cap_bytes`` together (default 16 MiB,
   about 3 h of armed flight at ~1.4 kB/s): a full store drops its oldest finished log; a log that alone
-  reaches the cap stops growing (``truncated``).
+  reaches the cap stops growing (``truncated``). A cap of 0 keeps no logs (recording off).
 - :class:`DirectoryLogStore`: ``DIR/YYYY-MM-DD/HH_MM_SS.tlog`` (PX4's layout, ``log/<date>/<time>.ulg``,
   in UTC of the log's start), so the logs of earlier runs are served too, as PX4 SITL serves its
   rootfs's ``log/``; each log at most ``cap_bytes``. Only files of that pattern are listed and
@@ -185,39 +185,39 @@ class MemoryLogStore(LogStore):
     """This run's logs in memory, ``cap_bytes`` in all."""
 
     def __init__(self, cap_bytes: int = DEFAULT_CAP_BYTES) -> None:
-        if isinstance(cap_bytes, bool) or not isinstance(cap_bytes, int) or cap_bytes <= 0:
-            raise ValueError(f"cap_bytes must be an integer > 0, got {cap_bytes!r}")
+        if isinstance(cap_bytes, bool) or not isinstance(cap_bytes, int) or cap_bytes < 0:
+            raise ValueError(f"cap_bytes must be an integer >= 0 (0: no logs), got {cap_bytes!r}")
         self.cap_bytes = cap_bytes
         self._logs: list[MemoryLog] = []
-
-    @property
-    def total_bytes(self) -> int:
-        return sum(log.size for log in self._logs)
+        self.total_bytes = 0
 
     def logs(self) -> list[FlightLog]:
         return list(self._logs)
 
-    def begin(self, start_unix_s: float) -> FlightLog:
+    def begin(self, start_unix_s: float) -> FlightLog | None:
+        if self.cap_bytes == 0:
+            return None  # flight logs off
         log = MemoryLog(int(start_unix_s), self)
         self._logs.append(log)
         return log
 
     def make_room(self, log: MemoryLog, n: int) -> bool:
-        """Room for ``n`` more bytes of ``log``: the oldest other finished logs are dropped while
-        needed; False if the cap is reached anyway."""
-        total = self.total_bytes
-        while total + n > self.cap_bytes:
+        """Room for ``n`` more bytes of ``log`` (counted as taken): the oldest other finished logs
+        are dropped while needed; False if the cap is reached anyway."""
+        while self.total_bytes + n > self.cap_bytes:
             victim = next((x for x in self._logs if x is not log and not x.open), None)
             if victim is None:
                 return False
             self._logs.remove(victim)
-            total -= victim.size
+            self.total_bytes -= victim.size
+        self.total_bytes += n
         return True
 
     def erase(self) -> None:
         for log in self._logs:
             log.close()
         self._logs = []
+        self.total_bytes = 0
 
 
 class DirectoryLogStore(LogStore):
@@ -225,8 +225,8 @@ class DirectoryLogStore(LogStore):
 
     def __init__(self, root: str | os.PathLike, cap_bytes: int = DEFAULT_CAP_BYTES, *,
                  flush_interval_s: float = 0.5) -> None:
-        if isinstance(cap_bytes, bool) or not isinstance(cap_bytes, int) or cap_bytes <= 0:
-            raise ValueError(f"cap_bytes must be an integer > 0, got {cap_bytes!r}")
+        if isinstance(cap_bytes, bool) or not isinstance(cap_bytes, int) or cap_bytes < 0:
+            raise ValueError(f"cap_bytes must be an integer >= 0 (0: no new logs), got {cap_bytes!r}")
         self.root = os.fspath(root)
         self.cap_bytes = cap_bytes
         self.flush_interval_s = flush_interval_s
@@ -265,6 +265,8 @@ class DirectoryLogStore(LogStore):
         return out
 
     def begin(self, start_unix_s: float) -> FlightLog | None:
+        if self.cap_bytes == 0:
+            return None  # recording off (the directory's logs are still served)
         start = datetime.datetime.fromtimestamp(int(start_unix_s), datetime.timezone.utc)
         sub = os.path.join(self.root, start.strftime("%Y-%m-%d"))
         stem = start.strftime("%H_%M_%S")

@@ -12,11 +12,11 @@ real time, consistent with the frames' ``time_boot_ms`` in lockstep or at ``--sp
 from __future__ import annotations
 
 import struct
-from typing import Any, Callable, Collection, Mapping
+from typing import Any, Callable, Mapping
 
 from link.transport import mavlink
 from sim_vehicle.flight_log import FlightLog, LogStore
-from sim_vehicle.px4_streams import PX4_NORMAL_RATES_HZ, Px4StreamSchedule
+from sim_vehicle.px4_streams import PX4_NORMAL_RATES_HZ
 from sim_vehicle.server_config import STREAM_ORDER
 
 __all__ = ["FlightRecorder", "RECORDED_RATES_HZ"]
@@ -40,8 +40,9 @@ class FlightRecorder:
         self.boot_unix_s = float(boot_unix_s)
         self._mav = mavlink.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
         rates = RECORDED_RATES_HZ if rates_hz is None else rates_hz
-        self._rates = [(mid, float(hz)) for mid, hz in rates.items() if hz > 0]
-        self._sched: list[tuple[int, Px4StreamSchedule]] = []
+        self._rates = [(mid, 1.0 / float(hz)) for mid, hz in rates.items() if hz > 0]  # (id, interval s)
+        self._next: list[float] = []  # each stream's next due time (sim s)
+        self._next_any = 0.0
         self.log: FlightLog | None = None
         self._no_log = False  # the store could not begin this armed period's log
         self._t_s = 0.0
@@ -63,23 +64,30 @@ class FlightRecorder:
         if armed and self.log is None and not self._no_log:
             self.log = self.store.begin(self.boot_unix_s + t_s)
             self._no_log = self.log is None
-            self._sched = [(mid, Px4StreamSchedule(hz)) for mid, hz in self._rates]
+            self._next = [t_s] * len(self._rates)  # every stream from the arming on
+            self._next_any = t_s
 
-    def step(self, t_s: float, armed: bool, build: Callable[[int], Any], hidden: Collection[int] = ()) -> None:
-        """One control period at sim time ``t_s``; ``build(msg_id)`` makes a stream's message (or None)."""
+    def step(self, t_s: float, armed: bool, build: Callable[[int], Any]) -> None:
+        """One control period at sim time ``t_s``; ``build(msg_id)`` makes a stream's message (None:
+        nothing to record, e.g. a stream the personality hides). Each stream is due every interval
+        of sim time (a late period sends it once and the schedule restarts there)."""
         self.begin_if_armed(t_s, armed)
         if not armed:
             self._no_log = False
             if self.log is not None:
                 self.log.close()
                 self.log = None
-        if not self.recording:
-            return
-        for mid, sched in self._sched:
-            if sched.due(t_s) and mid not in hidden:
+        if t_s + 1e-9 < self._next_any or not self.recording:
+            return  # most periods: nothing due
+        nxt = self._next
+        for i, (mid, iv) in enumerate(self._rates):
+            due = nxt[i]
+            if t_s + 1e-9 >= due:
+                nxt[i] = due + iv if t_s - due < iv else t_s + iv
                 msg = build(mid)
                 if msg is not None:
                     self._write(msg)
+        self._next_any = min(nxt)
 
     def record(self, msg: Any) -> None:
         if self.recording:
@@ -100,7 +108,7 @@ class FlightRecorder:
             return
         mav.seq = (mav.seq + 1) & 0xFF
         t_unix = self.boot_unix_s + self._t_s
-        if self.log.append(_PACK_US(int(t_unix * 1e6)) + bytes(frame), t_unix):
+        if self.log.append(_PACK_US(int(t_unix * 1e6)) + frame, t_unix):
             self.frames += 1
         else:
             self.dropped += 1

@@ -451,12 +451,16 @@ class SimServer(MissionProtocol, CommandProtocol):
         rec = self.recorder
         if armed or rec.log is not None:
             ms = int(round(t * 1000.0)) & 0xFFFFFFFF
-            rec.step(t, armed, lambda mid: self.personality.heartbeat() if mid == _ID_HB else
-                     self._build(mid, ms, est), self.personality.hidden_streams())
+            rec.step(t, armed, lambda mid: self._build_recorded(mid, ms, est))
             err = rec.error
             if err and err != self._log_error:  # a full or unwritable disk: said once, the vehicle flies on
                 self._log_error = err
                 self._event(Severity.WARNING, f"Flight log stopped: {err}")
+
+    def _build_recorded(self, mid: int, ms: int, est) -> Any:
+        if mid == _ID_HB:
+            return self.personality.heartbeat()
+        return None if mid in self.personality.hidden_streams() else self._build(mid, ms, est)
 
     # ---- events / STATUSTEXT ---------------------------------------------------------------
     def _event(self, severity: Severity, text: str) -> None:

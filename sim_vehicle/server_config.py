@@ -63,7 +63,8 @@ class SimServerConfig:
     battery: the pack (BatteryParams; None = BatteryParams.for_mass of the vehicle).
     flight_log_dir: where each armed period's flight log (a .tlog: sim_vehicle/flight_log.py) is
     kept and served from over the log protocol, with the logs of earlier runs (None: in memory,
-    this run's only); flight_log_cap_bytes: at most this much in memory in all, or per log file.
+    this run's only); flight_log_cap_bytes: at most this much in memory in all, or per log file
+    (0: no flight logs are recorded).
     ardupilot_stream_rate_hz: ArduPilot only: the SRn_ stream groups' rate from boot on every link
     (Hz, 0..50; 4 = MAVProxy's streamrate, what ArduPilot SITL users see; 0 = ArduCopter's
     compiled defaults: nothing until asked).
@@ -141,8 +142,8 @@ class SimServerConfig:
         if self.flight_log_dir is not None and (not isinstance(self.flight_log_dir, str) or not self.flight_log_dir):
             raise ValueError(f"flight_log_dir must be a directory path or None, got {self.flight_log_dir!r}")
         c = self.flight_log_cap_bytes
-        if isinstance(c, bool) or not isinstance(c, int) or c < 1024:
-            raise ValueError(f"flight_log_cap_bytes must be an integer >= 1024, got {c!r}")
+        if isinstance(c, bool) or not isinstance(c, int) or not (c == 0 or c >= 1024):
+            raise ValueError(f"flight_log_cap_bytes must be 0 (no flight logs) or an integer >= 1024, got {c!r}")
         if self.personality not in PERSONALITIES:
             raise ValueError(f"personality must be one of {', '.join(PERSONALITIES)}, got {self.personality!r}")
         a = self.arming_delay_s

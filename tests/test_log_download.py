@@ -266,3 +266,11 @@ def test_an_unwritable_log_directory_is_reported_once_and_the_vehicle_flies_on(t
     stopped = [e for e in server.events if e.text.startswith("Flight log stopped")]
     assert len(stopped) == 1 and not server.vehicle.crashed
     assert server.flight_logs.logs() == []
+
+
+def test_a_cap_of_zero_records_nothing():
+    server = offline_server(flight_log_cap_bytes=0)
+    wire = Wire()
+    fly_once(server, hover_s=0.5)
+    assert server.recorder.frames == 0 and server.flight_logs.logs() == []
+    assert [(e.id, e.num_logs) for e in entries(server, wire)] == [(0, 0)]
