@@ -175,7 +175,9 @@ def bench_fleet(quick: bool, vehicles: int | None = None) -> dict:
                     "alt_rms_mm": rms * 1e3 if rms is not None else None,
                     "single_alt_rms_mm": ref * 1e3 if ref is not None else None,
                     "single_loop_p95_ms": (single.get("loop") or {}).get("period_p95_ms"),
-                    "alt_rms_ratio": rms / ref if rms is not None and ref else None})
+                    "alt_rms_ratio": rms / ref if rms is not None and ref else None,
+                    # why a vehicle did not grade ok: its failure, else its verdict's reasons
+                    "why": v.get("failure") or v.get("error") or "; ".join(v.get("reasons") or ())})
     out["fleet_per_vehicle"] = per
     p95 = [p["loop_p95_ms"] for p in per if p["loop_p95_ms"] is not None]
     ratios = [p["alt_rms_ratio"] for p in per if p["alt_rms_ratio"] is not None]
@@ -201,6 +203,7 @@ def format_fleet_rows(rows: list[dict]) -> str:
         lines.append(f"  {r['system_id']:>5} {f(r['payload_g'], '{:.0f} g'):>7} {r['outcome'] or '-':>9} "
                      f"{f(r['loop_p95_ms'], '{:.2f}'):>7} {f(r['loop_p99_ms'], '{:.2f}'):>7} "
                      f"{f(r['alt_rms_mm'], '{:.2f} mm'):>8} {f(r['single_alt_rms_mm'], '{:.2f} mm'):>8} "
-                     f"{f(r['alt_rms_ratio'], '{:.2f}'):>6}")
+                     f"{f(r['alt_rms_ratio'], '{:.2f}'):>6}"
+                     + (f"  {r['why']}" if r.get("why") and r.get("outcome") != "ok" else ""))
     return "\n".join(lines)
 
