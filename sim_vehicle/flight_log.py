@@ -22,6 +22,7 @@ by its modification time.
 
 from __future__ import annotations
 
+import abc
 import datetime
 import os
 import re
@@ -35,7 +36,7 @@ _DATE_DIR = re.compile(r"^\d{4}-\d{2}-\d{2}$")
 _LOG_FILE = re.compile(r"^\d{2}_\d{2}_\d{2}(_\d+)?\.tlog$")
 
 
-class FlightLog:
+class FlightLog(abc.ABC):
     """One log: ``size`` bytes, ``time_utc`` (s), ``read(ofs, n)``; the recorder ``append``s records
     and ``close``s it at the disarm."""
 
@@ -45,15 +46,17 @@ class FlightLog:
         self.truncated = False
 
     @property
+    @abc.abstractmethod
     def size(self) -> int:
-        raise NotImplementedError
+        """Bytes recorded so far."""
 
+    @abc.abstractmethod
     def read(self, ofs: int, n: int) -> bytes:
-        raise NotImplementedError
+        """Up to ``n`` bytes from offset ``ofs`` (fewer at the end, none past it)."""
 
+    @abc.abstractmethod
     def append(self, record: bytes, t_unix_s: float) -> bool:
         """Add one record stamped ``t_unix_s``; False if the log does not take it (full, closed)."""
-        raise NotImplementedError
 
     def close(self) -> None:
         self.open = False
@@ -166,19 +169,21 @@ class FileLog(FlightLog):
         self.open = False
 
 
-class LogStore:
+class LogStore(abc.ABC):
     """Where logs live: ``logs()`` oldest first (the one being recorded included), ``begin`` a new
     one, ``erase`` them all."""
 
+    @abc.abstractmethod
     def logs(self) -> list[FlightLog]:
-        raise NotImplementedError
+        """Every log, oldest first."""
 
+    @abc.abstractmethod
     def begin(self, start_unix_s: float) -> FlightLog | None:
         """A new open log starting at ``start_unix_s``; None if one cannot be created."""
-        raise NotImplementedError
 
+    @abc.abstractmethod
     def erase(self) -> None:
-        raise NotImplementedError
+        """Delete the logs (LOG_ERASE)."""
 
 
 class MemoryLogStore(LogStore):
