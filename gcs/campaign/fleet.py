@@ -16,18 +16,8 @@ import asyncio
 from collections import defaultdict
 from typing import Sequence
 
-import numpy as np
-
 from gcs.campaign.presets import FlightTask
-from gcs.campaign.tasks import (
-    TRACE_COLUMNS,
-    TaskResult,
-    _base_row,
-    _failure,
-    _flight_metrics_row,
-    _reach_on_plant,
-    resolve_scenario,
-)
+from gcs.campaign.tasks import TaskResult, _base_row, flight_result, resolve_scenario
 from gcs.flight.fleet import FleetPlan, fly_fleet_async
 from gcs.flight.options import FlightOptions
 
@@ -61,20 +51,8 @@ def fleet_groups(tasks: Sequence, vehicles: int) -> tuple[list[list[int]], list[
 
 
 def _row(task: FlightTask, scenario, result, system_id: int, n: int, fleet: dict) -> TaskResult:
-    row = _base_row(task)
-    row.update(_flight_metrics_row(result))
-    if task.controller == "pid":
-        row["reaching_time_s"] = None
-    row["failed"], row["failure_reason"] = _failure(row)
-    if task.family == "reach-step":
-        row.update(_reach_on_plant(result, scenario, row))
-    row["fleet_vehicles"] = n
-    row["fleet_system_id"] = system_id
-    row["fleet_min_separation_m"] = fleet.get("min_separation_m")
-    trace = None
-    if task.keep_trace:
-        trace = {k: np.asarray(result.columns[k], dtype=float).copy() for k in TRACE_COLUMNS if k in result.columns}
-    return TaskResult(row=row, trace=trace)
+    return flight_result(task, scenario, result, {"fleet_vehicles": n, "fleet_system_id": system_id,
+                                                  "fleet_min_separation_m": fleet.get("min_separation_m")})
 
 
 def _error_row(task: FlightTask, reason: str) -> TaskResult:

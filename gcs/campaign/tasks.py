@@ -282,7 +282,12 @@ def _reach_on_plant(result, scenario, row: dict) -> dict:
 
 def run_flight(task: FlightTask) -> TaskResult:
     scenario = resolve_scenario(task)
-    result = _fly(task, scenario)
+    return flight_result(task, scenario, _fly(task, scenario))
+
+
+def flight_result(task: FlightTask, scenario, result, extra: dict | None = None) -> TaskResult:
+    """A flown task's row (metrics, failure, the reach-step figures; ``extra`` columns appended)
+    and its trace when the task keeps one: one flight or one vehicle of a fleet flight alike."""
     row = _base_row(task)
     row.update(_flight_metrics_row(result))
     if task.controller == "pid":
@@ -292,6 +297,8 @@ def run_flight(task: FlightTask) -> TaskResult:
     row["failed"], row["failure_reason"] = _failure(row)
     if task.family == "reach-step":
         row.update(_reach_on_plant(result, scenario, row))
+    if extra:
+        row.update(extra)
     trace = None
     if task.keep_trace:
         trace = {k: np.asarray(result.columns[k], dtype=float).copy() for k in TRACE_COLUMNS if k in result.columns}
