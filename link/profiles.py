@@ -471,7 +471,8 @@ def thrust_scale(profile: AutopilotProfile, params: Mapping[str, float], *, mass
         for name in profile.max_thrust_params:
             v = params.get(name)
             if v is not None and math.isfinite(v) and v > 0:
-                scale = ThrustScale(float(v), f"{name} = {v:.4g} N (vehicle)")
+                given = f"{name} = {v:.4g} N"
+                scale = ThrustScale(float(v), f"{given} (vehicle)")
                 break
         if scale is not None and hover is not None and math.isfinite(hover) and 0.05 <= hover < 1.0:
             implied = weight / scale.max_thrust_n
@@ -480,7 +481,7 @@ def thrust_scale(profile: AutopilotProfile, params: Mapping[str, float], *, mass
                 # T_max from the hover thrust keeps the normalised command m (g + v) / T_max right.
                 scale = ThrustScale(
                     weight / hover, f"{profile.hover_thrust_param} = {hover:.4g} with {mass_kg * 1e3:g} g -> "
-                    f"{weight / hover:.4g} N (vehicle; its {scale.source.split(' (')[0]} would hover "
+                    f"{weight / hover:.4g} N (vehicle; its {given} would hover "
                     f"{implied:.3g} for the nominal {mass_kg * 1e3:g} g: another airframe)", nominal_airframe=False)
         if scale is None:
             if hover is None or not (math.isfinite(hover) and 0.05 <= hover < 1.0):

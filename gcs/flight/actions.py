@@ -53,6 +53,18 @@ async def wait_for(predicate: Callable[[], bool], timeout_s: float, poll_s: floa
     return predicate()
 
 
+def _held(condition: bool, since: list[float], hold_s: float) -> bool:
+    """Whether ``condition`` has held for ``hold_s`` s of monotonic time, over successive calls
+    (``since`` keeps when it began; cleared when it fails)."""
+    if not condition:
+        since.clear()
+        return False
+    now = time.monotonic()
+    if not since:
+        since.append(now)
+    return now - since[0] >= hold_s
+
+
 async def _unless_stopped(aw: Awaitable[Any], stop: asyncio.Event | None) -> Any:
     """``await aw``, or None as soon as ``stop`` is set (``aw`` is then cancelled)."""
     if stop is None:
@@ -366,13 +378,7 @@ class FlightActions:
         sp = self.cascade.last_setpoint
         if s is None or sp is None:
             return False
-        now = time.monotonic()
-        if abs(s.vz) < 0.1 and abs(sp.v_h_m_s2) < 1.0:
-            if not since:
-                since.append(now)
-            return now - since[0] >= self.SETTLE_HOLD_S
-        since.clear()
-        return False
+        return _held(abs(s.vz) < 0.1 and abs(sp.v_h_m_s2) < 1.0, since, self.SETTLE_HOLD_S)
 
     async def _descend_for_land(self) -> None:
         """Fly a quintic descent and return in HANDOVER_WINDOW once the vehicle follows it steadily
@@ -406,13 +412,8 @@ class FlightActions:
         s, sp, ref = self.session.latest_sample, self.cascade.last_setpoint, self._ref
         if s is None or sp is None or ref is None:
             return False
-        now = time.monotonic()
-        if abs(-s.vz - ref.h.vel) < self.HANDOVER_STEADY_V_M_S and sp.v_h_m_s2 <= self.HANDOVER_STEADY_A_M_S2:
-            if not since:
-                since.append(now)
-            return now - since[0] >= self.HANDOVER_STEADY_S
-        since.clear()
-        return False
+        return _held(abs(-s.vz - ref.h.vel) < self.HANDOVER_STEADY_V_M_S
+                     and sp.v_h_m_s2 <= self.HANDOVER_STEADY_A_M_S2, since, self.HANDOVER_STEADY_S)
 
     @command
     async def start_scenario(self, scenario: Scenario | str) -> ActionResult:
