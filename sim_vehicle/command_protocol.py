@@ -23,6 +23,7 @@ CMD_DO_SET_MODE = 176
 CMD_DO_REPOSITION = 192
 CMD_DO_ORBIT = 34
 CMD_DO_FLIGHTTERMINATION = 185
+CMD_PREFLIGHT_CALIBRATION = 241
 CMD_PREFLIGHT_REBOOT_SHUTDOWN = 246
 CMD_COMPONENT_ARM_DISARM = 400
 CMD_GET_HOME_POSITION = 410
@@ -108,6 +109,8 @@ class CommandProtocol:
             if not persona.home_available():
                 return CommandResult.FAILED, None
             return CommandResult.ACCEPTED, self._home_position
+        if command == CMD_PREFLIGHT_CALIBRATION:
+            return persona.calibration_command(t, p), None
         if command == CMD_PREFLIGHT_REBOOT_SHUTDOWN:
             return (CommandResult.DENIED if c.armed else CommandResult.UNSUPPORTED), None
         return CommandResult.UNSUPPORTED, None

@@ -155,6 +155,16 @@ def _ned_to_body(roll: float, pitch: float, yaw: float, v: tuple[float, float, f
     return x2, cr * y1 + sr * z2, -sr * y1 + cr * z2  # undo roll
 
 
+def imu_body(est: "StateEstimate", accel_ned: tuple[float, float, float],
+             gravity_m_s2: float) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+    """What the IMU reads in the body frame (FRD) at the measured attitude: the accelerometer's
+    specific force (m/s^2; at rest (0, 0, -g)) from the vehicle's acceleration ``accel_ned``
+    (m/s^2 NED) and Earth's field (gauss). Non-finite inputs read as 0."""
+    roll, pitch, yaw = _fin(est.roll_rad), _fin(est.pitch_rad), _fin(est.yaw_rad)
+    accel = _ned_to_body(roll, pitch, yaw, (_fin(accel_ned[0]), _fin(accel_ned[1]), _fin(accel_ned[2]) - gravity_m_s2))
+    return accel, _ned_to_body(roll, pitch, yaw, _MAG_NED_GAUSS)
+
+
 def highres_imu(t_s: float, est: "StateEstimate", accel_ned: tuple[float, float, float], gravity_m_s2: float,
                 cfg: "SimServerConfig") -> Any:
     """HIGHRES_IMU (PX4 streams it at 50 Hz on the onboard link; MAVSDK's telemetry.imu()):
@@ -162,10 +172,7 @@ def highres_imu(t_s: float, est: "StateEstimate", accel_ned: tuple[float, float,
     vehicle's acceleration ``accel_ned`` and the measured attitude, the measured body rates
     (rad/s), Earth's field rotated into the body (gauss), the ISA pressure of the altitude (hPa)
     and that altitude (m AMSL), 20 degC; time_usec the sim time (us)."""
-    roll, pitch, yaw = _fin(est.roll_rad), _fin(est.pitch_rad), _fin(est.yaw_rad)
-    ax, ay, az = _ned_to_body(roll, pitch, yaw, (_fin(accel_ned[0]), _fin(accel_ned[1]),
-                                                 _fin(accel_ned[2]) - gravity_m_s2))
-    mx, my, mz = _ned_to_body(roll, pitch, yaw, _MAG_NED_GAUSS)
+    (ax, ay, az), (mx, my, mz) = imu_body(est, accel_ned, gravity_m_s2)
     amsl = cfg.home_alt_m - _fin(est.z_m)
     p_hpa = 1013.25 * max(0.0, 1.0 - 2.25577e-5 * amsl) ** 5.25588
     return mavlink.MAVLink_highres_imu_message(

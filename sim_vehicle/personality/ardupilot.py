@@ -43,6 +43,8 @@ without ArduPilot.
   WPNAV_SPEED_UP) and then holds there until a target comes. Other modes FAILED (LOITER's
   user take-off is not modelled). MAV_CMD_DO_REPOSITION (COMMAND_INT) in GUIDED, or switching to
   it with the CHANGE_MODE flag: a go-to flown as a position target.
+- MAV_CMD_PREFLIGHT_CALIBRATION: ArduPilot's synchronous answers for gyro, baro and level trim;
+  the 3D accelerometer calibration is not emulated (ardupilot_calibration.py).
 """
 
 from __future__ import annotations
@@ -56,6 +58,7 @@ from controllers.pid import PidAxis
 from link.transport import mavlink
 from link.wire.frames import euler_to_quaternion, quaternion_to_euler
 from link.wire.modes import CopterMode
+from sim_vehicle import streams
 from sim_vehicle.autopilot import NO_DESCEND_ALT_M, AutopilotConfig, PositionTarget, ardupilot_return_altitude
 from sim_vehicle.geofence import FenceLimits
 from sim_vehicle.manual_control import Sticks
@@ -64,6 +67,7 @@ from sim_vehicle.mission_items import ARDUPILOT_RULES
 from sim_vehicle.param_table import C_CAST, Apply, ParameterTable, ParamSpec, ParamType, ardupilot_parameter_specs
 from sim_vehicle.vehicle import CommandMode
 from sim_vehicle.yaw_tracking import ArduPilotYaw, ArduPilotYawParams
+from sim_vehicle.personality.ardupilot_calibration import ArduPilotCalibration
 from sim_vehicle.personality.ardupilot_commander import CopterCommander, CopterConfig
 from sim_vehicle.personality.base import (
     BASE_CAPABILITIES,
@@ -198,6 +202,7 @@ class ArduPilotPersonality(Personality):
             arming_delay_s=float(config.arming_delay_s), hover_thrust_norm=self.hover_thrust_norm))
         self.guided = GuidedTarget()
         self._mode_seen = self.commander.mode  # the mode mode_changed() last saw
+        self.calibration = ArduPilotCalibration()  # MAV_CMD_PREFLIGHT_CALIBRATION's answers
         self._pending = GuidedTarget()  # the target just parsed, until accepted
         self._climb = ClimbRateLoop(vp.max_thrust_n, vp.gravity_m_s2)
         self.guid_options = 0
@@ -441,6 +446,11 @@ class ArduPilotPersonality(Personality):
     def rtl_command(self, t_s: float) -> CommandResult:
         """MAV_CMD_NAV_RETURN_TO_LAUNCH: mode RTL."""
         return self.commander.request_mode(t_s, CopterMode.RTL).result
+
+    def calibration_command(self, t_s: float, p: tuple) -> CommandResult:
+        """MAV_CMD_PREFLIGHT_CALIBRATION as ArduPilot answers it (ardupilot_calibration.py)."""
+        accel, _ = streams.imu_body(self.estimate(), self.vehicle.accel_ned, self.config.vehicle.gravity_m_s2)
+        return self.calibration.command(t_s, p, self.commander.armed, accel, self.event)
 
     def set_mode_message(self, base_mode: int, custom_mode: int, t_s: float) -> None:
         c = self.commander

@@ -233,6 +233,10 @@ class Personality(MissionSupport, abc.ABC):
         """MAV_CMD_NAV_RETURN_TO_LAUNCH."""
         return CommandResult.UNSUPPORTED
 
+    def calibration_command(self, t_s: float, p: tuple) -> CommandResult:
+        """MAV_CMD_PREFLIGHT_CALIBRATION with params ``p`` (param1..7)."""
+        return CommandResult.UNSUPPORTED
+
     @abc.abstractmethod
     def set_mode_message(self, base_mode: int, custom_mode: int, t_s: float) -> None:
         """Legacy SET_MODE."""

@@ -23,6 +23,10 @@
   MAV_CMD_NAV_RETURN_TO_LAUNCH), MPC_Z_V_AUTO_UP / MPC_Z_V_AUTO_DN (RTL's climb and descent) and
   MPC_LAND_ALT1 / MPC_LAND_ALT2 (LAND fast above ALT1, at MPC_LAND_SPEED below ALT2); with ``strict_attitude`` PX4's yaw tracking and yaw-rate loop and their MC_*
   parameters (px4_attitude.py); with ``strict_streams`` PX4's stream rates per link (px4_streams.py).
+- MAV_CMD_PREFLIGHT_CALIBRATION: PX4's gyro, accelerometer, magnetometer and level calibrations with
+  their STATUSTEXTs, over sim time, results in CAL_GYRO0_* / CAL_ACC0_* / CAL_MAG0_* /
+  SENS_BOARD_X_OFF, Y_OFF (sim_vehicle/calibration.py; the emulator plays the person turning the
+  vehicle: calibration_person.py); arming is denied while one runs.
 """
 
 from __future__ import annotations
@@ -33,7 +37,10 @@ from typing import TYPE_CHECKING, Any
 
 from link.transport import mavlink
 from link.wire.frames import euler_to_quaternion, quaternion_to_euler
+from sim_vehicle import streams
 from sim_vehicle.autopilot import PositionTarget
+from sim_vehicle.calibration import CALIBRATION_PARAM_DEFAULTS, Px4Calibration
+from sim_vehicle.calibration_person import ImuSample
 from sim_vehicle.geofence import FenceLimits
 from sim_vehicle.gps import ned_to_geodetic
 from sim_vehicle.mission_executor import ExecutorConfig
@@ -114,6 +121,8 @@ class Px4Personality(Personality):
         self.gf_action, self.gf_max_hor_m, self.gf_max_ver_m = 2, 0.0, 0.0
         self.reload_limits()
         self.orbit = Orbit()  # MAV_CMD_DO_ORBIT's circle (ORBIT mode)
+        self.calibration = Px4Calibration()  # MAV_CMD_PREFLIGHT_CALIBRATION's worker
+        self._table: ParameterTable | None = None  # where the calibrations write (bind_parameters)
 
     # ---- parameters -----------------------------------------------------------------------
     def parameter_specs(self, sim_specs: list[ParamSpec]) -> list[ParamSpec]:
@@ -177,9 +186,14 @@ class Px4Personality(Personality):
                       "Orbit: yaw behaviour when DO_ORBIT gives none (0 front to centre, 1 initial heading, "
                       "2 uncontrolled, 3 tangent, 4 RC)"),
         ]
-        return sim_specs + rtl + bat + mis + (self.attitude.specs() if self.attitude is not None else [])
+        cal = [ParamSpec(name, I if isinstance(v, int) else R, v, -2**31 if isinstance(v, int) else -1e6,
+                         2**31 - 1 if isinstance(v, int) else 1e6, "deg" if name.startswith("SENS_BOARD") else "",
+                         "Calibration result (written by MAV_CMD_PREFLIGHT_CALIBRATION, not applied)")
+               for name, v in CALIBRATION_PARAM_DEFAULTS.items()]
+        return sim_specs + rtl + bat + mis + cal + (self.attitude.specs() if self.attitude is not None else [])
 
     def bind_parameters(self, table: ParameterTable) -> None:
+        self._table = table
         if self.attitude is not None:
             self.attitude.bind(table)
         setter = self.commander_setter
@@ -421,6 +435,32 @@ class Px4Personality(Personality):
     def rtl_command(self, t_s: float) -> CommandResult:
         """MAV_CMD_NAV_RETURN_TO_LAUNCH: AUTO.RTL."""
         return self.commander.request_mode(t_s, FlightMode.RTL).result
+
+    def calibration_command(self, t_s: float, p: tuple) -> CommandResult:
+        """MAV_CMD_PREFLIGHT_CALIBRATION (sim_vehicle/calibration.py)."""
+        result = self.calibration.command(t_s, p, self.commander.armed)
+        self._calibration_outputs()
+        return result
+
+    def step(self, est: "StateEstimate") -> None:
+        """The control period, then the running calibration's IMU sample."""
+        super().step(est)
+        if self.calibration.busy:
+            accel, mag = streams.imu_body(est, self.vehicle.accel_ned, self.config.vehicle.gravity_m_s2)
+            self.calibration.step(ImuSample(self.vehicle.t_s, (est.p_rad_s, est.q_rad_s, est.r_rad_s), accel, mag,
+                                            est.roll_rad, est.pitch_rad))
+            self._calibration_outputs()
+
+    def _calibration_outputs(self) -> None:
+        """The calibration's texts as events, its results into the parameter table."""
+        cal = self.calibration
+        for severity, text in cal.events:
+            self.event(severity, text)
+        cal.events.clear()
+        for name, value in cal.pop_results().items():
+            if self._table is not None:
+                self._table.update_internal(name, value)
+        self.commander.calibrating = cal.busy
 
     def set_mode_message(self, base_mode: int, custom_mode: int, t_s: float) -> None:
         mode = FlightMode.from_custom_mode(custom_mode) if base_mode & 1 else None

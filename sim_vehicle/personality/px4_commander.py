@@ -148,7 +148,7 @@ class Commander(CommanderBase):
 
     __slots__ = (
         "maybe_landed", "_sp_times", "_sp_n", "_gc_since", "_ml_since", "_t", "_mode_after_disarm",
-        "takeoff_target_m", "mission_available", "manual_t_s",
+        "takeoff_target_m", "mission_available", "manual_t_s", "calibrating",
     )
 
     config_type = CommanderConfig
@@ -169,6 +169,7 @@ class Commander(CommanderBase):
         # a mission is stored (AUTO.MISSION needs one: the personality keeps this up to date)
         self.mission_available = False
         self.manual_t_s = -math.inf  # sim time of the newest MANUAL_CONTROL (POSCTL / ALTCTL need one)
+        self.calibrating = False  # a sensor calibration runs: arming is denied ("Arming denied: calibrating")
 
     # ---- derived wire values ------------------------------------------------------------
     @property
@@ -210,6 +211,8 @@ class Commander(CommanderBase):
 
     # ---- requests -----------------------------------------------------------------------
     def _prearm_failure(self, t_s: float, payload_kg: float, max_payload_kg: float) -> str:
+        if self.calibrating:
+            return "calibrating"
         if self._crashed:
             return "vehicle crashed"
         if not self._contact:
