@@ -404,6 +404,7 @@ class Px4Calibration:
             raise _Failed
         refs[side] = ref  # type: ignore[assignment]
         self._info(f"[cal] {side} side result: [{ref[0]:.3f} {ref[1]:.3f} {ref[2]:.3f}]")
+        # PX4's own arithmetic: 17 per side, so 102 after the sixth (MAVSDK shows that one as a text)
         self._info(PROGRESS.format(17 * len(refs)))
 
     # ---- magnetometer (mag_calibration.cpp) -----------------------------------------------
