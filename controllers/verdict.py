@@ -66,6 +66,9 @@ class QualityLimits:
     require_settled                    a scenario step event must settle (2 % band) in its window.
     land_climb_m                       climb after LAND was requested (m; ``landing.climb_m``): PX4
                                        starts its descent from the measured acceleration.
+    estimate_jump_m                    the vehicle's position estimate moved beyond its own
+                                       velocity's integral over 1 s (m; ``estimate.max_jump_m``):
+                                       an estimator reset or fault the error metrics cannot see.
     """
 
     altitude_rms_m: float | None = 0.010
@@ -79,6 +82,7 @@ class QualityLimits:
     yaw_cycle_deg: float | None = 2.0
     require_settled: bool = True
     land_climb_m: float | None = 0.10
+    estimate_jump_m: float | None = 0.25
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
@@ -154,6 +158,7 @@ _CHECKS: tuple[tuple[tuple[str, ...], str, str, float], ...] = (
     (("oscillation", "thrust_amplitude_norm"), "thrust_cycle_norm", "% thrust", 100.0),
     (("oscillation", "yaw_amplitude_deg"), "yaw_cycle_deg", "deg", 1.0),
     (("landing", "climb_m"), "land_climb_m", "m", 1.0),
+    (("estimate", "max_jump_m"), "estimate_jump_m", "m", 1.0),
 )
 
 _NAMES = {
@@ -162,6 +167,7 @@ _NAMES = {
     "yaw_max_deg": "yaw max |e|", "yaw_overshoot_pct": "yaw overshoot",
     "thrust_saturation_duty": "thrust saturated", "thrust_cycle_norm": "thrust limit cycle",
     "yaw_cycle_deg": "yaw limit cycle", "land_climb_m": "climb after LAND",
+    "estimate_jump_m": "position estimate jump",
 }
 
 

@@ -96,6 +96,20 @@ def parse_wind(text: str) -> tuple[float, float, float]:
     return (values[0], values[1], values[2] if len(values) == 3 else 0.0)
 
 
+def parse_estimate_fault(text: str) -> tuple[float, float]:
+    """``T:ROLL_DEG`` -> (T s, roll rad): T >= 0, |ROLL_DEG| <= 180."""
+    parts = str(text).split(":")
+    try:
+        if len(parts) != 2:
+            raise ValueError
+        at_s, roll_deg = float(parts[0]), float(parts[1])
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected T:ROLL_DEG (e.g. 8:-45), got {text!r}") from None
+    if not (math.isfinite(at_s) and at_s >= 0 and math.isfinite(roll_deg) and abs(roll_deg) <= 180):
+        raise argparse.ArgumentTypeError(f"T must be >= 0 s and ROLL_DEG within +-180, got {text!r}")
+    return at_s, math.radians(roll_deg)
+
+
 def parse_noise(text: str) -> tuple[float, float, float, float]:
     """A scale of NOISE_UNIT ('1.0' = 3 mm, 0.03 m/s, 0.2 deg, 0.5 deg/s) or four stds
     'pos,vel,att,rate' in m, m/s, rad, rad/s."""
@@ -167,6 +181,10 @@ def add_sim_arguments(parser: argparse.ArgumentParser) -> None:
     v.add_argument("--noise", type=parse_noise, default=(0.0, 0.0, 0.0, 0.0), metavar="SCALE|P,V,A,R",
                    help="sensor noise: a scale (1.0 = 3 mm, 0.03 m/s, 0.2 deg, 0.5 deg/s std) or four stds "
                         "in m, m/s, rad, rad/s (default 0)")
+    v.add_argument("--estimate-fault", type=parse_estimate_fault, default=None, metavar="T:ROLL_DEG",
+                   help="from sim time T s on, report an attitude ROLL_DEG of roll off the true one while the "
+                        "vehicle flies level (telemetry and flight log only), as PX4 SITL's estimator was seen "
+                        "to fail: for testing a client's estimate checks (default off)")
     v.add_argument("--home", type=parse_home, default=None, metavar="LAT,LON[,ALT]",
                    help="geodetic home of the NED origin (GPS, GLOBAL_POSITION_INT, HOME_POSITION; "
                         "default PX4 SITL's 47.397742,8.545594,488)")
@@ -249,6 +267,7 @@ def config_from_args(args: argparse.Namespace):
         speed=float(getattr(args, "speed", 1.0)), lockstep=bool(getattr(args, "lockstep", False)),
         duration_s=getattr(args, "duration", None), signing=signing, personality=personality,
         arming_delay_s=3.0 if arming_delay is None else float(arming_delay),
+        estimate_fault=getattr(args, "estimate_fault", None),
         **_home_fields(getattr(args, "home", None)),
     )
 

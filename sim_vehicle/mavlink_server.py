@@ -54,6 +54,7 @@ from __future__ import annotations
 
 import asyncio
 import collections
+import dataclasses
 import logging
 import math
 import time
@@ -435,6 +436,10 @@ class SimServer(MissionProtocol, CommandProtocol):
         est = v.measure()
         self._est = est
         self.personality.step(est)
+        fault = self.config.estimate_fault
+        if fault is not None and t >= fault[0]:
+            # reported, not flown: the vehicle's own loops keep the true estimate (config docstring)
+            est = dataclasses.replace(est, roll_rad=est.roll_rad + fault[1])
         if telemetry and self.links:
             self._send_streams(t, est)
         self._mission_tick(t)

@@ -65,6 +65,10 @@ class SimServerConfig:
     kept and served from over the log protocol, with the logs of earlier runs (None: in memory,
     this run's only); flight_log_cap_bytes: at most this much in memory in all, or per log file
     (0: no flight logs are recorded).
+    estimate_fault: (at_s, roll_rad): from sim time at_s on, the attitude the vehicle reports
+    (telemetry and flight log) is off by roll_rad of roll while the vehicle flies level on its true
+    state, as PX4 SITL's estimator was seen to fail after many flights of one boot (a -45 deg roll
+    estimate on a level vehicle); for testing a client's estimate checks (None: off).
     ardupilot_stream_rate_hz: ArduPilot only: the SRn_ stream groups' rate from boot on every link
     (Hz, 0..50; 4 = MAVProxy's streamrate, what ArduPilot SITL users see; 0 = ArduCopter's
     compiled defaults: nothing until asked).
@@ -119,6 +123,7 @@ class SimServerConfig:
     battery: BatteryParams | None = None
     flight_log_dir: str | None = None
     flight_log_cap_bytes: int = DEFAULT_CAP_BYTES
+    estimate_fault: tuple[float, float] | None = None
 
     @property
     def battery_params(self) -> BatteryParams:
@@ -126,6 +131,10 @@ class SimServerConfig:
         return self.battery if self.battery is not None else BatteryParams.for_mass(self.vehicle.mass_kg)
 
     def __post_init__(self) -> None:
+        f = self.estimate_fault
+        if f is not None and not (len(f) == 2 and all(isinstance(x, (int, float)) and math.isfinite(x) for x in f)
+                                  and f[0] >= 0 and abs(f[1]) <= math.pi):
+            raise ValueError(f"estimate_fault must be (at_s >= 0, roll_rad within +-pi), got {f!r}")
         r = self.ardupilot_stream_rate_hz
         if not (isinstance(r, (int, float)) and not isinstance(r, bool) and math.isfinite(r) and 0 <= r <= 50):
             raise ValueError(f"ardupilot_stream_rate_hz must be in [0, 50] Hz, got {r!r}")

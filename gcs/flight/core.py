@@ -33,6 +33,7 @@ from gcs.control_log import ControlLog
 from gcs.flight.actions import FlightActions
 from gcs.flight.board import Board
 from gcs.flight.controller_info import boundary_layers, gains_table
+from gcs.flight.estimate_check import EstimateCheck
 from gcs.flight.options import FlightOptions
 from gcs.flight.payload import PAYLOAD_PARAM, PayloadCursor, max_payload_g
 from gcs.flight.period import ControlPeriod
@@ -66,6 +67,9 @@ ECHO_WINDOW, ECHO_TOLERANCE, ECHO_LEARN, ECHO_MISS_WINDOW, ECHO_MISSES = 64, 1e-
 # a 0.6 s stall stopped the flight when it hit inside a period and was survived between two.)
 STALL_SHARE_OF_FAILSAFE = 1.5
 MAX_SAMPLE_DT_S = 0.1  # the laws integrate at most this much time between two samples
+# the estimate is checked against the thrust only this high above the take-off point (m): lower,
+# the ground's reaction and ground effect are not in the check's model
+ESTIMATE_CHECK_MIN_H_M = 0.15
 _NAN = math.nan
 
 
@@ -174,6 +178,8 @@ class FlightCore(FlightActions):
         self._last_sample = None  # the sample the last computed setpoint answered
         self._last_sp: Setpoint | None = None  # ... and that setpoint (re-sent until a new sample)
         self._last_boot_ms: int | None = None
+        # the estimate against itself and the thrust we command (one per flight: see _set_phase)
+        self.estimate_check = EstimateCheck(model.mass_kg)
         self.held_periods = 0  # periods that re-sent the last setpoint for want of a new sample
         self._seen_armed = False  # a HEARTBEAT said armed since control began
         self._stalls_seen = 0  # the driver's survived stalls already answered by a drain window
@@ -304,6 +310,7 @@ class FlightCore(FlightActions):
             self._last_sample = self._last_sp = None  # nothing from an earlier flight is re-sent
             self._last_boot_ms = None
             self._seen_armed = False
+            self.estimate_check = EstimateCheck(self.model.mass_kg)
         self.phase = phase
         self.changed.set()
         self.board.phase(phase, phase in CONTROLLED, self.airborne)
@@ -408,6 +415,8 @@ class FlightCore(FlightActions):
         """A new sample under control: the reference of the phase, the cascade, the setpoint out."""
         st = fill_state(self._st, sample, self.ground_z_m)
         dt = self._sample_dt(sample)
+        if not self._estimate_consistent(sample, st):
+            return
         ph = self.phase
         if ph is Phase.TAKEOFF or ph is Phase.TRANSITION:
             if self._seg_t0 is None:
@@ -457,6 +466,26 @@ class FlightCore(FlightActions):
             rec.append(t, ref, st, sp, self.board.payload_g)
         run = self.run
         self.board.publish(t, ref, st, sp, None if run is None or run.t0 is None else t - run.t0 + run.offset_s)
+
+    def _estimate_consistent(self, sample, st: StateEstimate) -> bool:
+        """Check the estimate against its own velocity and the thrust sent since the last sample
+        (gcs.flight.estimate_check); False (control stopped, LAND) when the vehicle cannot be
+        doing what its estimate says. Not near the ground: its reaction force is not in the model."""
+        check = self.estimate_check
+        last = self._last_sp
+        if last is None or -st.z_m < ESTIMATE_CHECK_MIN_H_M:
+            check.reset()
+            return True
+        finding = check.update(sample.time_boot_ms * 1e-3, (sample.x, sample.y, sample.z),
+                               (sample.vx, sample.vy, sample.vz), sample.roll, sample.pitch, sample.yaw,
+                               last.thrust_n)
+        if finding is None:
+            return True
+        if finding.kind == "jump":
+            self._event("warning", f"estimate: {finding.text}")
+            return True
+        self._fail_control(f"vehicle estimate inconsistent: {finding.text}")
+        return False
 
     SPOOL_FROM, SPOOL_RAMP_S = 0.8, 4.0  # x the nominal hover thrust, and the ramp to the ceiling (s)
 

@@ -85,6 +85,8 @@ def result_from_core(core: FlightCore, scenario: Scenario, model: NominalModel, 
     metrics = compute_flight_metrics(columns, flown)
     # the hand-over to the vehicle's own LAND (judged: PX4 starts it from the measured acceleration)
     metrics["landing"] = {"climb_m": core.land_climb_m, "descent_m_s": core.land_descent_m_s}
+    # the vehicle's estimate against its own velocity and our thrust (gcs.flight.estimate_check)
+    metrics["estimate"] = core.estimate_check.summary()
     if core.crashed:
         outcome = "crashed"
     elif diverged:
