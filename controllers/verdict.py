@@ -66,9 +66,11 @@ class QualityLimits:
     require_settled                    a scenario step event must settle (2 % band) in its window.
     land_climb_m                       climb after LAND was requested (m; ``landing.climb_m``): PX4
                                        starts its descent from the measured acceleration.
-    estimate_jump_m                    the vehicle's position estimate moved beyond its own
-                                       velocity's integral over 1 s (m; ``estimate.max_jump_m``):
-                                       an estimator reset or fault the error metrics cannot see.
+    estimate_jump_m, estimate_jump_h_m the vehicle's height / horizontal position estimate moved
+                                       beyond its own velocity's integral over 1 s (m;
+                                       ``estimate.max_jump_m`` / ``max_jump_h_m``): an estimator
+                                       reset or fault the error metrics cannot see (a GPS-aided
+                                       horizontal estimate is corrected by tens of cm: 1 m).
     """
 
     altitude_rms_m: float | None = 0.010
@@ -83,6 +85,7 @@ class QualityLimits:
     require_settled: bool = True
     land_climb_m: float | None = 0.10
     estimate_jump_m: float | None = 0.25
+    estimate_jump_h_m: float | None = 1.0
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
@@ -159,6 +162,7 @@ _CHECKS: tuple[tuple[tuple[str, ...], str, str, float], ...] = (
     (("oscillation", "yaw_amplitude_deg"), "yaw_cycle_deg", "deg", 1.0),
     (("landing", "climb_m"), "land_climb_m", "m", 1.0),
     (("estimate", "max_jump_m"), "estimate_jump_m", "m", 1.0),
+    (("estimate", "max_jump_h_m"), "estimate_jump_h_m", "m", 1.0),
 )
 
 _NAMES = {
@@ -167,7 +171,7 @@ _NAMES = {
     "yaw_max_deg": "yaw max |e|", "yaw_overshoot_pct": "yaw overshoot",
     "thrust_saturation_duty": "thrust saturated", "thrust_cycle_norm": "thrust limit cycle",
     "yaw_cycle_deg": "yaw limit cycle", "land_climb_m": "climb after LAND",
-    "estimate_jump_m": "position estimate jump",
+    "estimate_jump_m": "height estimate jump", "estimate_jump_h_m": "horizontal position estimate jump",
 }
 
 

@@ -80,13 +80,22 @@ def test_a_tilted_estimate_on_a_vehicle_that_does_not_accelerate_is_caught():
     assert check.max_dynamics_ratio > 2.0
 
 
-def test_a_position_jump_is_reported_once_and_judged_not_failed():
+def test_a_height_jump_is_reported_once_and_judged_not_failed():
     check = EstimateCheck(M)
     found = feed(check, 400, thrust_n=M * G, jump_at=1.5, jump=(0.0, 0.0, 0.47))  # PX4 SITL: 0.47 m drop
-    assert [f.kind for f in found] == ["jump"]
+    assert [f.kind for f in found] == ["jump"] and "height" in found[0].text
     assert check.jumps == 1 and 0.45 < check.max_jump_m < 0.5
     s = check.summary()
     assert s["jumps"] == 1 and s["samples"] == 400
+
+
+def test_gps_sized_horizontal_corrections_pass_and_a_large_one_is_a_jump():
+    # PX4 SITL SIH's GPS-aided horizontal estimate is corrected by 0.25-0.5 m within 1 s in every flight
+    check = EstimateCheck(M)
+    assert feed(check, 400, thrust_n=M * G, jump_at=1.5, jump=(0.3, 0.4, 0.0)) == []
+    assert 0.45 < check.max_jump_h_m < 0.55 and check.max_jump_m < 0.01
+    found = feed(EstimateCheck(M), 400, thrust_n=M * G, jump_at=1.5, jump=(1.2, 0.0, 0.0))
+    assert [f.kind for f in found] == ["jump"] and "horizontal" in found[0].text
 
 
 def test_gaps_nan_and_repeated_samples_restart_or_are_ignored():

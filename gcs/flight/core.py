@@ -484,7 +484,7 @@ class FlightCore(FlightActions):
         if finding.kind == "jump":
             self._event("warning", f"estimate: {finding.text}")
             return True
-        self._fail_control(f"vehicle estimate inconsistent: {finding.text}")
+        self._fail_control(f"vehicle estimate inconsistent with the thrust: {finding.text}")
         return False
 
     SPOOL_FROM, SPOOL_RAMP_S = 0.8, 4.0  # x the nominal hover thrust, and the ramp to the ceiling (s)

@@ -9,9 +9,9 @@ height estimate that dropped 0.47 m within 0.26 s while its own vertical velocit
 Two checks, over a sliding window of the vehicle's own clock:
 
 - **kinematics**: the position must move as the estimate's own velocity says. ``|dp - int v dt|``
-  over the window beyond ``jump_m`` is a jump of the estimate (an estimator reset, a fault). The
-  flight is judged (``estimate.max_jump_m``), not stopped: the law sees a false error step and
-  recovers.
+  over the window beyond ``jump_m`` (height) or ``jump_h_m`` (horizontal) is a jump of the estimate
+  (an estimator reset, a fault). The flight is judged (``estimate.max_jump_m``, ``max_jump_h_m``),
+  not stopped: the law sees a false error step and recovers.
 - **dynamics**: the velocity must change as the commanded thrust along the estimated attitude
   says. Over the window, ``dv = k F + g T e_z`` with ``F = int R(q) (0, 0, -T/m) dt`` (the
   thrust's own velocity change for the nominal mass m) and ``k`` the thrust's effectiveness, unknown
@@ -40,8 +40,9 @@ _G = 9.80665
 
 @dataclass(frozen=True, slots=True)
 class EstimateCheckLimits:
-    """window_s: the span each check looks back over (s); jump_m: position moved beyond its
-    integrated velocity (m); k_min, k_max: the thrust effectiveness allowed (true over nominal
+    """window_s: the span each check looks back over (s); jump_m, jump_h_m: height and horizontal
+    position moved beyond their velocity's integral (m; a GPS-aided horizontal estimate is
+    corrected in position by tens of cm: PX4 SITL SIH 0.25-0.5 m within 1 s in every flight); k_min, k_max: the thrust effectiveness allowed (true over nominal
     thrust-to-mass: 0.55 is a vehicle 1.8x heavier than the controller believes, e.g. the 69 g
     Mambo with 55 g on board; 1.4 one 30 % lighter, or a thrust scale 40 % low. A wider range hides
     more: a zero-thrust estimate that does not fall is caught after (1 - 0.7 / k_max) of the window);
@@ -51,13 +52,14 @@ class EstimateCheckLimits:
 
     window_s: float = 1.0
     jump_m: float = 0.25
+    jump_h_m: float = 1.0
     k_min: float = 0.55
     k_max: float = 1.4
     accel_margin_m_s2: float = 0.3 * _G
     max_gap_s: float = 0.25
 
     def __post_init__(self) -> None:
-        for name in ("window_s", "jump_m", "k_min", "k_max", "accel_margin_m_s2", "max_gap_s"):
+        for name in ("window_s", "jump_m", "jump_h_m", "k_min", "k_max", "accel_margin_m_s2", "max_gap_s"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
@@ -88,7 +90,8 @@ class EstimateCheck:
         # thrust's velocity change int R(q) (0, 0, -T/m) dt)
         self._hist: collections.deque = collections.deque()
         self._last: tuple | None = None
-        self.max_jump_m = 0.0
+        self.max_jump_m = 0.0  # height
+        self.max_jump_h_m = 0.0  # horizontal
         self.jumps = 0
         self._in_jump = False
         self.max_dynamics_ratio = 0.0  # discrepancy over its tolerance, the worst seen (1 = at the limit)
@@ -151,19 +154,28 @@ class EstimateCheck:
         if span < 0.5 * lim.window_s:
             return None
         finding = None
-        # kinematics: displacement against the integrated velocity
-        jump = math.sqrt(sum((entry[1 + i] - first[1 + i] - (entry[7 + i] - first[7 + i])) ** 2 for i in range(3)))
-        if jump > self.max_jump_m:
-            self.max_jump_m = jump
-        if jump > lim.jump_m:
+        # kinematics: displacement against the integrated velocity, vertical and horizontal apart
+        # (a GPS-aided horizontal estimate is corrected in position by tens of cm: PX4 SITL SIH
+        # 0.25-0.5 m within 1 s in every flight; the height is not)
+        d = [entry[1 + i] - first[1 + i] - (entry[7 + i] - first[7 + i]) for i in range(3)]
+        jump_v = abs(d[2])
+        jump_h = math.sqrt(d[0] * d[0] + d[1] * d[1])
+        if jump_v > self.max_jump_m:
+            self.max_jump_m = jump_v
+        if jump_h > self.max_jump_h_m:
+            self.max_jump_h_m = jump_h
+        over = jump_v > lim.jump_m or jump_h > lim.jump_h_m
+        if over:
             if not self._in_jump:
                 self._in_jump = True
                 self.jumps += 1
+                axis, size, allowed = (("height", jump_v, lim.jump_m) if jump_v / lim.jump_m >= jump_h / lim.jump_h_m
+                                       else ("horizontal position", jump_h, lim.jump_h_m))
                 finding = EstimateFinding(
-                    "jump", jump, lim.jump_m,
-                    f"the position estimate moved {jump:.2f} m more than its own velocity says over "
+                    "jump", size, allowed,
+                    f"the {axis} estimate moved {size:.2f} m more than its own velocity says over "
                     f"{span:.1f} s (an estimator reset or fault)")
-        elif jump < 0.5 * lim.jump_m:
+        elif jump_v < 0.5 * lim.jump_m and jump_h < 0.5 * lim.jump_h_m:
             self._in_jump = False
         # dynamics: velocity change against the thrust along the estimated attitude, for the best
         # effectiveness k in [k_min, k_max] (least squares: k = (dv - g T e_z) . F / |F|^2)
@@ -182,7 +194,8 @@ class EstimateCheck:
             pred = (k * fv[0], k * fv[1], k * fv[2] + _G * span)
             finding = EstimateFinding(
                 "dynamics", miss, tol,
-                f"the estimate does not move as the commanded thrust must move the vehicle: over {span:.1f} s "
+                f"the estimate does not move as the commanded thrust must move the vehicle (a failed estimator, "
+                f"or a vehicle not flying our thrust): over {span:.1f} s "
                 f"its velocity changed by ({dv[0]:+.1f}, {dv[1]:+.1f}, {dv[2]:+.1f}) m/s NED, the thrust along "
                 f"its attitude makes ({pred[0]:+.1f}, {pred[1]:+.1f}, {pred[2]:+.1f}) m/s at best (thrust "
                 f"effectiveness {k:.2f} of nominal; {miss:.1f} m/s apart, {tol:.1f} allowed)")
@@ -190,5 +203,5 @@ class EstimateCheck:
 
     def summary(self) -> dict:
         """The ``estimate`` block of a flight's metrics."""
-        return {"max_jump_m": self.max_jump_m, "jumps": self.jumps,
+        return {"max_jump_m": self.max_jump_m, "max_jump_h_m": self.max_jump_h_m, "jumps": self.jumps,
                 "max_dynamics_ratio": self.max_dynamics_ratio, "samples": self.samples}
