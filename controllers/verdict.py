@@ -71,6 +71,8 @@ class QualityLimits:
                                        ``estimate.max_jump_m`` / ``max_jump_h_m``): an estimator
                                        reset or fault the error metrics cannot see (a GPS-aided
                                        horizontal estimate is corrected by tens of cm: 1 m).
+    takeoff_overshoot_m                how far the take-off climb before an air-start scenario
+                                       went past its final height (m; ``takeoff.overshoot_m``).
     """
 
     altitude_rms_m: float | None = 0.010
@@ -86,6 +88,7 @@ class QualityLimits:
     land_climb_m: float | None = 0.10
     estimate_jump_m: float | None = 0.25
     estimate_jump_h_m: float | None = 1.0
+    takeoff_overshoot_m: float | None = 0.05
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
@@ -163,6 +166,7 @@ _CHECKS: tuple[tuple[tuple[str, ...], str, str, float], ...] = (
     (("landing", "climb_m"), "land_climb_m", "m", 1.0),
     (("estimate", "max_jump_m"), "estimate_jump_m", "m", 1.0),
     (("estimate", "max_jump_h_m"), "estimate_jump_h_m", "m", 1.0),
+    (("takeoff", "overshoot_m"), "takeoff_overshoot_m", "m", 1.0),
 )
 
 _NAMES = {
@@ -172,6 +176,7 @@ _NAMES = {
     "thrust_saturation_duty": "thrust saturated", "thrust_cycle_norm": "thrust limit cycle",
     "yaw_cycle_deg": "yaw limit cycle", "land_climb_m": "climb after LAND",
     "estimate_jump_m": "height estimate jump", "estimate_jump_h_m": "horizontal position estimate jump",
+    "takeoff_overshoot_m": "take-off overshoot",
 }
 
 

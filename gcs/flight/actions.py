@@ -306,6 +306,11 @@ class FlightActions:
             announce()
         self.cascade.reset()
         if scenario.start == "air":
+            if self.profile.spools_up_when_landed:
+                # the climb's law starts with the vehicle free, as a ground start's scenario does: started
+                # at arming it wound up against ArduCopter's spool-up and overshot the 1 m climb by 0.69 m
+                await self._spool_up()
+                self.cascade.reset()
             climb = takeoff_scenario(scenario)
 
             def then(t: float) -> None:

@@ -192,6 +192,9 @@ class FlightCore(FlightActions):
         self._land_h0: float | None = None
         self.land_climb_m: float | None = None
         self.land_descent_m_s: float | None = None  # climb rate (down +) when LAND was requested
+        # the take-off climb (m above the take-off point): its final reference and the highest seen
+        self.takeoff_target_m: float | None = None
+        self.takeoff_peak_m: float | None = None
         self._armed_by_us = False  # our arm was accepted (and no disarm seen since)
         # Another controller (issue 11): the thrusts we sent lately, against the autopilot's
         # ATTITUDE_TARGET echo of the thrust it follows (PX4 and the emulator echo it exactly).
@@ -418,6 +421,10 @@ class FlightCore(FlightActions):
         if not self._estimate_consistent(sample, st):
             return
         ph = self.phase
+        if ph is Phase.TAKEOFF:
+            h = -st.z_m
+            if self.takeoff_peak_m is None or h > self.takeoff_peak_m:
+                self.takeoff_peak_m = h
         if ph is Phase.TAKEOFF or ph is Phase.TRANSITION:
             if self._seg_t0 is None:
                 self._seg_t0 = t  # a segment's time starts at its first period
@@ -487,18 +494,27 @@ class FlightCore(FlightActions):
         self._fail_control(f"vehicle estimate inconsistent with the thrust: {finding.text}")
         return False
 
-    SPOOL_FROM, SPOOL_RAMP_S = 0.8, 4.0  # x the nominal hover thrust, and the ramp to the ceiling (s)
+    # The spool-up ramp, x the nominal hover thrust: from SPOOL_FROM to SPOOL_KNEE in SPOOL_KNEE_S,
+    # then SPOOL_SLOPE_PER_S up to the thrust ceiling. ArduPilot holds a landed vehicle while it
+    # spools (mode_guided.cpp) and lets go 2.5-4 s after arming: a ramp that had reached the 0.9
+    # ceiling (2.3x hover) by then shot ArduCopter SITL up at 3.6 m/s and 0.69 m past its 1 m take-off.
+    # Slow above hover, it lets go near the thrust that hovers; a vehicle heavier than nominal (its
+    # payload unknown) lifts further up the ramp (30 g on the Mambo: 1.43x, 3.2 s).
+    SPOOL_FROM, SPOOL_KNEE, SPOOL_KNEE_S, SPOOL_SLOPE_PER_S = 0.8, 1.1, 1.5, 0.2
 
     def _spool_period(self, t: float, sample) -> None:
-        """Level setpoints, thrust ramping from 0.8 x the nominal hover thrust up to the thrust
-        ceiling: positive thrust makes the autopilot spool up and declare itself flying (and a
-        vehicle heavier than nominal, with its unknown payload, lifts somewhere on the way); the law
-        has not started."""
+        """Level setpoints, thrust ramping up from 0.8 x the nominal hover thrust (fast to 1.1 x,
+        then slowly, up to the thrust ceiling): positive thrust makes the autopilot spool up and
+        declare itself flying, and a vehicle heavier than nominal lifts somewhere on the way; the
+        law has not started."""
         if self._spool_t0 is None:
             self._spool_t0 = t
-        k = min(1.0, (t - self._spool_t0) / self.SPOOL_RAMP_S)
-        start = self.model.hover_thrust_norm * self.SPOOL_FROM
-        thrust = start + (self.cascade.gains.thrust_ceiling_norm - start) * k
+        ts = t - self._spool_t0
+        if ts < self.SPOOL_KNEE_S:
+            share = self.SPOOL_FROM + (self.SPOOL_KNEE - self.SPOOL_FROM) * ts / self.SPOOL_KNEE_S
+        else:
+            share = self.SPOOL_KNEE + self.SPOOL_SLOPE_PER_S * (ts - self.SPOOL_KNEE_S)
+        thrust = min(self.cascade.gains.thrust_ceiling_norm, self.model.hover_thrust_norm * share)
         yaw = sample.yaw if sample is not None else 0.0
         send_setpoint(self.session, self.mode, Setpoint(self.mode, thrust * self.model.max_thrust_n, thrust,
                                                         0.0, 0.0, yaw, 0.0), profile=self.profile)
@@ -538,6 +554,11 @@ class FlightCore(FlightActions):
 
     def _start_segment(self, refs: ReferenceTrajectory, duration_s: float, phase: Phase,
                        then: Callable[[float], None] | None) -> None:
+        if phase is Phase.TAKEOFF:
+            # the climb's overshoot is judged (metrics "takeoff"): an air-start scenario's metrics
+            # begin after it, and ArduCopter's spool-up once made it 0.69 m on a 1 m climb
+            self.takeoff_target_m = refs.sample(duration_s).h.pos
+            self.takeoff_peak_m = None
         self._seg_refs = refs
         self._seg_t0 = None  # set by the segment's first period
         self._seg_duration = duration_s

@@ -87,6 +87,10 @@ def result_from_core(core: FlightCore, scenario: Scenario, model: NominalModel, 
     metrics["landing"] = {"climb_m": core.land_climb_m, "descent_m_s": core.land_descent_m_s}
     # the vehicle's estimate against its own velocity and our thrust (gcs.flight.estimate_check)
     metrics["estimate"] = core.estimate_check.summary()
+    # the take-off climb before an air-start scenario (its metrics begin after it)
+    peak, target = core.takeoff_peak_m, core.takeoff_target_m
+    metrics["takeoff"] = {"target_m": target, "peak_m": peak,
+                          "overshoot_m": None if peak is None or target is None else max(0.0, peak - target)}
     if core.crashed:
         outcome = "crashed"
     elif diverged:

@@ -215,6 +215,7 @@ class ArduPilotPersonality(Personality):
         self.yaw_params = ArduPilotYawParams()
         self.spool_time_s = 0.5  # MOT_SPOOL_TIME (s)
         self._spool = 0.0  # 0 shut down .. 1 ground idle .. 2 throttle unlimited (ramps over spool_time_s each)
+        self._armed_for_s = 0.0  # sim time since arming, up to ARMING_DELAY_S
         if self.strict:
             vehicle.yaw_tracking = ArduPilotYaw(self.yaw_params)
         # battery failsafe (AP_BattMonitor): BATT_LOW_VOLT (ArduPilot's 10.5 V default is 3.5 V per
@@ -731,12 +732,22 @@ class ArduPilotPersonality(Personality):
         g.target = PositionTarget(vx_m_s=0.0, vy_m_s=0.0, vz_m_s=0.0, yaw_rad=yaw)
         self.event(Severity.NOTICE, "Guided: no velocity target for GUID_TIMEOUT, stopping")
 
+    # ArduCopter keeps the motors shut down for ARMING_DELAY_SEC after arming (config.h, motors.cpp:
+    # ap.in_arming_delay; THROW mode aside): with MOT_SPOOL_TIME twice, ArduCopter SITL lifts off
+    # 2.55-2.57 s after arming whatever thrust is commanded
+    ARMING_DELAY_S = 2.0
+
     def _advance_spool(self, armed: bool, wants_thrust: bool) -> None:
         """AP_MotorsMulticopter's spool states (strict mode), one control period: shut down
-        while disarmed; arming spools to ground idle over MOT_SPOOL_TIME; on the ground a
-        positive thrust spools on to THROTTLE_UNLIMITED over MOT_SPOOL_TIME; airborne stays
-        unlimited; landed without thrust spools back down."""
+        while disarmed and for ARMING_DELAY_S after arming; then arming spools to ground idle
+        over MOT_SPOOL_TIME; on the ground a positive thrust spools on to THROTTLE_UNLIMITED over
+        MOT_SPOOL_TIME; airborne stays unlimited; landed without thrust spools back down."""
         if not armed:
+            self._spool = 0.0
+            self._armed_for_s = 0.0
+            return
+        if self.strict and self._armed_for_s < self.ARMING_DELAY_S:
+            self._armed_for_s += self.dt_s
             self._spool = 0.0
             return
         step = self.dt_s / self.spool_time_s
