@@ -1,9 +1,11 @@
-"""The campaign's metrics stay those of the pure-Python implementation (issue 14).
+"""The campaign's metrics stay those of the earlier implementations (issue 14).
 
-tests/fixtures/campaign_baseline/campaign_rows.json holds the rows of a fixed sample of campaign
-tasks (paper matrix and evidence, robustness sweeps, noisy Monte Carlo draws) computed by the
-implementation before the compiled core; every numeric metric of every row must agree within
-1e-6 relative, every other column exactly.
+tests/fixtures/campaign_baseline/ holds the rows of a fixed sample of campaign tasks (paper matrix
+and evidence, robustness sweeps, noisy Monte Carlo draws) computed by two earlier implementations:
+campaign_rows.json by the pure-Python core (before the compiled kernels), campaign_rows_main.json
+by the compiled kernels stepped once per control period from Python (before the closed loop ran
+in one kernel call). Every numeric metric of every row must agree with both within 1e-6
+relative, every other column exactly.
 """
 
 import json
@@ -18,16 +20,18 @@ from make import sample_tasks  # noqa: E402
 
 from gcs.campaign.tasks import run_task  # noqa: E402
 
-FIXTURE = pathlib.Path(__file__).parent / "fixtures" / "campaign_baseline" / "campaign_rows.json"
+FIXTURES = pathlib.Path(__file__).parent / "fixtures" / "campaign_baseline"
 REL = 1e-6
 ABS = 1e-12  # for metrics that are exactly 0 (or ~1e-15 round-off) in the fixture
 
-BASELINE = json.loads(FIXTURE.read_text())
+BASELINE = json.loads((FIXTURES / "campaign_rows.json").read_text())  # pure-Python core
+MAIN = json.loads((FIXTURES / "campaign_rows_main.json").read_text())  # per-period kernels (9b9ed59)
 TASKS = sample_tasks()
 
 
-def test_the_sample_is_the_fixtures():
-    assert [t.task_id for _, t in TASKS] == [r["task_id"] for r in BASELINE]
+@pytest.mark.parametrize("fixture", [BASELINE, MAIN], ids=["pure-python", "per-period"])
+def test_the_sample_is_the_fixtures(fixture):
+    assert [t.task_id for _, t in TASKS] == [r["task_id"] for r in fixture]
 
 
 def _mismatches(got: dict, want: dict) -> list:
@@ -42,9 +46,9 @@ def _mismatches(got: dict, want: dict) -> list:
     return bad
 
 
-# a sample of a sample: every 3rd (the whole set runs in ~30 s; keep the suite quick)
-@pytest.mark.parametrize("i", range(0, len(BASELINE), 3), ids=lambda i: BASELINE[i]["task_id"])
+@pytest.mark.parametrize("i", range(len(BASELINE)), ids=lambda i: BASELINE[i]["task_id"])
 def test_campaign_row_equals_the_baseline(i):
     _, task = TASKS[i]
     got = run_task(task).row
     assert _mismatches(got, BASELINE[i]["row"]) == []
+    assert _mismatches(got, MAIN[i]["row"]) == []
