@@ -39,7 +39,7 @@ from controllers.types import StateEstimate
 from sim_vehicle.params import VehicleParams
 
 __all__ = ["RigidBody", "CRASH_SPEED_M_S", "CRASH_TILT_RAD", "rigid_body_step", "rigid_body_step_batch",
-           "rigid_body_advance", "S_LEN", "K_LEN"]
+           "rigid_body_advance", "truth_vector", "S_LEN", "K_LEN"]
 
 CRASH_SPEED_M_S = 2.0  # touchdown faster than this (m/s, any direction) is a crash
 CRASH_TILT_RAD = math.radians(60.0)  # touchdown tilted more than this is a crash
@@ -307,6 +307,34 @@ def rigid_body_step_batch(s, k, dt, cmd):
         rigid_body_step(s[i], k[i], dt, cmd[i, 0], cmd[i, 1], cmd[i, 2], cmd[i, 3])
 
 
+@kernel("void(float64[::1], float64[::1])")
+def truth_vector(s, out):
+    """The true state of ``s`` as a StateEstimate's 12 fields in order (``out``: x, y, z (m, NED),
+    vx, vy, vz (m/s), roll, pitch, yaw (rad, ZYX), p, q, r (rad/s)): RigidBody.fill_state, and
+    what the compiled closed loop samples each control period."""
+    qw = s[S_QW]
+    qx = s[S_QX]
+    qy = s[S_QY]
+    qz = s[S_QZ]
+    sp = 2.0 * (qw * qy - qz * qx)
+    if sp > 1.0:
+        sp = 1.0
+    elif sp < -1.0:
+        sp = -1.0
+    out[0] = s[S_X]
+    out[1] = s[S_Y]
+    out[2] = s[S_Z]
+    out[3] = s[S_VX]
+    out[4] = s[S_VY]
+    out[5] = s[S_VZ]
+    out[6] = math.atan2(2.0 * (qw * qx + qy * qz), 1.0 - 2.0 * (qx * qx + qy * qy))
+    out[7] = math.asin(sp)
+    out[8] = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+    out[9] = s[S_P]
+    out[10] = s[S_Q]
+    out[11] = s[S_R]
+
+
 def set_step_constants(k, dt: float, tau_s: float) -> None:
     """Write the rotor-lag discretisation and the RK4 stage sizes for a step of ``dt`` s into one
     vehicle's constants array ``k`` (a K_LEN vector, or a row of a batch)."""
@@ -338,7 +366,7 @@ class RigidBody:
     """
 
     __slots__ = ("params", "_yaw_fx", "_s", "_k", "_payload", "_mass", "_jxx", "_jyy", "_jzz", "_tau",
-                 "_lag_dt", "_kstep")
+                 "_lag_dt", "_kstep", "_tv")
 
     def __init__(self, params: VehicleParams = VehicleParams.mambo(), payload_kg: float = 0.0,
                  payload_yaw_effects: bool = True) -> None:
@@ -356,6 +384,7 @@ class RigidBody:
         self._tau = params.motor_tau_s
         self._lag_dt = -1.0
         self._kstep = rigid_body_step
+        self._tv = np.zeros(12)  # fill_state's buffer (truth_vector)
         self.payload_yaw_effects = payload_yaw_effects
         self._payload = 0.0
         self._set_mass(0.0)
@@ -472,6 +501,16 @@ class RigidBody:
         k[K_YBIAS] = payload_kg * prm.payload_yaw_bias_nm_per_kg
         k[K_YRIPPLE] = payload_kg * prm.payload_yaw_ripple_nm_per_kg
         k[K_KD] = prm.linear_drag_n_per_m_s * inv_mass  # drag per unit mass (1/s)
+
+    def constants_with_payload(self, payload_kg: float) -> np.ndarray:
+        """A copy of the constants array as it would be with ``payload_kg`` on board (the same
+        validation as setting ``payload_kg``); this body is left as it was. The compiled closed
+        loop applies a scenario's payload changes by copying such rows in."""
+        old = self._payload
+        self.payload_kg = payload_kg
+        out = self._k.copy()
+        self._set_mass(old)
+        return out
 
     @property
     def payload_kg(self) -> float:
@@ -603,25 +642,12 @@ class RigidBody:
         )
 
     def fill_state(self, out: StateEstimate) -> StateEstimate:
-        """Write the true state into ``out`` (no allocation on the hot path) and return it."""
-        x, y, z, vx, vy, vz, qw, qx, qy, qz, p, q, r = self._s[:S_R + 1].tolist()
-        sp = 2.0 * (qw * qy - qz * qx)
-        if sp > 1.0:
-            sp = 1.0
-        elif sp < -1.0:
-            sp = -1.0
-        out.x_m = x
-        out.y_m = y
-        out.z_m = z
-        out.vx_m_s = vx
-        out.vy_m_s = vy
-        out.vz_m_s = vz
-        out.roll_rad = math.atan2(2.0 * (qw * qx + qy * qz), 1.0 - 2.0 * (qx * qx + qy * qy))
-        out.pitch_rad = math.asin(sp)
-        out.yaw_rad = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
-        out.p_rad_s = p
-        out.q_rad_s = q
-        out.r_rad_s = r
+        """Write the true state into ``out`` (no allocation on the hot path) and return it
+        (kernel ``truth_vector``, the same conversion the compiled closed loop makes)."""
+        tv = self._tv
+        truth_vector(self._s, tv)
+        (out.x_m, out.y_m, out.z_m, out.vx_m_s, out.vy_m_s, out.vz_m_s, out.roll_rad, out.pitch_rad, out.yaw_rad,
+         out.p_rad_s, out.q_rad_s, out.r_rad_s) = tv.tolist()
         return out
 
     def state(self) -> StateEstimate:
