@@ -14,13 +14,28 @@ import math
 import random
 from collections import deque
 
+import numpy as np
+
+from controllers.jit import kernel
 from controllers.types import StateEstimate
 from sim_vehicle.params import NoiseConfig
 
-__all__ = ["Sensors"]
+__all__ = ["Sensors", "noisy_yaw"]
 
 _PI = math.pi
 _TWO_PI = 2.0 * math.pi
+
+
+@kernel("float64(float64, float64)")
+def noisy_yaw(yaw, noise):
+    """A yaw (rad) plus its noise, kept in (-pi, pi] like the truth: the one wrap of both the
+    per-period sample and the compiled closed loop."""
+    y = yaw + noise
+    if y > _PI:
+        y -= _TWO_PI
+    elif y <= -_PI:
+        y += _TWO_PI
+    return y
 
 
 class Sensors:
@@ -69,31 +84,54 @@ class Sensors:
             return line[0].copy()
         return line[0]
 
-    def _add_noise(self, m: StateEstimate) -> None:
+    @property
+    def noisy(self) -> bool:
+        """Whether any standard deviation is nonzero (else a sample draws nothing)."""
+        return self._noisy
+
+    @property
+    def noisy_groups(self) -> tuple[bool, bool, bool, bool]:
+        """Which groups of three fields get noise: position, velocity, attitude, body rates."""
+        return (bool(self._sp), bool(self._sv), bool(self._sa), bool(self._sr))
+
+    def draws(self, periods: int) -> np.ndarray:
+        """The noise of the next ``periods`` samples, (periods, 12) in StateEstimate field order
+        (0 where a group's standard deviation is 0), taken from the stream exactly as that many
+        calls of :meth:`sample` would take it (the stream advances): the compiled closed loop adds
+        row k to its k-th sample."""
+        out = np.zeros((periods, 12))
+        if self._noisy:
+            draw = self._period_draws
+            for k in range(periods):
+                out[k] = draw()
+        return out
+
+    def _period_draws(self) -> list[float]:
+        """One sample's draws in StateEstimate field order; a group with std 0 draws nothing."""
         gauss = self._rng.gauss
-        s = self._sp
-        if s:
-            m.x_m += gauss(0.0, s)
-            m.y_m += gauss(0.0, s)
-            m.z_m += gauss(0.0, s)
-        s = self._sv
-        if s:
-            m.vx_m_s += gauss(0.0, s)
-            m.vy_m_s += gauss(0.0, s)
-            m.vz_m_s += gauss(0.0, s)
-        s = self._sa
-        if s:
-            m.roll_rad += gauss(0.0, s)
-            m.pitch_rad += gauss(0.0, s)
-            y = m.yaw_rad + gauss(0.0, s)
-            # keep yaw in (-pi, pi] like the truth
-            if y > _PI:
-                y -= _TWO_PI
-            elif y <= -_PI:
-                y += _TWO_PI
-            m.yaw_rad = y
-        s = self._sr
-        if s:
-            m.p_rad_s += gauss(0.0, s)
-            m.q_rad_s += gauss(0.0, s)
-            m.r_rad_s += gauss(0.0, s)
+        d = [0.0] * 12
+        for first, s in ((0, self._sp), (3, self._sv), (6, self._sa), (9, self._sr)):
+            if s:
+                d[first] = gauss(0.0, s)
+                d[first + 1] = gauss(0.0, s)
+                d[first + 2] = gauss(0.0, s)
+        return d
+
+    def _add_noise(self, m: StateEstimate) -> None:
+        d = self._period_draws()
+        if self._sp:
+            m.x_m += d[0]
+            m.y_m += d[1]
+            m.z_m += d[2]
+        if self._sv:
+            m.vx_m_s += d[3]
+            m.vy_m_s += d[4]
+            m.vz_m_s += d[5]
+        if self._sa:
+            m.roll_rad += d[6]
+            m.pitch_rad += d[7]
+            m.yaw_rad = noisy_yaw(m.yaw_rad, d[8])
+        if self._sr:
+            m.p_rad_s += d[9]
+            m.q_rad_s += d[10]
+            m.r_rad_s += d[11]
