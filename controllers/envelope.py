@@ -15,7 +15,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, fields
 
-from controllers.references import ReferenceTrajectory
+import numpy as np
+
+from controllers.references import GRID_H, GRID_X, GRID_Y, GRID_YAW, ReferenceTrajectory
 from controllers.types import AxisRef, Reference
 
 _G_M_S2 = 9.81
@@ -121,6 +123,32 @@ class FlightEnvelope:
                 x = AxisRef(x.pos, x.vel * kv, x.acc * ka)
                 y = AxisRef(y.pos, y.vel * kv, y.acc * ka)
         return Reference(x, y, h, ref.yaw), True
+
+    def clamp_grid(self, grid: np.ndarray) -> int:
+        """:meth:`clamp` applied in place to every row of ``grid`` (ReferenceTrajectory.sample_grid's
+        layout); returns how many rows changed. Rows well inside are recognised in one array test
+        (a relative margin of 1e-9 keeps hypot's last-bit differences between numpy and math out
+        of the decision); the others go through :meth:`clamp` itself, so the values are its own."""
+        if not len(grid):
+            return 0
+        m = 1.0 - 1e-9
+        h = grid[:, GRID_H]
+        r = np.hypot(grid[:, GRID_X], grid[:, GRID_Y])
+        v = np.hypot(grid[:, GRID_X + 1], grid[:, GRID_Y + 1])
+        a = np.hypot(grid[:, GRID_X + 2], grid[:, GRID_Y + 2])
+        h_lo = self.h_min_m + 1e-9 * max(1.0, abs(self.h_min_m))
+        surely_inside = ((h >= h_lo) & (h <= self.h_max_m * m) & (np.abs(grid[:, GRID_H + 1]) <= self.vz_max_m_s * m)
+                         & (r <= self.radius_m * m) & (v <= self.vxy_max_m_s * m) & (a <= self.axy_max_m_s2 * m))
+        clamped = 0
+        for i in np.flatnonzero(~surely_inside).tolist():
+            row = grid[i].tolist()
+            ref = Reference(AxisRef(*row[GRID_X:GRID_X + 3]), AxisRef(*row[GRID_Y:GRID_Y + 3]),
+                            AxisRef(*row[GRID_H:GRID_H + 3]), AxisRef(*row[GRID_YAW:GRID_YAW + 3]))
+            out, changed = self.clamp(ref)
+            if changed:
+                clamped += 1
+                grid[i] = [*out.x, *out.y, *out.h, *out.yaw]
+        return clamped
 
 
 def _breakpoints(refs: ReferenceTrajectory) -> list[float]:

@@ -26,6 +26,8 @@ import math
 from dataclasses import dataclass, field
 from typing import Any, Union
 
+import numpy as np
+
 from controllers.types import AxisRef, Reference
 
 _ZERO3 = (0.0, 0.0, 0.0)
@@ -263,6 +265,10 @@ Segment = Union[Step, QuinticStep, Ramp, Sine, Waypoints]
 _SEGMENT_TYPES = (Step, QuinticStep, Ramp, Sine, Waypoints)
 
 
+# column blocks of ReferenceTrajectory.sample_grid (each: pos, vel, acc), in Reference's field order
+GRID_X, GRID_Y, GRID_H, GRID_YAW = 0, 3, 6, 9
+
+
 def _window(seg: Segment) -> tuple[float, float]:
     """(start, end) (s) of a segment: its eval is (0, 0, 0) for t < start and the constant
     (final, 0, 0) for t > end."""
@@ -320,6 +326,36 @@ class AxisTrajectory:
             return self._before
         return self._sum(t)
 
+    def sample_grid(self, times: np.ndarray) -> np.ndarray:
+        """``sample`` at each of the increasing ``times`` (s) as an (n, 3) array of (pos, vel, acc),
+        value for value what ``sample`` returns, in a fraction of the calls: every segment's
+        contribution is constant outside its closed window, so between two successive window
+        ends the sum is the same for every t and is computed once there (a raw Step's window is
+        the single instant t_s, which splits the gap it falls in)."""
+        times = np.asarray(times, dtype=float)
+        out = np.empty((len(times), 3))
+        if not len(times):
+            return out
+        windows = [_window(seg) for seg in self.segments]
+        inside = np.zeros(len(times), dtype=bool)
+        for w0, w1 in windows:
+            inside |= (times >= w0) & (times <= w1)
+        tl = times.tolist()
+        sample = self.sample
+        for i in np.flatnonzero(inside).tolist():
+            out[i] = sample(tl[i])
+        # outside every window: one sample per run of equal "window ends at or before t"
+        ends = np.sort(np.array([w for pair in windows for w in pair], dtype=float))
+        gap = np.searchsorted(ends, times, side="right")
+        outside = np.flatnonzero(~inside)
+        if outside.size:
+            keys = gap[outside]
+            starts = np.flatnonzero(np.r_[True, keys[1:] != keys[:-1]])
+            bounds = np.r_[starts, outside.size]
+            for a, b in zip(bounds[:-1].tolist(), bounds[1:].tolist()):
+                out[outside[a:b]] = sample(tl[outside[a]])
+        return out
+
     def final_value(self) -> float:
         """Level once every segment is over."""
         return self.initial + sum(s.final() for s in self.segments)
@@ -358,6 +394,12 @@ class ReferenceTrajectory:
 
     def sample(self, t: float) -> Reference:
         return Reference(self.x.sample(t), self.y.sample(t), self.h.sample(t), self.yaw.sample(t))
+
+    def sample_grid(self, times: np.ndarray) -> np.ndarray:
+        """``sample`` at each of the increasing ``times`` (s): an (n, 12) array, columns GRID_X,
+        GRID_Y, GRID_H, GRID_YAW + (0 pos, 1 vel, 2 acc), the same values (AxisTrajectory.sample_grid)."""
+        return np.hstack([self.x.sample_grid(times), self.y.sample_grid(times), self.h.sample_grid(times),
+                          self.yaw.sample_grid(times)])
 
     @classmethod
     def from_spec(cls, obj: Any, where: str = "references") -> "ReferenceTrajectory":
