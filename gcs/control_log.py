@@ -179,6 +179,17 @@ def _write_rows(f: IO[str], batch: list) -> None:
     csv.writer(f).writerows(batch)
 
 
+def write_csv(path: str | os.PathLike, columns: dict[str, np.ndarray]) -> None:
+    """Write whole log columns (a flight already flown, e.g. by the compiled closed loop) as the
+    CSV a ControlLog streams: the same header, the same float formatting."""
+    path = Path(path)
+    if path.parent and not path.parent.exists():
+        path.parent.mkdir(parents=True, exist_ok=True)
+    rows = np.column_stack([np.asarray(columns[name], dtype=float) for name in COLUMNS]).tolist()
+    with _with_header(_open_text(os.fspath(path))) as f:
+        _write_rows(f, rows)
+
+
 def read_csv(path: str | os.PathLike) -> dict[str, np.ndarray]:
     """Read a control-loop CSV back into columns (tolerates a last line cut by a kill)."""
     with open(path, newline="") as f:

@@ -1,0 +1,279 @@
+"""The whole in-process closed loop in one compiled call (issue 14): ``fxt simulate`` and the
+campaign's in-process tasks without per-period Python dispatch.
+
+:func:`run_closed_loop` loops over the control periods and calls, per period, the very kernels
+the per-period path (``gcs.simulate`` with ``loop="stepped"``: ``ControlPeriod.tick`` then
+``SimVehicle.step``) reaches through its Python objects: ``truth_vector`` (the vehicle's
+measurement), the sensors' ``noisy_yaw``, ``cascade_step`` (every law), ``vehicle_advance``
+(onboard loop, mixer, rigid-body RK4). It works on those objects' own arrays, so no law and no
+physics exists twice. What the Python side did between the kernels is re-expressed here on
+floats, and is held to the stepped loop by tests/test_closed_loop.py: the payload schedule (rows
+of constants prepared by ``RigidBody.constants_with_payload``), the sensor delay line, the
+divergence test of ``ControlPeriod.tick``, the setpoint latch of ``SimVehicle.set_attitude_target``
+/ ``set_torque_target`` (thrust clamped to [0, 1], torques to [-1, 1], the onboard loops reset
+when the attitude mode is entered), the crash test, and the log row of ``ControlLog.append``.
+
+Inputs prepared in Python before the call (:func:`fly_compiled`): the references sampled on the
+control grid and clamped to the envelope (``ReferenceTrajectory.sample_grid``,
+``FlightEnvelope.clamp_grid``), the sensor noise drawn from the sensors' own stream
+(``Sensors.draws``) and the payload changes (``PayloadCursor.due`` on the grid).
+
+Not supported (``fly_compiled`` returns None and the caller flies the stepped loop): a vehicle
+whose step is not the compiled period (gusts, a personality's yaw tracking or rate loop, the rate
+command, ``compiled_step`` off), kernels that are not compiled (``NUMBA_DISABLE_JIT``: the
+stepped loop is as fast then). A non-finite setpoint, which the vehicle's setters refuse with a
+ValueError, stops the kernel; the caller then flies the stepped loop, which raises that error.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from controllers import jit
+from controllers.cascade import cascade_step
+from controllers.jit import kernel
+from controllers.references import GRID_H, GRID_X, GRID_Y, GRID_YAW
+from controllers.types import SetpointMode
+from gcs.control_log import COLUMNS
+from gcs.flight.payload import PayloadCursor
+from gcs.flight.period import DIVERGED_ALTITUDE_ERROR_M, ControlPeriod
+from sim_vehicle.physics import S_CRASHED, truth_vector
+from sim_vehicle.sensors import noisy_yaw
+from sim_vehicle.vehicle import (_OB_ATTITUDE, _OB_CODE, _OB_OFF, _OB_TORQUE, V_C0, V_C1, V_C2, V_HAS_YAW_RATE,
+                                 V_MODE, V_THRUST, V_YAW_RATE, SimVehicle, vehicle_advance)
+from sim_vehicle.yaw_tracking import BodyRateYaw
+
+__all__ = ["run_closed_loop", "fly_compiled", "CompiledFlight", "OUTCOMES"]
+
+# outcome codes of run_closed_loop
+OK, CRASHED, DIVERGED, NON_FINITE = 0, 1, 2, 3
+OUTCOMES = {OK: "ok", CRASHED: "crashed", DIVERGED: "diverged"}
+
+# log columns (gcs.control_log.COLUMNS), by name: the kernel writes ControlLog.append's row
+_C = {name: i for i, name in enumerate(COLUMNS)}
+LOG_LEN = len(COLUMNS)
+(_T, _H_REF, _H, _E_H, _VH_REF, _VH, _YAW_REF, _YAW, _E_YAW, _X_REF, _X, _Y_REF, _Y, _E_X, _E_Y, _ROLL, _PITCH,
+ _S_H, _S_YAW, _V_H, _V_YAW, _THRUST_N, _THRUST_NORM, _ROLL_SP, _PITCH_SP, _YAW_RATE_SP, _TQ_ROLL, _TQ_PITCH,
+ _TQ_YAW, _THRUST_SAT, _YAW_SAT, _PAYLOAD) = (
+    _C[n] for n in ("t_s", "h_ref_m", "h_m", "e_h_m", "vh_ref_m_s", "vh_m_s", "yaw_ref_rad", "yaw_rad", "e_yaw_rad",
+                    "x_ref_m", "x_m", "y_ref_m", "y_m", "e_x_m", "e_y_m", "roll_rad", "pitch_rad", "s_h", "s_yaw",
+                    "v_h_m_s2", "v_yaw_rad_s2", "thrust_n", "thrust_norm", "roll_sp_rad", "pitch_sp_rad",
+                    "yaw_rate_sp_rad_s", "torque_roll_nm", "torque_pitch_nm", "torque_yaw_nm", "thrust_saturated",
+                    "yaw_saturated", "payload_g"))
+assert len(_C) == 32  # a new log column must be written by the kernel too
+
+# state estimate fields (StateEstimate order; physics.truth_vector)
+_SX, _SY, _SZ, _SVX, _SVY, _SVZ, _SROLL, _SPITCH, _SYAW, _SP, _SQ, _SR = range(12)
+
+
+@kernel("UniTuple(int64, 3)(float64[::1], float64[::1], float64[:, ::1], float64[:, ::1], float64[:, ::1], "
+        "float64[:, ::1], float64[::1], float64[::1], "
+        "float64[::1], float64[::1], float64[:, ::1], float64[:, ::1], float64[::1], float64[::1], float64[::1], "
+        "float64[::1], int64, int64, int64, float64, float64, "
+        "float64[:, ::1], float64[:, ::1], float64[::1], int64, float64[:, ::1], "
+        "int64[::1], float64[:, ::1], float64[::1], float64, "
+        "int64, float64, float64, float64, float64, float64[:, ::1])", lazy=True)
+def run_closed_loop(c, cs, lg, ls, ag, ast, ac, out,
+                    s, k, vag, vast, vac, mx, v, rotor, steps, n_phys, ratio, phys_dt, onboard_dt,
+                    refs, noise, noise_groups, delay, meas,
+                    pay_period, pay_k, pay_g, payload_g,
+                    n, dt, torque_mode, metrics_from_s, diverge_m, log):
+    """Fly ``n`` control periods of ``dt`` s: the cascade's arrays (``c`` .. ``out``, as
+    ``Cascade.step`` passes them to cascade_step), the vehicle's (``s`` .. ``onboard_dt``, as
+    ``SimVehicle._advance_compiled`` passes them to vehicle_advance; ``steps`` its physics step
+    count, ``n_phys`` physics steps per period), the references on the grid ``refs`` (n, 12;
+    ReferenceTrajectory.sample_grid's columns), the sensor noise ``noise`` (n, 12) added to the
+    groups flagged in ``noise_groups`` (4), the delay in periods ``delay`` (``meas``: (n, 12)
+    scratch for the noisy samples), the payload changes (period index, constants row, grams),
+    the initial payload column ``payload_g``, ``torque_mode`` (1: torque setpoints, 0: attitude),
+    the divergence test (|e_h| >= ``diverge_m`` from ``metrics_from_s`` on). Writes the log rows
+    into ``log`` (n, LOG_LEN). Returns (rows written, outcome code, physics steps)."""
+    j = 0
+    n_pay = pay_period.shape[0]
+    gp, gv, ga, gr = noise_groups[0] != 0.0, noise_groups[1] != 0.0, noise_groups[2] != 0.0, noise_groups[3] != 0.0
+    for i in range(n):
+        t = i * dt
+        # the payload changes due now (PayloadCursor.due: the last of them wins)
+        while j < n_pay and pay_period[j] == i:
+            k[:] = pay_k[j]
+            payload_g = pay_g[j]
+            j += 1
+        # measure: the truth, its noise, into the delay line; the sample `delay` periods old
+        m = meas[i]
+        truth_vector(s, m)
+        if gp:
+            m[_SX] += noise[i, _SX]
+            m[_SY] += noise[i, _SY]
+            m[_SZ] += noise[i, _SZ]
+        if gv:
+            m[_SVX] += noise[i, _SVX]
+            m[_SVY] += noise[i, _SVY]
+            m[_SVZ] += noise[i, _SVZ]
+        if ga:
+            m[_SROLL] += noise[i, _SROLL]
+            m[_SPITCH] += noise[i, _SPITCH]
+            m[_SYAW] = noisy_yaw(m[_SYAW], noise[i, _SYAW])
+        if gr:
+            m[_SP] += noise[i, _SP]
+            m[_SQ] += noise[i, _SQ]
+            m[_SR] += noise[i, _SR]
+        st = meas[i - delay] if i >= delay else meas[0]
+        # the control period (ControlPeriod.tick)
+        r = refs[i]
+        cascade_step(c, cs, lg, ls, ag, ast, ac, out,
+                     st[_SX], st[_SY], st[_SZ], st[_SVX], st[_SVY], st[_SVZ], st[_SROLL], st[_SPITCH], st[_SYAW],
+                     st[_SP], st[_SQ], st[_SR],
+                     r[GRID_H], r[GRID_H + 1], r[GRID_H + 2], r[GRID_YAW], r[GRID_YAW + 1], r[GRID_YAW + 2],
+                     r[GRID_X], r[GRID_X + 1], r[GRID_X + 2], r[GRID_Y], r[GRID_Y + 1], r[GRID_Y + 2], dt)
+        e_h = out[12]
+        diverged = not (abs(e_h) < diverge_m) and t >= metrics_from_s  # `not <` also catches NaN
+        row = log[i]
+        row[_T] = t
+        row[_H_REF] = r[GRID_H]
+        row[_H] = -st[_SZ]
+        row[_E_H] = e_h
+        row[_VH_REF] = r[GRID_H + 1]
+        row[_VH] = -st[_SVZ]
+        row[_YAW_REF] = r[GRID_YAW]
+        row[_YAW] = st[_SYAW]
+        row[_E_YAW] = out[13]
+        row[_X_REF] = r[GRID_X]
+        row[_X] = st[_SX]
+        row[_Y_REF] = r[GRID_Y]
+        row[_Y] = st[_SY]
+        row[_E_X] = out[14]
+        row[_E_Y] = out[15]
+        row[_ROLL] = st[_SROLL]
+        row[_PITCH] = st[_SPITCH]
+        row[_S_H] = out[16]
+        row[_S_YAW] = out[17]
+        row[_V_H] = out[18]
+        row[_V_YAW] = out[19]
+        row[_THRUST_N] = out[0]
+        row[_THRUST_NORM] = out[1]
+        row[_ROLL_SP] = out[2]
+        row[_PITCH_SP] = out[3]
+        row[_YAW_RATE_SP] = out[5]
+        row[_TQ_ROLL] = out[6]
+        row[_TQ_PITCH] = out[7]
+        row[_TQ_YAW] = out[8]
+        row[_THRUST_SAT] = 1.0 if out[20] != 0.0 else 0.0
+        row[_YAW_SAT] = 1.0 if out[21] != 0.0 else 0.0
+        row[_PAYLOAD] = payload_g
+        # the setpoint to the vehicle (SimVehicle.set_attitude_target / set_torque_target)
+        thrust = out[1]
+        if torque_mode != 0.0:
+            a = out[9]
+            b = out[10]
+            cz = out[11]
+            if not (math.isfinite(a) and math.isfinite(b) and math.isfinite(cz) and math.isfinite(thrust)):
+                return i + 1, NON_FINITE, steps
+            v[V_C0] = -1.0 if a < -1.0 else (1.0 if a > 1.0 else a)
+            v[V_C1] = -1.0 if b < -1.0 else (1.0 if b > 1.0 else b)
+            v[V_C2] = -1.0 if cz < -1.0 else (1.0 if cz > 1.0 else cz)
+            v[V_MODE] = _OB_TORQUE
+        else:
+            if not (math.isfinite(out[2]) and math.isfinite(out[3]) and math.isfinite(out[4])
+                    and math.isfinite(thrust) and math.isfinite(out[5])):
+                return i + 1, NON_FINITE, steps
+            if v[V_MODE] != _OB_ATTITUDE:
+                vast[:, :] = 0.0  # entering the attitude mode resets the onboard loops (_reset_loops)
+            v[V_C0] = out[2]
+            v[V_C1] = out[3]
+            v[V_C2] = out[4]
+            v[V_YAW_RATE] = out[5]
+            v[V_HAS_YAW_RATE] = 1.0
+            v[V_MODE] = _OB_ATTITUDE
+        v[V_THRUST] = 0.0 if thrust < 0.0 else (1.0 if thrust > 1.0 else thrust)
+        steps = vehicle_advance(s, k, vag, vast, vac, mx, v, rotor, steps, n_phys, ratio, phys_dt, onboard_dt)
+        if s[S_CRASHED] != 0.0:
+            return i + 1, CRASHED, steps
+        if diverged:
+            return i + 1, DIVERGED, steps
+    return n, OK, steps
+
+
+@dataclass(frozen=True)
+class CompiledFlight:
+    """What :func:`fly_compiled` flew: the outcome ("ok", "crashed", "diverged") and the log
+    columns (ControlLog.columns' names and values, one row per control period flown)."""
+
+    outcome: str
+    columns: dict
+
+
+def supports(vehicle: SimVehicle) -> bool:
+    """Whether the vehicle's period is the compiled one (SimVehicle.step's own test, less the
+    command mode: the closed loop only sends attitude and torque setpoints)."""
+    return (jit.COMPILED and vehicle.compiled_step and vehicle.armed and not vehicle._gusty
+            and vehicle._yaw_rate_loop is None and type(vehicle._yaw_tracking) is BodyRateYaw)
+
+
+def _payload_rows(vehicle: SimVehicle, schedule, dt: float, n: int):
+    """The payload changes on the control grid: (period indices, constants rows, grams), as the
+    stepped loop's PayloadCursor.due hands them out when asked every period. It is asked here only
+    at each change's first due period (its own test, t <= i dt + 1e-9): it hands nothing out
+    anywhere else."""
+    firsts = set()
+    for t_s, _g in schedule:
+        t_s = float(t_s)
+        if not t_s > 0.0:
+            continue  # on board from the start (Scenario.payload_g_at(0))
+        i = max(0, int(math.floor(t_s / dt)) - 2)
+        while not t_s <= i * dt + 1e-9:
+            i += 1
+        if i < n:
+            firsts.add(i)
+    cursor = PayloadCursor(schedule, after_s=0.0)
+    periods, rows, grams = [], [], []
+    for i in sorted(firsts):
+        g = cursor.due(i * dt)
+        if g is not None:
+            periods.append(i)
+            rows.append(vehicle.body.constants_with_payload(g / 1000.0))
+            grams.append(g)
+    k = np.array(rows) if rows else np.zeros((0, len(vehicle.body.constants_array)))
+    return np.array(periods, dtype=np.int64), np.ascontiguousarray(k), np.array(grams, dtype=float)
+
+
+def fly_compiled(period: ControlPeriod, vehicle: SimVehicle, schedule, n: int, dt: float) -> CompiledFlight | None:
+    """Fly ``n`` periods of ``dt`` s of ``period``'s scenario on ``vehicle`` in one kernel call:
+    what ``gcs.simulate``'s stepped loop flies, or None where the vehicle is not supported (see
+    the module docstring) or a setpoint was not finite (fly the stepped loop on fresh objects:
+    it raises the vehicle's ValueError). ``period`` and ``vehicle`` are used up: their arrays
+    hold the final state, their Python-side bookkeeping does not."""
+    if not supports(vehicle):
+        return None
+    cascade = period.cascade
+    att = cascade.attitude
+    body = vehicle.body
+    body._prepare(vehicle._phys_dt)
+    times = np.arange(n) * dt  # the stepped loop's t = k * dt, bit for bit
+    refs = period.scenario.references.sample_grid(times)
+    period.clamped_periods += period.envelope.clamp_grid(refs)
+    sensors = vehicle.sensors
+    noise = sensors.draws(n) if sensors.noisy else np.zeros((n, 12))
+    groups = np.array([1.0 if f else 0.0 for f in sensors.noisy_groups]) if sensors.noisy else np.zeros(4)
+    pay_period, pay_k, pay_g = _payload_rows(vehicle, schedule, dt, n)
+    v = vehicle._v
+    v[V_MODE] = _OB_CODE.get(vehicle.mode, _OB_OFF)  # armed (supports)
+    rotor = vehicle._rotor
+    rotor[:4] = vehicle.rotor_commands_n
+    n_phys = int(round(dt * vehicle._rate_hz))
+    meas = np.empty((max(n, 1), 12))
+    log = np.empty((n, LOG_LEN))
+    rows, code, steps = run_closed_loop(
+        cascade._c, cascade._cs, cascade._lg, cascade._ls, att._ag, att._ast, att._c, cascade._out,
+        body._s, body._k, vehicle.attitude._ag, vehicle.attitude._ast, vehicle.attitude._c, vehicle.mixer.constants,
+        v, rotor, int(vehicle._steps), n_phys, int(vehicle._ratio), float(vehicle._phys_dt), float(vehicle._onboard_dt),
+        refs, noise, groups, int(sensors.delay_samples), meas, pay_period, pay_k, pay_g, float(period.payload_g),
+        int(n), float(dt), 1.0 if cascade.mode is SetpointMode.TORQUE else 0.0, float(period._metrics_from_s),
+        DIVERGED_ALTITUDE_ERROR_M, log)
+    vehicle._steps = steps
+    if code == NON_FINITE:
+        return None
+    log = log[:rows]
+    return CompiledFlight(OUTCOMES[code], {name: log[:, i] for i, name in enumerate(COLUMNS)})
