@@ -236,9 +236,9 @@ def format_core(results: dict) -> list[str]:
             continue
         before = results.get(f"{key}_before")
         name = key[len("core_"):]
-        timed = name.endswith(("_us", "_s", "_per_s")) or name == "sim_rtf"  # counts get no speed-up
+        timed = name.endswith(("_us", "_s", "_per_s")) or name.startswith("sim_rtf")  # counts get no speed-up
         if timed and isinstance(value, (int, float)) and isinstance(before, (int, float)) and value and before:
-            rate = name.endswith("_per_s") or name == "sim_rtf"
+            rate = name.endswith("_per_s") or name.startswith("sim_rtf")
             speed = value / before if rate else before / value
             lines.append(f"  {name:32s} {value:12.3f} {before:12.3f} {speed:8.1f}x")
         elif isinstance(value, float) and not isinstance(before, (int, float)):

@@ -3,7 +3,8 @@ script times the compiled core, the same kernels interpreted (``NUMBA_DISABLE_JI
 checkout of fxt (``fxt bench --baseline DIR``: e.g. the pure-Python core before issue 14), in a
 subprocess each: ``python gcs/bench_core.py [--quick] [--campaign]`` prints one JSON object.
 
-Figures: physics step (us), cascade step (us), in-process closed-loop real-time factor, vehicle-steps
+Figures: physics step (us), cascade step (us), in-process closed-loop real-time factor (the compiled
+closed loop, and beside it the per-period loop the MAVLink paths fly), vehicle-steps
 per second in batch (the compiled batch kernel where it exists, else the scalar step's rate), and
 optionally the paper campaign's wall time (tasks, and tasks with figures) and the robustness Monte
 Carlo's runs per second. Benchmarks measure; they never decide a test's outcome.
@@ -70,17 +71,32 @@ def cascade_figures(quick: bool) -> dict:
 
 
 def sim_figures(quick: bool) -> dict:
+    """``run_simulation`` of paper-30g as real-time factors (best of a few runs, after a warm-up:
+    bounds quadrature cache, first calls, the JIT): ``sim_rtf`` the default loop (the compiled
+    closed loop where the tree has one), and, where the tree has both, ``sim_rtf_stepped`` the
+    per-period loop (ControlPeriod.tick + SimVehicle.step from Python, as the MAVLink paths),
+    runs of the two alternating so that both see the same load."""
+    import inspect
+
     from gcs.scenarios import load_scenario
     from gcs.simulate import run_simulation
 
     scenario = load_scenario("paper-30g")
-    run_simulation(scenario)  # warm-up: bounds quadrature cache, first calls
-    best = float("inf")
-    for _ in range(2 if quick else 3):
-        t0 = time.perf_counter()
-        run_simulation(scenario)
-        best = min(best, time.perf_counter() - t0)
-    return {"sim_rtf": scenario.duration_s / best}
+    loops = {"sim_rtf": {}}
+    if "loop" in inspect.signature(run_simulation).parameters:
+        loops = {"sim_rtf": {"loop": "compiled"}, "sim_rtf_stepped": {"loop": "stepped"}}
+    best = dict.fromkeys(loops, float("inf"))
+    for kw in loops.values():
+        run_simulation(scenario, **kw)  # warm-up
+    for _ in range(3 if quick else 5):
+        for name, kw in loops.items():
+            t0 = time.perf_counter()
+            run_simulation(scenario, **kw)
+            best[name] = min(best[name], time.perf_counter() - t0)
+    out = {name: scenario.duration_s / b for name, b in best.items()}
+    if "sim_rtf_stepped" in out:
+        out["sim_compiled_over_stepped"] = out["sim_rtf"] / out["sim_rtf_stepped"]
+    return out
 
 
 def _fxt(*argv: str, env: dict | None = None, timeout: float = 1800) -> tuple[float, str]:

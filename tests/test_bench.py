@@ -112,3 +112,17 @@ def test_core_figures_are_printed_side_by_side_with_the_speed_up():
     assert "now beside the same kernels interpreted" in lines[1]
     assert any(line.split()[:1] == ["physics_step_us"] and line.endswith("20.0x") for line in lines)
     assert any(line.split()[:1] == ["sim_rtf"] and line.endswith("4.0x") for line in lines)
+
+
+def test_core_sim_figures_time_the_compiled_and_the_stepped_loop_in_one_run():
+    """fxt bench --only core reports the compiled closed loop's real-time factor beside the
+    per-period loop's, measured alternately in the same process (figures, not assertions on speed)."""
+    from gcs.bench import format_table
+    from gcs.bench_core import sim_figures
+
+    fig = sim_figures(quick=True)
+    assert set(fig) == {"sim_rtf", "sim_rtf_stepped", "sim_compiled_over_stepped"}
+    assert all(v > 0 for v in fig.values())
+    table = format_table({"core_reference": "r", **{f"core_{k}": v for k, v in fig.items()},
+                          "core_sim_rtf_stepped_before": fig["sim_rtf_stepped"] / 2})
+    assert any(line.split()[:1] == ["sim_rtf_stepped"] and line.endswith("2.0x") for line in table.splitlines())
