@@ -409,8 +409,7 @@ class SimVehicle:
             self._step_dt = dt_s
             self._step_n = n
         mode = self._mode
-        if (self.compiled_step and not self._gusty and self._yaw_rate_loop is None
-                and type(self._yaw_tracking) is BodyRateYaw and mode is not _RATE):
+        if mode is not _RATE and self.period_is_compiled:
             # the default vehicle (no personality, no gusts, not in rate mode): the whole period in
             # one call of the compiled kernel, which runs the same onboard loop as _onboard
             self._advance_compiled(n, mode)
@@ -429,6 +428,14 @@ class SimVehicle:
             bstep(dt, self._rotor_cmd)
             k += 1
         self._steps = k
+
+    @property
+    def period_is_compiled(self) -> bool:
+        """Whether ``step`` runs the compiled period (vehicle_advance) in the attitude, torque and
+        idle modes: the default vehicle, no gusts, no personality's yaw tracking or rate loop,
+        ``compiled_step`` on. The compiled closed loop (gcs.flight.closed_loop) needs it too."""
+        return (self.compiled_step and not self._gusty and self._yaw_rate_loop is None
+                and type(self._yaw_tracking) is BodyRateYaw)
 
     def _advance_compiled(self, n: int, mode: CommandMode) -> None:
         body = self.body

@@ -44,7 +44,6 @@ from sim_vehicle.physics import S_CRASHED, truth_vector
 from sim_vehicle.sensors import noisy_yaw
 from sim_vehicle.vehicle import (_OB_ATTITUDE, _OB_CODE, _OB_OFF, _OB_TORQUE, V_C0, V_C1, V_C2, V_HAS_YAW_RATE,
                                  V_MODE, V_THRUST, V_YAW_RATE, SimVehicle, vehicle_advance)
-from sim_vehicle.yaw_tracking import BodyRateYaw
 
 __all__ = ["run_closed_loop", "fly_compiled", "CompiledFlight", "OUTCOMES"]
 
@@ -206,10 +205,10 @@ class CompiledFlight:
 
 
 def supports(vehicle: SimVehicle) -> bool:
-    """Whether the vehicle's period is the compiled one (SimVehicle.step's own test, less the
-    command mode: the closed loop only sends attitude and torque setpoints)."""
-    return (jit.COMPILED and vehicle.compiled_step and vehicle.armed and not vehicle._gusty
-            and vehicle._yaw_rate_loop is None and type(vehicle._yaw_tracking) is BodyRateYaw)
+    """Whether the closed loop can fly this vehicle: compiled kernels, an armed vehicle whose
+    period is the compiled one (SimVehicle.period_is_compiled; the loop only sends attitude and
+    torque setpoints, never the rate mode)."""
+    return jit.COMPILED and vehicle.armed and vehicle.period_is_compiled
 
 
 def _payload_rows(vehicle: SimVehicle, schedule, dt: float, n: int):
