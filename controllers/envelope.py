@@ -124,31 +124,39 @@ class FlightEnvelope:
                 y = AxisRef(y.pos, y.vel * kv, y.acc * ka)
         return Reference(x, y, h, ref.yaw), True
 
-    def clamp_grid(self, grid: np.ndarray) -> int:
-        """:meth:`clamp` applied in place to every row of ``grid`` (ReferenceTrajectory.sample_grid's
-        layout); returns how many rows changed. Rows well inside are recognised in one array test
-        (a relative margin of 1e-9 keeps hypot's last-bit differences between numpy and math out
-        of the decision); the others go through :meth:`clamp` itself, so the values are its own."""
-        if not len(grid):
-            return 0
+    def surely_inside(self, grid: np.ndarray) -> np.ndarray:
+        """Per row of ``grid`` (ReferenceTrajectory.sample_grid's layout): True where the row is
+        inside every limit by a relative margin of 1e-9, so that neither :meth:`clamp` nor
+        :meth:`violation` can find fault with it (the margin keeps the last-bit differences
+        between numpy's hypot and math's out of the decision). False rows need those methods."""
         m = 1.0 - 1e-9
         h = grid[:, GRID_H]
         r = np.hypot(grid[:, GRID_X], grid[:, GRID_Y])
         v = np.hypot(grid[:, GRID_X + 1], grid[:, GRID_Y + 1])
         a = np.hypot(grid[:, GRID_X + 2], grid[:, GRID_Y + 2])
         h_lo = self.h_min_m + 1e-9 * max(1.0, abs(self.h_min_m))
-        surely_inside = ((h >= h_lo) & (h <= self.h_max_m * m) & (np.abs(grid[:, GRID_H + 1]) <= self.vz_max_m_s * m)
-                         & (r <= self.radius_m * m) & (v <= self.vxy_max_m_s * m) & (a <= self.axy_max_m_s2 * m))
+        return ((h >= h_lo) & (h <= self.h_max_m * m) & (np.abs(grid[:, GRID_H + 1]) <= self.vz_max_m_s * m)
+                & (r <= self.radius_m * m) & (v <= self.vxy_max_m_s * m) & (a <= self.axy_max_m_s2 * m))
+
+    def clamp_grid(self, grid: np.ndarray) -> int:
+        """:meth:`clamp` applied in place to every row of ``grid`` (ReferenceTrajectory.sample_grid's
+        layout); returns how many rows changed. Rows :meth:`surely_inside` are left alone, the
+        others go through :meth:`clamp` itself, so the values are its own."""
+        if not len(grid):
+            return 0
         clamped = 0
-        for i in np.flatnonzero(~surely_inside).tolist():
-            row = grid[i].tolist()
-            ref = Reference(AxisRef(*row[GRID_X:GRID_X + 3]), AxisRef(*row[GRID_Y:GRID_Y + 3]),
-                            AxisRef(*row[GRID_H:GRID_H + 3]), AxisRef(*row[GRID_YAW:GRID_YAW + 3]))
-            out, changed = self.clamp(ref)
+        for i in np.flatnonzero(~self.surely_inside(grid)).tolist():
+            out, changed = self.clamp(_reference_of_row(grid[i].tolist()))
             if changed:
                 clamped += 1
                 grid[i] = [*out.x, *out.y, *out.h, *out.yaw]
         return clamped
+
+
+def _reference_of_row(row: list[float]) -> Reference:
+    """A Reference from one row of ReferenceTrajectory.sample_grid."""
+    return Reference(AxisRef(*row[GRID_X:GRID_X + 3]), AxisRef(*row[GRID_Y:GRID_Y + 3]),
+                     AxisRef(*row[GRID_H:GRID_H + 3]), AxisRef(*row[GRID_YAW:GRID_YAW + 3]))
 
 
 def _breakpoints(refs: ReferenceTrajectory) -> list[float]:
@@ -173,7 +181,14 @@ def check_trajectory(refs: ReferenceTrajectory, duration_s: float, envelope: Fli
     for t in _breakpoints(refs):
         if 0.0 <= t <= duration_s:
             times += [t, min(t + 1e-9, duration_s)]
-    for t in sorted(set(times)):
-        why = envelope.violation(refs.sample(t))
+    times = sorted(set(times))
+    # sampled on the grid at once (the same values as sample(t)); only the rows not surely inside
+    # are judged by violation() itself, in time order, so the first violation is the one reported
+    t = np.array(times)
+    grid = np.zeros((len(times), 12))  # yaw is unrestricted: not sampled
+    for axis, first in ((refs.x, GRID_X), (refs.y, GRID_Y), (refs.h, GRID_H)):
+        grid[:, first:first + 3] = axis.sample_grid(t)
+    for i in np.flatnonzero(~envelope.surely_inside(grid)).tolist():
+        why = envelope.violation(refs.sample(times[i]))
         if why is not None:
-            raise EnvelopeError(f"references.{why} at t = {t:g} s (flight envelope)")
+            raise EnvelopeError(f"references.{why} at t = {times[i]:g} s (flight envelope)")

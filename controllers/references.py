@@ -22,6 +22,7 @@ targets, converted to deltas from the level reached after the preceding segments
 from __future__ import annotations
 
 import bisect
+import itertools
 import math
 from dataclasses import dataclass, field
 from typing import Any, Union
@@ -34,6 +35,7 @@ _ZERO3 = (0.0, 0.0, 0.0)
 # AxisRef(p, v, a) runs the NamedTuple's Python-level __new__, which is tuple.__new__(AxisRef,
 # (p, v, a)); calling that directly builds the same object in half the time (200 Hz hot path).
 _tuple_new = tuple.__new__
+_chain = itertools.chain.from_iterable
 
 
 def _is_number(v: Any) -> bool:
@@ -342,8 +344,9 @@ class AxisTrajectory:
             inside |= (times >= w0) & (times <= w1)
         tl = times.tolist()
         sample = self.sample
-        for i in np.flatnonzero(inside).tolist():
-            out[i] = sample(tl[i])
+        idx = np.flatnonzero(inside)
+        if idx.size:  # one flat conversion of the AxisRefs (row by row costs more than the samples)
+            out[idx] = np.fromiter(_chain([sample(tl[i]) for i in idx.tolist()]), float, 3 * idx.size).reshape(-1, 3)
         # outside every window: one sample per run of equal "window ends at or before t"
         ends = np.sort(np.array([w for pair in windows for w in pair], dtype=float))
         gap = np.searchsorted(ends, times, side="right")
@@ -352,8 +355,8 @@ class AxisTrajectory:
             keys = gap[outside]
             starts = np.flatnonzero(np.r_[True, keys[1:] != keys[:-1]])
             bounds = np.r_[starts, outside.size]
-            for a, b in zip(bounds[:-1].tolist(), bounds[1:].tolist()):
-                out[outside[a:b]] = sample(tl[outside[a]])
+            firsts = outside[starts].tolist()
+            out[outside] = np.repeat(np.array([sample(tl[i]) for i in firsts]), np.diff(bounds), axis=0)
         return out
 
     def final_value(self) -> float:
