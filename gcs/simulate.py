@@ -13,13 +13,14 @@ period, as the MAVLink paths do. Where the compiled loop does not apply (see
 
 from __future__ import annotations
 
-from dataclasses import replace
+from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
 
 from controllers.cascade import CascadeGains, ControllerKind
 from controllers.model import NominalModel
 from controllers.types import Setpoint, SetpointMode
 from gcs.control_log import ControlLog, write_csv
-from gcs.flight.closed_loop import fly_compiled
+from gcs.flight.closed_loop import fly_compiled, fly_compiled_batch
 from gcs.flight.payload import PayloadCursor
 from gcs.flight.period import ControlPeriod
 from gcs.flight.result import SimulationResult
@@ -29,7 +30,7 @@ from gcs.scenarios import Scenario
 from sim_vehicle.params import SimConfig, VehicleParams
 from sim_vehicle.vehicle import SimVehicle
 
-__all__ = ["run_simulation", "SimulationResult", "apply_setpoint", "make_vehicle"]
+__all__ = ["run_simulation", "run_simulations", "simulate_spec", "SimulationSpec", "SimulationResult", "apply_setpoint", "make_vehicle"]
 
 
 def apply_setpoint(vehicle: SimVehicle, sp: Setpoint) -> None:
@@ -55,6 +56,62 @@ def make_vehicle(scenario: Scenario, params: VehicleParams, config: SimConfig,
     return vehicle
 
 
+@dataclass(frozen=True)
+class SimulationSpec:
+    """One in-process flight, as :func:`run_simulation`'s arguments (see there), with the
+    defaults filled in: the unit :func:`run_simulations` flies in batches."""
+
+    scenario: Scenario
+    controller: ControllerKind = ControllerKind.FXT
+    setpoint: SetpointMode = SetpointMode.ATTITUDE
+    params: VehicleParams = field(default_factory=VehicleParams.mambo)
+    config: SimConfig = field(default_factory=SimConfig)
+    model: NominalModel | None = None  # None: params.nominal()
+    gains: CascadeGains | None = None
+
+    @classmethod
+    def of(cls, scenario: Scenario, *, controller: ControllerKind | str = ControllerKind.FXT,
+           setpoint: SetpointMode | str = SetpointMode.ATTITUDE, params: VehicleParams | None = None,
+           config: SimConfig | None = None, rate_hz: float | None = None, model: NominalModel | None = None,
+           gains: CascadeGains | None = None) -> "SimulationSpec":
+        """From run_simulation's keyword arguments (``rate_hz`` overrides the config's control rate)."""
+        params = params or VehicleParams.mambo()
+        config = config or SimConfig()
+        if rate_hz is not None and rate_hz != config.control_rate_hz:
+            config = replace(config, control_rate_hz=rate_hz)
+        return cls(scenario, ControllerKind(controller), SetpointMode(setpoint), params, config,
+                   model if model is not None else params.nominal(), gains)
+
+    @property
+    def dt(self) -> float:
+        """The control period (s)."""
+        return 1.0 / self.config.control_rate_hz
+
+    @property
+    def periods(self) -> int:
+        """How many control periods the scenario lasts."""
+        return _periods(self.scenario, self.dt)
+
+    def build(self, log: ControlLog) -> tuple[ControlPeriod, SimVehicle]:
+        """A fresh control period (with its cascade) and vehicle at the scenario's start."""
+        period = ControlPeriod.with_cascade(self.scenario, model=self.model, kind=self.controller,
+                                            mode=self.setpoint, gains=self.gains,
+                                            rate_hz=self.config.control_rate_hz, log=log)
+        return period, make_vehicle(self.scenario, self.params, self.config, self.model)
+
+    def result(self, outcome: str, columns: dict) -> SimulationResult:
+        """The flight's result from its outcome and log columns."""
+        return SimulationResult(
+            scenario=self.scenario,
+            controller=self.controller.value,
+            setpoint_mode=self.setpoint.value,
+            outcome=outcome,
+            columns=columns,
+            metrics=compute_flight_metrics(columns, self.scenario),
+            bounds=bounds_summary(self.controller, self.gains or CascadeGains(), self.model, self.scenario),
+        )
+
+
 def run_simulation(
     scenario: Scenario,
     *,
@@ -74,46 +131,54 @@ def run_simulation(
     campaign gives the nominal Mambo on a perturbed plant); ``gains``: the cascade's gains
     (default: the tuned ones); ``loop``: "compiled" (one kernel call; the stepped loop where it
     does not apply) or "stepped" (one Python iteration per control period)."""
+    spec = SimulationSpec.of(scenario, controller=controller, setpoint=setpoint, params=params, config=config,
+                             rate_hz=rate_hz, model=model, gains=gains)
+    return simulate_spec(spec, csv_path=csv_path, loop=loop)
+
+
+def simulate_spec(spec: SimulationSpec, *, csv_path: str | None = None, loop: str = "compiled") -> SimulationResult:
+    """:func:`run_simulation` of a :class:`SimulationSpec`."""
     if loop not in ("compiled", "stepped"):
         raise ValueError(f"loop must be 'compiled' or 'stepped', got {loop!r}")
-    params = params or VehicleParams.mambo()
-    config = config or SimConfig()
-    if rate_hz is not None and rate_hz != config.control_rate_hz:
-        config = replace(config, control_rate_hz=rate_hz)
-    model = model if model is not None else params.nominal()
-    kind = ControllerKind(controller)
-    dt = 1.0 / config.control_rate_hz
-
-    def build(log: ControlLog) -> tuple[ControlPeriod, SimVehicle]:
-        period = ControlPeriod.with_cascade(scenario, model=model, kind=kind, mode=setpoint, gains=gains,
-                                            rate_hz=config.control_rate_hz, log=log)
-        return period, make_vehicle(scenario, params, config, model)
-
     flown = None
     if loop == "compiled":
-        period, vehicle = build(ControlLog())
-        flown = fly_compiled(period, vehicle, scenario.payload_schedule, _periods(scenario, dt), dt)
-    if flown is not None:
-        outcome, columns = flown.outcome, flown.columns
-        if csv_path is not None:
-            write_csv(csv_path, columns)
-    else:  # fresh objects: a compiled attempt that stopped has used its own up
-        log = ControlLog(csv_path)
-        period, vehicle = build(log)
-        try:
-            outcome = _fly(period, vehicle, scenario, dt)
-        finally:
-            log.close()
-        columns = log.columns()
-    return SimulationResult(
-        scenario=scenario,
-        controller=kind.value,
-        setpoint_mode=SetpointMode(setpoint).value,
-        outcome=outcome,
-        columns=columns,
-        metrics=compute_flight_metrics(columns, scenario),
-        bounds=bounds_summary(kind, period.cascade.gains, model, scenario),
-    )
+        period, vehicle = spec.build(ControlLog())
+        flown = fly_compiled(period, vehicle, spec.scenario.payload_schedule, spec.periods, spec.dt)
+    if flown is None:
+        return _run_stepped(spec, csv_path)
+    if csv_path is not None:
+        write_csv(csv_path, flown.columns)
+    return spec.result(flown.outcome, flown.columns)
+
+
+def run_simulations(specs: Sequence[SimulationSpec]) -> list[SimulationResult]:
+    """Fly every spec, the ones that share a control grid (duration and rate) in one compiled call
+    each (gcs.flight.closed_loop.fly_compiled_batch); each result is the one run_simulation gives
+    for that spec (a flight the compiled loop does not fly goes through the stepped loop alone)."""
+    results: list[SimulationResult | None] = [None] * len(specs)
+    grids: dict[tuple[int, float], list[int]] = {}
+    for i, spec in enumerate(specs):
+        grids.setdefault((spec.periods, spec.dt), []).append(i)
+    for (n, dt), index in grids.items():
+        flights = []
+        for i in index:
+            period, vehicle = specs[i].build(ControlLog())
+            flights.append((period, vehicle, specs[i].scenario.payload_schedule))
+        for i, flown in zip(index, fly_compiled_batch(flights, n, dt)):
+            results[i] = _run_stepped(specs[i], None) if flown is None else specs[i].result(flown.outcome,
+                                                                                          flown.columns)
+    return results  # type: ignore[return-value]
+
+
+def _run_stepped(spec: SimulationSpec, csv_path: str | None) -> SimulationResult:
+    """The stepped loop on fresh objects (a compiled attempt that stopped has used its own up)."""
+    log = ControlLog(csv_path)
+    period, vehicle = spec.build(log)
+    try:
+        outcome = _fly(period, vehicle, spec.scenario, spec.dt)
+    finally:
+        log.close()
+    return spec.result(outcome, log.columns())
 
 
 def _periods(scenario: Scenario, dt: float) -> int:

@@ -156,3 +156,27 @@ def test_a_non_finite_setpoint_stops_the_kernel_and_the_stepped_loop_raises():
 def test_unknown_loop_is_refused():
     with pytest.raises(ValueError, match="loop"):
         run_simulation(load_scenario("hover"), loop="fast")
+
+
+def test_a_batch_flies_each_flight_as_alone():
+    """run_simulations (one run_closed_loop_batch call per control grid) gives each spec the
+    result simulate_spec gives it alone, including crashes, noise, torque mode, payload changes and
+    a vehicle the compiled loop does not fly (gusts: the stepped loop)."""
+    from gcs.simulate import SimulationSpec, run_simulations, simulate_spec
+
+    attach = load_scenario("payload-attach")
+    specs = [
+        SimulationSpec.of(attach),
+        SimulationSpec.of(attach, controller="pid", setpoint="torque"),
+        SimulationSpec.of(_with_payload(attach, 20), config=SimConfig(noise=NoiseConfig.scaled(1.0), seed=4)),
+        SimulationSpec.of(load_scenario("hover"), gains=CascadeGains(thrust_ceiling_norm=0.3)),  # crashes
+        SimulationSpec.of(load_scenario("step"), config=SimConfig(wind=WindConfig(gust_std_m_s=0.3))),
+        SimulationSpec.of(load_scenario("step"), rate_hz=100),
+    ]
+    together = run_simulations(specs)
+    for spec, res in zip(specs, together):
+        alone = simulate_spec(spec)
+        assert res.outcome == alone.outcome
+        _assert_columns_agree(res.columns, alone.columns)
+        _assert_metrics_agree(res.metrics, alone.metrics)
+    assert together[3].outcome == "crashed"

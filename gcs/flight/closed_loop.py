@@ -45,7 +45,7 @@ from sim_vehicle.sensors import noisy_yaw
 from sim_vehicle.vehicle import (_OB_ATTITUDE, _OB_CODE, _OB_OFF, _OB_TORQUE, V_C0, V_C1, V_C2, V_HAS_YAW_RATE,
                                  V_MODE, V_THRUST, V_YAW_RATE, SimVehicle, vehicle_advance)
 
-__all__ = ["run_closed_loop", "fly_compiled", "CompiledFlight", "OUTCOMES"]
+__all__ = ["run_closed_loop", "run_closed_loop_batch", "fly_compiled", "fly_compiled_batch", "CompiledFlight", "OUTCOMES"]
 
 # outcome codes of run_closed_loop
 OK, CRASHED, DIVERGED, NON_FINITE = 0, 1, 2, 3
@@ -238,14 +238,9 @@ def _payload_rows(vehicle: SimVehicle, schedule, dt: float, n: int):
     return np.array(periods, dtype=np.int64), np.ascontiguousarray(k), np.array(grams, dtype=float)
 
 
-def fly_compiled(period: ControlPeriod, vehicle: SimVehicle, schedule, n: int, dt: float) -> CompiledFlight | None:
-    """Fly ``n`` periods of ``dt`` s of ``period``'s scenario on ``vehicle`` in one kernel call:
-    what ``gcs.simulate``'s stepped loop flies, or None where the vehicle is not supported (see
-    the module docstring) or a setpoint was not finite (fly the stepped loop on fresh objects:
-    it raises the vehicle's ValueError). ``period`` and ``vehicle`` are used up: their arrays
-    hold the final state, their Python-side bookkeeping does not."""
-    if not supports(vehicle):
-        return None
+def _kernel_args(period: ControlPeriod, vehicle: SimVehicle, schedule, n: int, dt: float) -> tuple:
+    """run_closed_loop's arguments for one flight (the objects' own arrays, the references on the
+    grid, the noise drawn, the payload rows), in its order."""
     cascade = period.cascade
     att = cascade.attitude
     body = vehicle.body
@@ -262,17 +257,86 @@ def fly_compiled(period: ControlPeriod, vehicle: SimVehicle, schedule, n: int, d
     rotor = vehicle._rotor
     rotor[:4] = vehicle.rotor_commands_n
     n_phys = int(round(dt * vehicle._rate_hz))
-    meas = np.empty((max(n, 1), 12))
-    log = np.empty((n, LOG_LEN))
-    rows, code, steps = run_closed_loop(
-        cascade._c, cascade._cs, cascade._lg, cascade._ls, att._ag, att._ast, att._c, cascade._out,
-        body._s, body._k, vehicle.attitude._ag, vehicle.attitude._ast, vehicle.attitude._c, vehicle.mixer.constants,
-        v, rotor, int(vehicle._steps), n_phys, int(vehicle._ratio), float(vehicle._phys_dt), float(vehicle._onboard_dt),
-        refs, noise, groups, int(sensors.delay_samples), meas, pay_period, pay_k, pay_g, float(period.payload_g),
-        int(n), float(dt), 1.0 if cascade.mode is SetpointMode.TORQUE else 0.0, float(period._metrics_from_s),
-        DIVERGED_ALTITUDE_ERROR_M, log)
-    vehicle._steps = steps
+    return (cascade._c, cascade._cs, cascade._lg, cascade._ls, att._ag, att._ast, att._c, cascade._out,
+            body._s, body._k, vehicle.attitude._ag, vehicle.attitude._ast, vehicle.attitude._c, vehicle.mixer.constants,
+            v, rotor, int(vehicle._steps), n_phys, int(vehicle._ratio), float(vehicle._phys_dt),
+            float(vehicle._onboard_dt), refs, noise, groups, int(sensors.delay_samples), np.empty((max(n, 1), 12)),
+            pay_period, pay_k, pay_g, float(period.payload_g), int(n), float(dt),
+            1.0 if cascade.mode is SetpointMode.TORQUE else 0.0, float(period._metrics_from_s),
+            DIVERGED_ALTITUDE_ERROR_M, np.empty((n, LOG_LEN)))
+
+
+_LOG_ARG = 35  # index of ``log`` in run_closed_loop's arguments
+_PAY_ARGS = (26, 27, 28)  # pay_period, pay_k, pay_g: padded to the batch's longest schedule
+
+
+def _flown(log: np.ndarray, rows: int, code: int) -> CompiledFlight | None:
     if code == NON_FINITE:
         return None
     log = log[:rows]
     return CompiledFlight(OUTCOMES[code], {name: log[:, i] for i, name in enumerate(COLUMNS)})
+
+
+def fly_compiled(period: ControlPeriod, vehicle: SimVehicle, schedule, n: int, dt: float) -> CompiledFlight | None:
+    """Fly ``n`` periods of ``dt`` s of ``period``'s scenario on ``vehicle`` in one kernel call:
+    what ``gcs.simulate``'s stepped loop flies, or None where the vehicle is not supported (see
+    the module docstring) or a setpoint was not finite (fly the stepped loop on fresh objects:
+    it raises the vehicle's ValueError). ``period`` and ``vehicle`` are used up: their arrays
+    hold the final state, their Python-side bookkeeping does not."""
+    if not supports(vehicle):
+        return None
+    args = _kernel_args(period, vehicle, schedule, n, dt)
+    rows, code, steps = run_closed_loop(*args)
+    vehicle._steps = steps
+    return _flown(args[_LOG_ARG], rows, code)
+
+
+def fly_compiled_batch(flights, n: int, dt: float) -> list[CompiledFlight | None]:
+    """:func:`fly_compiled` for each ``(period, vehicle, schedule)`` of ``flights``, all flown in
+    one call of run_closed_loop_batch (``n`` periods of ``dt`` s each): the same flights, the same
+    None where one is not supported or stopped on a non-finite setpoint. The flights' arrays are
+    stacked into the batch's (the objects are used up and do not see the final state)."""
+    out: list[CompiledFlight | None] = [None] * len(flights)
+    index = [i for i, (_p, vehicle, _s) in enumerate(flights) if supports(vehicle)]
+    if not index:
+        return out
+    per = [_kernel_args(*flights[i], n, dt) for i in index]
+    longest = max(len(a[_PAY_ARGS[0]]) for a in per)
+    stacked = []
+    for j in range(len(per[0])):
+        column = [a[j] for a in per]
+        if j in _PAY_ARGS:
+            fill = -1 if j == _PAY_ARGS[0] else 0.0
+            column = [np.concatenate([c, np.full((longest - len(c),) + c.shape[1:], fill, dtype=c.dtype)])
+                      for c in column]
+        stacked.append(np.ascontiguousarray(np.stack(column)) if isinstance(column[0], np.ndarray)
+                       else np.array(column, dtype=np.int64 if isinstance(column[0], int) else float))
+    result = np.zeros((len(index), 3), dtype=np.int64)
+    run_closed_loop_batch(*stacked, result)
+    log = stacked[_LOG_ARG]
+    for row, i in enumerate(index):
+        out[i] = _flown(log[row], int(result[row, 0]), int(result[row, 1]))
+    return out
+
+
+@kernel("void(" + ", ".join(["float64[:, ::1]"] * 2 + ["float64[:, :, ::1]"] * 4 + ["float64[:, ::1]"] * 2
+                            + ["float64[:, ::1]"] * 2 + ["float64[:, :, ::1]"] * 2 + ["float64[:, ::1]"] * 4
+                            + ["int64[::1]"] * 3 + ["float64[::1]"] * 2 + ["float64[:, :, ::1]"] * 2
+                            + ["float64[:, ::1]", "int64[::1]", "float64[:, :, ::1]", "int64[:, ::1]",
+                               "float64[:, :, ::1]", "float64[:, ::1]", "float64[::1]", "int64[::1]"]
+                            + ["float64[::1]"] * 4 + ["float64[:, :, ::1]", "int64[:, ::1]"]) + ")", lazy=True)
+def run_closed_loop_batch(c, cs, lg, ls, ag, ast, ac, out, s, k, vag, vast, vac, mx, v, rotor, steps, n_phys, ratio,
+                          phys_dt, onboard_dt, refs, noise, noise_groups, delay, meas, pay_period, pay_k, pay_g,
+                          payload_g, n, dt, torque_mode, metrics_from_s, diverge_m, log, result):
+    """run_closed_loop for each of N flights in one call: every argument stacked along a first
+    axis of length N (row i: flight i's own; the payload arrays padded with period -1, which is
+    never due). ``result[i]``: flight i's (rows written, outcome code, physics steps)."""
+    for i in range(c.shape[0]):
+        rows, code, st = run_closed_loop(
+            c[i], cs[i], lg[i], ls[i], ag[i], ast[i], ac[i], out[i], s[i], k[i], vag[i], vast[i], vac[i], mx[i],
+            v[i], rotor[i], steps[i], n_phys[i], ratio[i], phys_dt[i], onboard_dt[i], refs[i], noise[i],
+            noise_groups[i], delay[i], meas[i], pay_period[i], pay_k[i], pay_g[i], payload_g[i], n[i], dt[i],
+            torque_mode[i], metrics_from_s[i], diverge_m[i], log[i])
+        result[i, 0] = rows
+        result[i, 1] = code
+        result[i, 2] = st
