@@ -1,8 +1,9 @@
 """Where a campaign's tasks run: in this process, a local process pool, or a Dask cluster.
 
-All three run the same pure ``gcs.campaign.tasks.run_task`` on the same specs and return the
-results in task order, so a campaign's rows do not depend on where it ran. Dask is optional
-(``pip install 'fxt[cluster]'``) and imported only when a scheduler address is given.
+All three run the same pure ``gcs.campaign.tasks.run_task`` on the same specs (a FlightBatch of
+gcs.campaign.batch is one spec: one pool or Dask task) and return the results in task order, so a
+campaign's rows do not depend on where it ran. Dask is optional (``pip install 'fxt[cluster]'``)
+and imported only when a scheduler address is given.
 """
 
 from __future__ import annotations
@@ -17,6 +18,11 @@ __all__ = ["CampaignSetupError", "Executor", "SerialExecutor", "LocalExecutor", 
            "default_workers"]
 
 Progress = Callable[[int], None]  # called with the number of tasks just finished
+
+
+def _tasks_in(result) -> int:
+    """How many tasks a result finishes: a FlightBatch's is the list of its tasks' results."""
+    return len(result) if isinstance(result, list) else 1
 
 
 class CampaignSetupError(ValueError):
@@ -54,7 +60,7 @@ class SerialExecutor:
         for t in tasks:
             out.append(run_task(t))
             if progress:
-                progress(1)
+                progress(_tasks_in(out[-1]))
         return out
 
     def close(self) -> None:
@@ -82,7 +88,7 @@ class LocalExecutor:
             for fut in as_completed(futures):
                 results[futures[fut]] = fut.result()
                 if progress:
-                    progress(1)
+                    progress(_tasks_in(results[futures[fut]]))
         return results  # type: ignore[return-value]
 
     def close(self) -> None:
@@ -140,7 +146,7 @@ class DaskExecutor:
         for fut in as_completed(futures, loop=self.client.loop):  # not the default client: we set none
             results[index[fut.key]] = fut.result()
             if progress:
-                progress(1)
+                progress(_tasks_in(results[index[fut.key]]))
         return results  # type: ignore[return-value]
 
     def close(self) -> None:

@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 __all__ = [
-    "CONTROLLER_LABELS", "PAPER_CONTROLLERS", "PAYLOADS_G", "PLANT_KEYS", "PRESETS", "FlightTask",
+    "CONTROLLER_LABELS", "PAPER_CONTROLLERS", "PAYLOADS_G", "PLANT_KEYS", "PRESETS", "FlightBatch", "FlightTask",
     "Preset", "ReachingTask", "ROBUSTNESS_RANGES", "build_preset", "monte_carlo_tasks",
 ]
 
@@ -179,6 +179,27 @@ class ReachingTask:
     def cost_s(self) -> float:
         # The finite-time-only law at large s0 is the slow one (about 3 s of CPU per 100 s).
         return 0.1 + (0.03 * math.sqrt(self.s0) if self.law == "finite" else 0.0)
+
+
+@dataclass(frozen=True)
+class FlightBatch:
+    """In-process flight tasks run as one task (one pool or Dask task; the flights that share a
+    control grid in one compiled call): their rows are those each task gives alone
+    (gcs.campaign.tasks.run_batch; gcs.campaign.batch groups them)."""
+
+    tasks: tuple[FlightTask, ...]
+
+    def __post_init__(self) -> None:
+        _require(len(self.tasks) > 0 and all(isinstance(t, FlightTask) and t.transport == "inprocess"
+                                             for t in self.tasks), "a FlightBatch holds in-process FlightTasks")
+
+    @property
+    def task_id(self) -> str:
+        return f"batch of {len(self.tasks)} from {self.tasks[0].task_id}"
+
+    @property
+    def cost_s(self) -> float:
+        return sum(t.cost_s for t in self.tasks)
 
 
 @dataclass(frozen=True)

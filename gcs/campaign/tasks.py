@@ -21,12 +21,12 @@ from controllers.cascade import CascadeGains
 from controllers.fixed_time import FixedTimeGains
 from controllers.pid import PidGains
 from gcs.campaign.evidence import comparison_reaching
-from gcs.campaign.presets import CONTROLLER_LABELS, FlightTask, ReachingTask
+from gcs.campaign.presets import CONTROLLER_LABELS, FlightBatch, FlightTask, ReachingTask
 from gcs.scenarios import load_scenario, scenario_from_dict
-from gcs.simulate import run_simulation
+from gcs.simulate import SimulationSpec, run_simulations, simulate_spec
 from sim_vehicle.params import NoiseConfig, SimConfig, VehicleParams
 
-__all__ = ["TaskResult", "run_task", "resolve_scenario", "build_plant", "TRACE_COLUMNS", "FLIGHT_METRIC_COLUMNS"]
+__all__ = ["TaskResult", "run_task", "run_batch", "resolve_scenario", "build_plant", "TRACE_COLUMNS", "FLIGHT_METRIC_COLUMNS"]
 
 # Log columns returned with ``keep_trace`` (the figures' inputs).
 TRACE_COLUMNS = (
@@ -72,12 +72,18 @@ def _scaled(x, k: float) -> float | None:
 # ---- scenario and plant ----------------------------------------------------------------------------
 
 
-def resolve_scenario(task: FlightTask):
-    """The Scenario a flight task flies: built-in or JSON, with the task's payload schedule and duration."""
+def _parsed(task: FlightTask):
+    """A task's JSON scenario, parsed and checked."""
+    return scenario_from_dict(json.loads(task.scenario), source=f"task {task.task_id}")
+
+
+def resolve_scenario(task: FlightTask, load=load_scenario, parse=_parsed):
+    """The Scenario a flight task flies: built-in (``load(name)``) or JSON (``parse(task)``), with
+    the task's payload schedule and duration."""
     if task.scenario.lstrip().startswith("{"):
-        sc = scenario_from_dict(json.loads(task.scenario), source=f"task {task.task_id}")
+        sc = parse(task)
     else:
-        sc = load_scenario(task.scenario)
+        sc = load(task.scenario)
     changes: dict = {}
     if task.payload_schedule is not None:
         changes["payload_schedule"] = tuple(task.payload_schedule)
@@ -140,15 +146,20 @@ def _gains(task: FlightTask):
     return CascadeGains(altitude_pid=PidGains.from_poles(p, p, p))
 
 
+def _spec(task: FlightTask, scenario) -> SimulationSpec:
+    """The in-process flight of a task."""
+    params, config, model = build_plant(task)
+    return SimulationSpec.of(scenario, controller=task.controller, setpoint=task.setpoint, params=params,
+                             config=config, model=model, gains=_gains(task))
+
+
 def _fly(task: FlightTask, scenario):
     if task.transport == "mavlink":
         from gcs.flight import headless  # the MAVLink stack and the emulator's server: only for --mavlink
 
         return headless.fly_scenario(scenario, controller=task.controller, setpoint=task.setpoint, seed=task.seed,
                             lockstep=True)
-    params, config, model = build_plant(task)
-    return run_simulation(scenario, controller=task.controller, setpoint=task.setpoint, params=params,
-                          config=config, model=model, gains=_gains(task))
+    return simulate_spec(_spec(task, scenario))
 
 
 # ---- rows ----------------------------------------------------------------------------------------
@@ -314,12 +325,54 @@ def run_reaching(task: ReachingTask) -> TaskResult:
     return TaskResult(row=row)
 
 
-def run_task(task) -> TaskResult:
-    """Run one task spec (FlightTask or ReachingTask) and return its row (and trace if asked).
+def run_batch(batch: FlightBatch) -> list[TaskResult]:
+    """The rows of a batch's tasks, each the row ``run_task`` gives it alone: the scenarios are
+    loaded once per batch and the flights flown by ``run_simulations`` (one compiled call for all
+    that share a control grid). A task that fails gets its error row as alone; if the batch's
+    flight itself raises, every task is run alone."""
+    loaded: dict = {}
+
+    def load(name: str):
+        if name not in loaded:
+            loaded[name] = load_scenario(name)
+        return loaded[name]
+
+    def parse(task: FlightTask):  # a JSON scenario: parsed and checked once per text
+        if task.scenario not in loaded:
+            loaded[task.scenario] = _parsed(task)
+        return replace(loaded[task.scenario], source=f"task {task.task_id}")
+
+    prepared: dict[int, tuple] = {}
+    results: list[TaskResult | None] = [None] * len(batch.tasks)
+    for i, task in enumerate(batch.tasks):
+        try:
+            scenario = resolve_scenario(task, load, parse)
+            prepared[i] = (scenario, _spec(task, scenario))
+        except Exception:  # noqa: BLE001 - run alone below: it reports its own error row
+            results[i] = run_task(task)
+    index = sorted(prepared)
+    try:
+        flown = run_simulations([prepared[i][1] for i in index])
+    except Exception:  # noqa: BLE001 - alone, each task reports its own error (or row)
+        flown = [None] * len(index)
+    for i, result in zip(index, flown):
+        task = batch.tasks[i]
+        try:
+            results[i] = run_task(task) if result is None else flight_result(task, prepared[i][0], result)
+        except Exception:  # noqa: BLE001
+            results[i] = run_task(task)
+    return results  # type: ignore[return-value]
+
+
+def run_task(task) -> TaskResult | list[TaskResult]:
+    """Run one task spec (FlightTask or ReachingTask) and return its row (and trace if asked);
+    a FlightBatch gives its tasks' rows, in order (:func:`run_batch`).
 
     An exception inside a flight becomes a row with outcome "error" and the message, so one bad
     task does not lose a whole campaign; the CLI reports such rows and exits 1.
     """
+    if isinstance(task, FlightBatch):
+        return run_batch(task)
     try:
         if isinstance(task, FlightTask):
             return run_flight(task)

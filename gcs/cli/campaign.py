@@ -48,6 +48,10 @@ def add_campaign_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--vehicles", type=positive_int, default=1, metavar="N",
                    help="with --mavlink: fly each scenario's payload variants as one fleet flight of up to N "
                         "vehicles (one emulator process, fxt fly --vehicles), instead of one after the other")
+    p.add_argument("--batch", type=positive_int, default=16, metavar="N",
+                   help="run the in-process flights that share a scenario in batches of up to N, one pool or "
+                        "Dask task and one compiled call per batch: the same rows, less overhead per task "
+                        "(default 16; 1: one task each)")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures (report and metrics only)")
     p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
                    help="progress bar on stderr (default: a bar on a terminal, otherwise a line per "
@@ -66,6 +70,10 @@ def run_campaign(args: argparse.Namespace) -> int:
         if args.vehicles > 1 and not args.mavlink:
             raise ValueError("--vehicles needs --mavlink (fleet flights go over MAVLink)")
         executor = make_executor(workers, args.scheduler, args.scheduler_timeout)
+        if args.batch > 1:
+            from gcs.campaign.batch import BatchingExecutor
+
+            executor = BatchingExecutor(executor, args.batch)
         if args.vehicles > 1:
             from gcs.campaign.fleet import FleetCampaignExecutor
 
