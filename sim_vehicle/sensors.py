@@ -3,9 +3,10 @@
 ``Sensors.sample(truth)`` is called once per control period: it adds noise to a copy of the
 true state, pushes it into the delay line and returns the sample ``delay_samples`` calls old
 (until the line has filled, the oldest sample taken). Parrot's model uses one sample of delay
-(``sensordelay = 1``). Noise uses ``random.Random`` seeded per stream (cheap per scalar, and the
-same seed gives the same sequence on every platform); a zero standard deviation draws nothing,
-so a noiseless configuration leaves the random stream untouched.
+(``sensordelay = 1``). Noise uses ``random.Random`` seeded per stream (the same seed gives the
+same sequence on every platform), its ``gauss`` values drawn many at once by
+``sim_vehicle.gauss_stream.gauss_block`` (the values those calls return); a zero standard deviation
+draws nothing, so a noiseless configuration leaves the random stream untouched.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ import numpy as np
 
 from controllers.jit import kernel
 from controllers.types import StateEstimate
+from sim_vehicle.gauss_stream import gauss_block
 from sim_vehicle.params import NoiseConfig
 
 __all__ = ["Sensors", "noisy_yaw"]
@@ -97,25 +99,20 @@ class Sensors:
     def draws(self, periods: int) -> np.ndarray:
         """The noise of the next ``periods`` samples, (periods, 12) in StateEstimate field order
         (0 where a group's standard deviation is 0), taken from the stream exactly as that many
-        calls of :meth:`sample` would take it (the stream advances): the compiled closed loop adds
-        row k to its k-th sample."""
+        calls of :meth:`sample` take it (the stream advances): the compiled closed loop adds row k
+        to its k-th sample. Each nonzero group draws three ``gauss(0, std)`` per sample, groups in
+        field order (gauss_block: the values of those calls, drawn at once)."""
         out = np.zeros((periods, 12))
-        if self._noisy:
-            draw = self._period_draws
-            for k in range(periods):
-                out[k] = draw()
+        stds = [(first, s) for first, s in ((0, self._sp), (3, self._sv), (6, self._sa), (9, self._sr)) if s]
+        if stds and periods > 0:
+            z = gauss_block(self._rng, periods * 3 * len(stds)).reshape(periods, len(stds), 3)
+            for j, (first, s) in enumerate(stds):
+                out[:, first:first + 3] = 0.0 + z[:, j, :] * s  # gauss's mu + z * sigma
         return out
 
     def _period_draws(self) -> list[float]:
         """One sample's draws in StateEstimate field order; a group with std 0 draws nothing."""
-        gauss = self._rng.gauss
-        d = [0.0] * 12
-        for first, s in ((0, self._sp), (3, self._sv), (6, self._sa), (9, self._sr)):
-            if s:
-                d[first] = gauss(0.0, s)
-                d[first + 1] = gauss(0.0, s)
-                d[first + 2] = gauss(0.0, s)
-        return d
+        return self.draws(1)[0].tolist()
 
     def _add_noise(self, m: StateEstimate) -> None:
         d = self._period_draws()
