@@ -26,6 +26,7 @@ __all__ = ["Sensors", "noisy_yaw"]
 
 _PI = math.pi
 _TWO_PI = 2.0 * math.pi
+_AHEAD = 256  # samples' noise drawn at once on the per-sample path
 
 
 @kernel("float64(float64, float64)")
@@ -44,7 +45,8 @@ class Sensors:
     """Noise plus delay. ``seed`` is any int; the stream is named so that other streams seeded
     from the same int (wind) are independent of it."""
 
-    __slots__ = ("noise", "delay_samples", "_rng", "_line", "_seed", "_sp", "_sv", "_sa", "_sr", "_noisy")
+    __slots__ = ("noise", "delay_samples", "_rng", "_line", "_seed", "_sp", "_sv", "_sa", "_sr", "_noisy", "_ahead",
+                 "_ahead_i")
 
     def __init__(self, noise: NoiseConfig = NoiseConfig(), delay_samples: int = 1, seed: int = 0) -> None:
         if not isinstance(noise, NoiseConfig):
@@ -59,11 +61,15 @@ class Sensors:
         self._noisy = bool(self._sp or self._sv or self._sa or self._sr)  # else sample() skips the noise
         self._line: deque[StateEstimate] = deque(maxlen=delay_samples + 1)
         self._rng = random.Random(f"fxt-sensors-{seed}")
+        self._ahead: list[list[float]] = []  # draws taken from the stream, not handed out yet
+        self._ahead_i = 0
 
     def reset(self) -> None:
         """Empty the delay line and restart the random stream from the seed."""
         self._line.clear()
         self._rng = random.Random(f"fxt-sensors-{self._seed}")
+        self._ahead = []
+        self._ahead_i = 0
 
     def clear(self) -> None:
         """Empty the delay line only (the random stream continues)."""
@@ -100,8 +106,15 @@ class Sensors:
         """The noise of the next ``periods`` samples, (periods, 12) in StateEstimate field order
         (0 where a group's standard deviation is 0), taken from the stream exactly as that many
         calls of :meth:`sample` take it (the stream advances): the compiled closed loop adds row k
-        to its k-th sample. Each nonzero group draws three ``gauss(0, std)`` per sample, groups in
-        field order (gauss_block: the values of those calls, drawn at once)."""
+        to its k-th sample."""
+        ahead = self._ahead[self._ahead_i:self._ahead_i + periods]
+        self._ahead_i += len(ahead)
+        rest = self._draw_block(periods - len(ahead))
+        return np.vstack([np.array(ahead).reshape(-1, 12), rest]) if ahead else rest
+
+    def _draw_block(self, periods: int) -> np.ndarray:
+        """Each nonzero group draws three ``gauss(0, std)`` per sample, groups in field order
+        (gauss_block: the values of those calls, drawn at once)."""
         out = np.zeros((periods, 12))
         stds = [(first, s) for first, s in ((0, self._sp), (3, self._sv), (6, self._sa), (9, self._sr)) if s]
         if stds and periods > 0:
@@ -111,8 +124,13 @@ class Sensors:
         return out
 
     def _period_draws(self) -> list[float]:
-        """One sample's draws in StateEstimate field order; a group with std 0 draws nothing."""
-        return self.draws(1)[0].tolist()
+        """One sample's draws in StateEstimate field order; a group with std 0 draws nothing.
+        Drawn _AHEAD samples at a time (one block costs about what three samples' draws did)."""
+        if self._ahead_i >= len(self._ahead):
+            self._ahead = self._draw_block(_AHEAD).tolist()
+            self._ahead_i = 0
+        self._ahead_i += 1
+        return self._ahead[self._ahead_i - 1]
 
     def _add_noise(self, m: StateEstimate) -> None:
         d = self._period_draws()

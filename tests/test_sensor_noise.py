@@ -83,3 +83,13 @@ def test_a_noiseless_sensor_draws_nothing():
     state = s._rng.getstate()
     assert not s.noisy and not s.draws(10).any()
     assert s._rng.getstate() == state
+
+
+def test_block_and_sample_draws_interleave_on_one_stream():
+    """The per-sample path draws ahead; a block drawn after some samples continues where they stopped."""
+    noise = NoiseConfig.scaled(1.0)
+    a, b = Sensors(noise, 0, 4), Sensors(noise, 0, 4)
+    got = [a._period_draws() for _ in range(3)] + a.draws(300).tolist() + [a._period_draws() for _ in range(2)]
+    assert got == b.draws(305).tolist()
+    a.reset()
+    assert a.draws(2).tolist() == Sensors(noise, 0, 4).draws(2).tolist()
