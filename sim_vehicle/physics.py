@@ -39,7 +39,7 @@ from controllers.types import StateEstimate
 from sim_vehicle.params import VehicleParams
 
 __all__ = ["RigidBody", "CRASH_SPEED_M_S", "CRASH_TILT_RAD", "rigid_body_step", "rigid_body_step_batch",
-           "rigid_body_advance", "truth_vector", "S_LEN", "K_LEN"]
+           "rigid_body_advance", "truth_vector", "quaternion_euler", "S_LEN", "K_LEN"]
 
 CRASH_SPEED_M_S = 2.0  # touchdown faster than this (m/s, any direction) is a crash
 CRASH_TILT_RAD = math.radians(60.0)  # touchdown tilted more than this is a crash
@@ -307,29 +307,31 @@ def rigid_body_step_batch(s, k, dt, cmd):
         rigid_body_step(s[i], k[i], dt, cmd[i, 0], cmd[i, 1], cmd[i, 2], cmd[i, 3])
 
 
-@kernel("void(float64[::1], float64[::1])")
-def truth_vector(s, out):
-    """The true state of ``s`` as a StateEstimate's 12 fields in order (``out``: x, y, z (m, NED),
-    vx, vy, vz (m/s), roll, pitch, yaw (rad, ZYX), p, q, r (rad/s)): RigidBody.fill_state, and
-    what the compiled closed loop samples each control period."""
-    qw = s[S_QW]
-    qx = s[S_QX]
-    qy = s[S_QY]
-    qz = s[S_QZ]
+@kernel("UniTuple(float64, 3)(float64, float64, float64, float64)")
+def quaternion_euler(qw, qx, qy, qz):
+    """ZYX Euler angles (roll, pitch, yaw) (rad) of the unit quaternion (w, x, y, z), body FRD to
+    world NED: the one conversion of the truth, the onboard loop and the measurement."""
     sp = 2.0 * (qw * qy - qz * qx)
     if sp > 1.0:
         sp = 1.0
     elif sp < -1.0:
         sp = -1.0
+    return (math.atan2(2.0 * (qw * qx + qy * qz), 1.0 - 2.0 * (qx * qx + qy * qy)), math.asin(sp),
+            math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz)))
+
+
+@kernel("void(float64[::1], float64[::1])")
+def truth_vector(s, out):
+    """The true state of ``s`` as a StateEstimate's 12 fields in order (``out``: x, y, z (m, NED),
+    vx, vy, vz (m/s), roll, pitch, yaw (rad, ZYX), p, q, r (rad/s)): RigidBody.fill_state, and
+    what the compiled closed loop samples each control period."""
     out[0] = s[S_X]
     out[1] = s[S_Y]
     out[2] = s[S_Z]
     out[3] = s[S_VX]
     out[4] = s[S_VY]
     out[5] = s[S_VZ]
-    out[6] = math.atan2(2.0 * (qw * qx + qy * qz), 1.0 - 2.0 * (qx * qx + qy * qy))
-    out[7] = math.asin(sp)
-    out[8] = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+    out[6], out[7], out[8] = quaternion_euler(s[S_QW], s[S_QX], s[S_QY], s[S_QZ])
     out[9] = s[S_P]
     out[10] = s[S_Q]
     out[11] = s[S_R]
@@ -583,17 +585,7 @@ class RigidBody:
     @property
     def euler_rad(self) -> tuple[float, float, float]:
         """ZYX Euler angles (roll, pitch, yaw) (rad)."""
-        qw, qx, qy, qz = self._s[S_QW:S_QZ + 1].tolist()
-        sp = 2.0 * (qw * qy - qz * qx)
-        if sp > 1.0:
-            sp = 1.0
-        elif sp < -1.0:
-            sp = -1.0
-        return (
-            math.atan2(2.0 * (qw * qx + qy * qz), 1.0 - 2.0 * (qx * qx + qy * qy)),
-            math.asin(sp),
-            math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz)),
-        )
+        return quaternion_euler(*self._s[S_QW:S_QZ + 1].tolist())
 
     @property
     def rotor_thrusts_n(self) -> tuple[float, float, float, float]:

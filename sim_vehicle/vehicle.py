@@ -40,7 +40,8 @@ from controllers.pid import PidAxis, PidGains
 from controllers.types import StateEstimate
 from sim_vehicle.mixer import Mixer, mixer_mix
 from sim_vehicle.params import SimConfig, VehicleParams
-from sim_vehicle.physics import S_ON_GROUND, S_P, S_Q, S_QW, S_QX, S_QY, S_QZ, S_R, RigidBody, rigid_body_step
+from sim_vehicle.physics import (S_ON_GROUND, S_P, S_Q, S_QW, S_QX, S_QY, S_QZ, S_R, RigidBody, quaternion_euler,
+                                 rigid_body_step)
 from sim_vehicle.sensors import Sensors
 from sim_vehicle.yaw_tracking import BodyRateYaw, body_rate_yaw
 
@@ -61,8 +62,6 @@ _IDLE = CommandMode.IDLE
 _ATTITUDE = CommandMode.ATTITUDE
 _RATE = CommandMode.RATE
 _TORQUE = CommandMode.TORQUE
-_atan2 = math.atan2
-_asin = math.asin
 
 
 def _num(name: str, value: object) -> float:
@@ -483,21 +482,14 @@ class SimVehicle:
         body = self.body
         if body.on_ground:
             self._reset_loops()  # no integrator wind-up against the ground
-        # The loops read the true state straight off the body (RigidBody.fill_state's formulas,
-        # only the angles they use): no StateEstimate to fill at 500 Hz.
+        # The loops read the true state straight off the body (its Euler angles: quaternion_euler):
+        # no StateEstimate to fill at 500 Hz.
         qw, qx, qy, qz, bp, bq, br = body.onboard_view()
         if mode is _ATTITUDE:
-            sp = 2.0 * (qw * qy - qz * qx)
-            if sp > 1.0:
-                sp = 1.0
-            elif sp < -1.0:
-                sp = -1.0
             att = self.attitude
-            yaw = _atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+            roll, pitch, yaw = quaternion_euler(qw, qx, qy, qz)
             yr = self._yaw_tracking.update(c2, self._yaw_rate_cmd, yaw, self._onboard_dt)
-            tx, ty, tz = att.update_values(
-                c0, c1, yr, _atan2(2.0 * (qw * qx + qy * qz), 1.0 - 2.0 * (qx * qx + qy * qy)),
-                _asin(sp), bp, bq, br, self._onboard_dt, self._tlim)
+            tx, ty, tz = att.update_values(c0, c1, yr, roll, pitch, bp, bq, br, self._onboard_dt, self._tlim)
             if self._yaw_rate_loop is not None:
                 lz = self._tlim[2]
                 tz = self._yaw_rate_loop.update(yr, br, self._onboard_dt)
@@ -554,24 +546,13 @@ def vehicle_advance(s, k, ag, ast, ac, mx, v, rotor, steps, n, ratio, dt, onboar
             else:
                 if s[S_ON_GROUND] != 0.0:
                     ast[:, :] = 0.0  # no integrator wind-up against the ground (AttitudeController.reset)
-                qw = s[S_QW]
-                qx = s[S_QX]
-                qy = s[S_QY]
-                qz = s[S_QZ]
-                sp = 2.0 * (qw * qy - qz * qx)
-                if sp > 1.0:
-                    sp = 1.0
-                elif sp < -1.0:
-                    sp = -1.0
-                yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+                roll, pitch, yaw = quaternion_euler(s[S_QW], s[S_QX], s[S_QY], s[S_QZ])
                 if v[V_HAS_YAW_RATE] != 0.0:
                     yr = v[V_YAW_RATE]
                 else:
                     yr = body_rate_yaw(v[V_YT_KP], v[V_YT_MAX], v[V_C2], yaw)
-                tx, ty, tz = attitude_update(
-                    ag, ast, ac, v[V_C0], v[V_C1], yr,
-                    math.atan2(2.0 * (qw * qx + qy * qz), 1.0 - 2.0 * (qx * qx + qy * qy)), math.asin(sp),
-                    s[S_P], s[S_Q], s[S_R], onboard_dt)
+                tx, ty, tz = attitude_update(ag, ast, ac, v[V_C0], v[V_C1], yr, roll, pitch, s[S_P], s[S_Q], s[S_R],
+                                             onboard_dt)
                 u1, u2, u3, u4, sat = mixer_mix(mx, v[V_THRUST] * v[V_MAX_THRUST], tx, ty, tz)
                 rotor[0], rotor[1], rotor[2], rotor[3], rotor[4] = u1, u2, u3, u4, sat
         rigid_body_step(s, k, dt, rotor[0], rotor[1], rotor[2], rotor[3])

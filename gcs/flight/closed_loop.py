@@ -67,6 +67,15 @@ assert len(_C) == 32  # a new log column must be written by the kernel too
 # state estimate fields (StateEstimate order; physics.truth_vector)
 _SX, _SY, _SZ, _SVX, _SVY, _SVZ, _SROLL, _SPITCH, _SYAW, _SP, _SQ, _SR = range(12)
 
+# the log columns copied as they are: (log column, index) from the references' grid row, the state
+# estimate and the cascade's output (controllers.cascade O_*: the Setpoint's fields after its mode)
+_FROM_REF = np.array([[_H_REF, GRID_H], [_VH_REF, GRID_H + 1], [_YAW_REF, GRID_YAW], [_X_REF, GRID_X],
+                      [_Y_REF, GRID_Y]], dtype=np.int64)
+_FROM_STATE = np.array([[_YAW, _SYAW], [_X, _SX], [_Y, _SY], [_ROLL, _SROLL], [_PITCH, _SPITCH]], dtype=np.int64)
+_FROM_OUT = np.array([[_E_H, 12], [_E_YAW, 13], [_E_X, 14], [_E_Y, 15], [_S_H, 16], [_S_YAW, 17], [_V_H, 18],
+                      [_V_YAW, 19], [_THRUST_N, 0], [_THRUST_NORM, 1], [_ROLL_SP, 2], [_PITCH_SP, 3],
+                      [_YAW_RATE_SP, 5], [_TQ_ROLL, 6], [_TQ_PITCH, 7], [_TQ_YAW, 8]], dtype=np.int64)
+
 
 @kernel("UniTuple(int64, 3)(float64[::1], float64[::1], float64[:, ::1], float64[:, ::1], float64[:, ::1], "
         "float64[:, ::1], float64[::1], float64[::1], "
@@ -90,7 +99,7 @@ def run_closed_loop(c, cs, lg, ls, ag, ast, ac, out,
     the initial payload column ``payload_g``, ``torque_mode`` (1: torque setpoints, 0: attitude),
     the divergence test (|e_h| >= ``diverge_m`` from ``metrics_from_s`` on). Writes the log rows
     into ``log`` (n, LOG_LEN). Returns (rows written, outcome code, physics steps)."""
-    j = 0
+    j = 0  # the next payload change
     n_pay = pay_period.shape[0]
     gp, gv, ga, gr = noise_groups[0] != 0.0, noise_groups[1] != 0.0, noise_groups[2] != 0.0, noise_groups[3] != 0.0
     for i in range(n):
@@ -131,34 +140,14 @@ def run_closed_loop(c, cs, lg, ls, ag, ast, ac, out,
         diverged = not (abs(e_h) < diverge_m) and t >= metrics_from_s  # `not <` also catches NaN
         row = log[i]
         row[_T] = t
-        row[_H_REF] = r[GRID_H]
-        row[_H] = -st[_SZ]
-        row[_E_H] = e_h
-        row[_VH_REF] = r[GRID_H + 1]
+        for col in range(_FROM_REF.shape[0]):
+            row[_FROM_REF[col, 0]] = r[_FROM_REF[col, 1]]
+        for col in range(_FROM_STATE.shape[0]):
+            row[_FROM_STATE[col, 0]] = st[_FROM_STATE[col, 1]]
+        for col in range(_FROM_OUT.shape[0]):
+            row[_FROM_OUT[col, 0]] = out[_FROM_OUT[col, 1]]
+        row[_H] = -st[_SZ]  # h = -z, climb rate = -vz (ControlLog.append)
         row[_VH] = -st[_SVZ]
-        row[_YAW_REF] = r[GRID_YAW]
-        row[_YAW] = st[_SYAW]
-        row[_E_YAW] = out[13]
-        row[_X_REF] = r[GRID_X]
-        row[_X] = st[_SX]
-        row[_Y_REF] = r[GRID_Y]
-        row[_Y] = st[_SY]
-        row[_E_X] = out[14]
-        row[_E_Y] = out[15]
-        row[_ROLL] = st[_SROLL]
-        row[_PITCH] = st[_SPITCH]
-        row[_S_H] = out[16]
-        row[_S_YAW] = out[17]
-        row[_V_H] = out[18]
-        row[_V_YAW] = out[19]
-        row[_THRUST_N] = out[0]
-        row[_THRUST_NORM] = out[1]
-        row[_ROLL_SP] = out[2]
-        row[_PITCH_SP] = out[3]
-        row[_YAW_RATE_SP] = out[5]
-        row[_TQ_ROLL] = out[6]
-        row[_TQ_PITCH] = out[7]
-        row[_TQ_YAW] = out[8]
         row[_THRUST_SAT] = 1.0 if out[20] != 0.0 else 0.0
         row[_YAW_SAT] = 1.0 if out[21] != 0.0 else 0.0
         row[_PAYLOAD] = payload_g
