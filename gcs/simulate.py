@@ -30,7 +30,8 @@ from gcs.scenarios import Scenario
 from sim_vehicle.params import SimConfig, VehicleParams
 from sim_vehicle.vehicle import SimVehicle
 
-__all__ = ["run_simulation", "run_simulations", "simulate_spec", "SimulationSpec", "SimulationResult", "apply_setpoint", "make_vehicle"]
+__all__ = ["run_simulation", "run_simulations", "simulate_spec", "SimulationSpec", "SimulationResult", "apply_setpoint",
+           "make_vehicle"]
 
 
 def apply_setpoint(vehicle: SimVehicle, sp: Setpoint) -> None:

@@ -159,7 +159,8 @@ def _interpreted(monkeypatch):
         Lw: ["law_update", "fxt_switching"], F: ["_law_update"], Pd: ["_law_update"], A: ["attitude_update", "law_update"],
         O: ["tilt_kernel"], C: ["cascade_step", "law_update", "attitude_update", "tilt_kernel"],
         Mx: ["mixer_mix"], Y: ["body_rate_yaw"],
-        V: ["vehicle_advance", "attitude_update", "mixer_mix", "body_rate_yaw", "rigid_body_step", "quaternion_euler"],
+        V: ["vehicle_advance", "attitude_update", "mixer_mix", "body_rate_yaw", "rigid_body_step",
+            "quaternion_euler"],
         P: ["rigid_body_step", "quaternion_euler", "truth_vector"],
     }
     for mod, ns in names.items():

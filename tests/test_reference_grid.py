@@ -50,7 +50,8 @@ def test_grid_on_an_irregular_grid_including_every_window_end():
 
 def test_clamp_grid_is_clamp_row_by_row():
     env = FlightEnvelope.mambo()
-    far = ReferenceTrajectory(x=AxisTrajectory(0.0, (Ramp(1.0, 3.0, 30.0),)), y=AxisTrajectory(0.0, (Sine(0.0, 8.0, 3.0, 1.0),)),
+    far = ReferenceTrajectory(x=AxisTrajectory(0.0, (Ramp(1.0, 3.0, 30.0),)),
+                              y=AxisTrajectory(0.0, (Sine(0.0, 8.0, 3.0, 1.0),)),
                               h=AxisTrajectory(0.0, (QuinticStep(0.0, 2.0, 12.0), Step(5.0, -20.0))), yaw=constant(1.0))
     times = (np.arange(2000) * DT).tolist()
     grid = far.sample_grid(np.array(times))
@@ -92,9 +93,9 @@ def test_check_reports_the_first_violation_at_its_time(traj, needle):
     # the reported instant is the first one, per instant, on the same times
     t_reported = float(str(err.value).split(" at t = ")[1].split(" s")[0])
     n = int(math.ceil(10.0 / 0.005))
-    first = next(t for t in sorted({10.0 * i / n for i in range(n + 1)} | {7.0012, 7.0012 + 1e-9, 2.0, 9.0, 4.0, 5.0,
-                                                                           2.0 + 1e-9, 9.0 + 1e-9, 4.0 + 1e-9, 5.0 + 1e-9})
-                 if env.violation(traj.sample(t)) is not None)
+    ends = {7.0012, 2.0, 9.0, 4.0, 5.0}
+    times = sorted({10.0 * i / n for i in range(n + 1)} | ends | {e + 1e-9 for e in ends})
+    first = next(t for t in times if env.violation(traj.sample(t)) is not None)
     assert t_reported == pytest.approx(first, abs=1e-6)
 
 

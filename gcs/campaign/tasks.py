@@ -26,7 +26,8 @@ from gcs.scenarios import load_scenario, scenario_from_dict
 from gcs.simulate import SimulationSpec, run_simulations, simulate_spec
 from sim_vehicle.params import NoiseConfig, SimConfig, VehicleParams
 
-__all__ = ["TaskResult", "run_task", "run_batch", "resolve_scenario", "build_plant", "TRACE_COLUMNS", "FLIGHT_METRIC_COLUMNS"]
+__all__ = ["TaskResult", "run_task", "run_batch", "resolve_scenario", "build_plant", "TRACE_COLUMNS",
+           "FLIGHT_METRIC_COLUMNS"]
 
 # Log columns returned with ``keep_trace`` (the figures' inputs).
 TRACE_COLUMNS = (

@@ -33,7 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from controllers import jit
-from controllers.cascade import cascade_step
+from controllers.cascade import O_THRUST_SAT, O_YAW_SAT, cascade_step
 from controllers.jit import kernel
 from controllers.references import GRID_H, GRID_X, GRID_Y, GRID_YAW
 from controllers.types import SetpointMode
@@ -45,7 +45,8 @@ from sim_vehicle.sensors import noisy_yaw
 from sim_vehicle.vehicle import (_OB_ATTITUDE, _OB_CODE, _OB_OFF, _OB_TORQUE, V_C0, V_C1, V_C2, V_HAS_YAW_RATE,
                                  V_MODE, V_THRUST, V_YAW_RATE, SimVehicle, vehicle_advance)
 
-__all__ = ["run_closed_loop", "run_closed_loop_batch", "fly_compiled", "fly_compiled_batch", "CompiledFlight", "OUTCOMES"]
+__all__ = ["run_closed_loop", "run_closed_loop_batch", "fly_compiled", "fly_compiled_batch", "CompiledFlight",
+           "OUTCOMES"]
 
 # outcome codes of run_closed_loop
 OK, CRASHED, DIVERGED, NON_FINITE = 0, 1, 2, 3
@@ -148,8 +149,8 @@ def run_closed_loop(c, cs, lg, ls, ag, ast, ac, out,
             row[_FROM_OUT[col, 0]] = out[_FROM_OUT[col, 1]]
         row[_H] = -st[_SZ]  # h = -z, climb rate = -vz (ControlLog.append)
         row[_VH] = -st[_SVZ]
-        row[_THRUST_SAT] = 1.0 if out[20] != 0.0 else 0.0
-        row[_YAW_SAT] = 1.0 if out[21] != 0.0 else 0.0
+        row[_THRUST_SAT] = 1.0 if out[O_THRUST_SAT] != 0.0 else 0.0
+        row[_YAW_SAT] = 1.0 if out[O_YAW_SAT] != 0.0 else 0.0
         row[_PAYLOAD] = payload_g
         # the setpoint to the vehicle (SimVehicle.set_attitude_target / set_torque_target)
         thrust = out[1]
