@@ -191,6 +191,11 @@ class _Errors(logging.Handler):
 
 @pytest.mark.realtime
 @pytest.mark.timeout(150)
+def _wire_bits(wire: tuple) -> tuple:
+    """A PARAM_VALUE's fields with the float as its bytes (NaN-safe)."""
+    return tuple(struct.pack("<f", v) if isinstance(v, float) else v for v in wire)
+
+
 async def test_fuzz_both_ports_during_a_flight(monkeypatch):
     loop = asyncio.get_running_loop()
     loop_errors: list[dict] = []
@@ -277,7 +282,9 @@ async def test_fuzz_both_ports_during_a_flight(monkeypatch):
     # No phantom vehicle; nothing of the fuzz changed either side's state.
     assert session.target_system == 1 and session.state.system_id == 1
     assert session.state.invalid_samples == 0
-    assert params_after == params_before
+    # compared as wire bytes: an INT32 parameter is sent bytewise in the float (PX4), and -1
+    # (CAL_GYRO0_ROT's default) is a NaN there, which never equals itself
+    assert [_wire_bits(p) for p in params_after] == [_wire_bits(p) for p in params_before]
     assert all(server.personality.missions.count(t) == 0 for t in (0, 1, 2))  # no plan was stored
     texts = [t for _, t in events]
     assert texts.count("Armed by external command") == 1

@@ -405,6 +405,7 @@ def _fly_sim_and_interrupt() -> _Proc:
     """``fxt fly --sim`` (ArduPilot personality), real time, interrupted once while hovering."""
     fly = _Proc([*FXT, "fly", "--sim", "--personality", "ardupilot", "--scenario", "hover", "--duration", "30"])
     fly.wait_line("GUIDED: flying hover", 60)
+    fly.wait_line("lift-off", 20)  # ArduPilot holds the motors 2 s after arming, then spools
     time.sleep(3.0)  # climbed and hovering
     fly.proc.send_signal(signal.SIGINT)
     fly.wait_line("fxt fly: landing", 30)  # LAND accepted: the vehicle is landing
@@ -414,6 +415,27 @@ def _fly_sim_and_interrupt() -> _Proc:
 def _clean_exit(err: str) -> None:
     assert "Task was destroyed" not in err and "Traceback" not in err, err
     assert "interrupted before the flight started" not in err, err
+
+
+@pytest.mark.realtime
+@pytest.mark.timeout(120)
+def test_ctrl_c_in_the_spool_up_zeroes_the_thrust_lands_and_disarms():
+    # before lift-off the autopilot holds a positive thrust setpoint: left there, ArduPilot flies it
+    # until GUID_TIMEOUT once it lets go (the app had said "on the ground", sent no LAND, and the
+    # emulated vehicle took off on it and hovered in GUIDED)
+    fly = _Proc([*FXT, "fly", "--sim", "--personality", "ardupilot", "--scenario", "hover", "--duration", "30"])
+    try:
+        fly.wait_line("GUIDED: flying hover", 60)
+        time.sleep(1.0)  # in the 2 s ArduPilot holds the motors after arming
+        fly.proc.send_signal(signal.SIGINT)
+        code, _, err = fly.finish(60)
+    finally:
+        fly.kill()
+    assert code == exit_codes.INTERRUPTED, err
+    _clean_exit(err)
+    assert "lift-off" not in err, err
+    assert "fxt fly: landing" in err and "disarmed (ON_GROUND)" in err, err
+    assert err.index("disarmed (ON_GROUND)") < err.index("restored GUID_OPTIONS = 0, ATC_ANGLE_BOOST = 1"), err
 
 
 @pytest.mark.realtime

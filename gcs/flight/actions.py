@@ -494,9 +494,15 @@ class FlightActions:
         if self.phase is Phase.LANDING:
             return ActionResult(True, "already landing")
         self._epoch += 1
-        if self.phase is Phase.PRESTREAM:
+        spooling = self.phase is Phase.SPOOL
+        if spooling:
+            # armed with a positive thrust in the autopilot: ArduPilot flies that last setpoint until
+            # GUID_TIMEOUT once it lets the vehicle go (Ctrl-C in the spool-up: the emulator took off on
+            # it and hovered in GUIDED with no LAND sent). Zero thrust from now on, and LAND.
+            self._set_phase(Phase.PRESTREAM)
+        elif self.phase is Phase.PRESTREAM:
             self._set_phase(Phase.IDLE)
-        if self.phase not in CONTROLLED and not (st.armed and st.landed_state in IN_AIR_STATES):
+        if not spooling and self.phase not in CONTROLLED and not (st.armed and st.landed_state in IN_AIR_STATES):
             return ActionResult(True, "on the ground")
         if not st.connected:
             return ActionResult(False, "no vehicle link")

@@ -70,6 +70,7 @@ MAX_SAMPLE_DT_S = 0.1  # the laws integrate at most this much time between two s
 # the estimate is checked against the thrust only this high above the take-off point (m): lower,
 # the ground's reaction and ground effect are not in the check's model
 ESTIMATE_CHECK_MIN_H_M = 0.15
+ESTIMATE_ECHO_FRESH_S = 0.5  # the autopilot's thrust echo (ATTITUDE_TARGET) is used while this recent (s)
 _NAN = math.nan
 
 
@@ -180,6 +181,7 @@ class FlightCore(FlightActions):
         self._last_boot_ms: int | None = None
         # the estimate against itself and the thrust we command (one per flight: see _set_phase)
         self.estimate_check = EstimateCheck(model.mass_kg)
+        self._est_echo_n, self._est_echo_t = 0, -math.inf  # the echo count seen, and when it last moved
         self.held_periods = 0  # periods that re-sent the last setpoint for want of a new sample
         self._seen_armed = False  # a HEARTBEAT said armed since control began
         self._stalls_seen = 0  # the driver's survived stalls already answered by a drain window
@@ -483,9 +485,19 @@ class FlightCore(FlightActions):
         if last is None or -st.z_m < ESTIMATE_CHECK_MIN_H_M:
             check.reset()
             return True
+        # the thrust the autopilot says it flies (its ATTITUDE_TARGET echo, while fresh), else ours: a
+        # vehicle that left our control (a mode change its 1 Hz HEARTBEAT shows later) flies its own
+        vs = self.session.state
+        now = time.monotonic()
+        if vs.attitude_target_count != self._est_echo_n:
+            self._est_echo_n, self._est_echo_t = vs.attitude_target_count, now
+        thrust_n = last.thrust_n
+        echo = vs.attitude_target_thrust
+        if self._est_echo_n and now - self._est_echo_t < ESTIMATE_ECHO_FRESH_S and math.isfinite(echo):
+            thrust_n = echo * self.model.max_thrust_n
         finding = check.update(sample.time_boot_ms * 1e-3, (sample.x, sample.y, sample.z),
                                (sample.vx, sample.vy, sample.vz), sample.roll, sample.pitch, sample.yaw,
-                               last.thrust_n)
+                               thrust_n)
         if finding is None:
             return True
         if finding.kind == "jump":
