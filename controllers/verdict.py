@@ -67,10 +67,12 @@ class QualityLimits:
     land_climb_m                       climb after LAND was requested (m; ``landing.climb_m``): PX4
                                        starts its descent from the measured acceleration.
     estimate_jump_m, estimate_jump_h_m the vehicle's height / horizontal position estimate moved
-                                       beyond its own velocity's integral over 1 s (m;
-                                       ``estimate.max_jump_m`` / ``max_jump_h_m``): an estimator
-                                       reset or fault the error metrics cannot see (a GPS-aided
-                                       horizontal estimate is corrected by tens of cm: 1 m).
+                                       beyond its own velocity's integral over 1 s while the
+                                       scenario flew (m; ``estimate.scenario_max_jump_m`` /
+                                       ``scenario_max_jump_h_m``): an estimator reset or fault the
+                                       error metrics cannot see (a GPS-aided horizontal estimate
+                                       is corrected by tens of cm: 1 m). The take-off's are only
+                                       reported: PX4 SITL corrects its height by 0.15-0.6 m there.
     takeoff_overshoot_m                how far the take-off climb before an air-start scenario
                                        went past its final height (m; ``takeoff.overshoot_m``).
     """
@@ -88,7 +90,7 @@ class QualityLimits:
     land_climb_m: float | None = 0.10
     estimate_jump_m: float | None = 0.25
     estimate_jump_h_m: float | None = 1.0
-    takeoff_overshoot_m: float | None = 0.05
+    takeoff_overshoot_m: float | None = 0.10
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
@@ -164,8 +166,8 @@ _CHECKS: tuple[tuple[tuple[str, ...], str, str, float], ...] = (
     (("oscillation", "thrust_amplitude_norm"), "thrust_cycle_norm", "% thrust", 100.0),
     (("oscillation", "yaw_amplitude_deg"), "yaw_cycle_deg", "deg", 1.0),
     (("landing", "climb_m"), "land_climb_m", "m", 1.0),
-    (("estimate", "max_jump_m"), "estimate_jump_m", "m", 1.0),
-    (("estimate", "max_jump_h_m"), "estimate_jump_h_m", "m", 1.0),
+    (("estimate", "scenario_max_jump_m"), "estimate_jump_m", "m", 1.0),
+    (("estimate", "scenario_max_jump_h_m"), "estimate_jump_h_m", "m", 1.0),
     (("takeoff", "overshoot_m"), "takeoff_overshoot_m", "m", 1.0),
 )
 

@@ -182,6 +182,7 @@ class FlightCore(FlightActions):
         # the estimate against itself and the thrust we command (one per flight: see _set_phase)
         self.estimate_check = EstimateCheck(model.mass_kg)
         self._est_echo_n, self._est_echo_t = 0, -math.inf  # the echo count seen, and when it last moved
+        self.scenario_jump_m = self.scenario_jump_h_m = 0.0  # the estimate's jumps while the scenario flew (m)
         self.held_periods = 0  # periods that re-sent the last setpoint for want of a new sample
         self._seen_armed = False  # a HEARTBEAT said armed since control began
         self._stalls_seen = 0  # the driver's survived stalls already answered by a drain window
@@ -316,6 +317,7 @@ class FlightCore(FlightActions):
             self._last_boot_ms = None
             self._seen_armed = False
             self.estimate_check = EstimateCheck(self.model.mass_kg)
+            self.scenario_jump_m = self.scenario_jump_h_m = 0.0
         self.phase = phase
         self.changed.set()
         self.board.phase(phase, phase in CONTROLLED, self.airborne)
@@ -498,6 +500,11 @@ class FlightCore(FlightActions):
         finding = check.update(sample.time_boot_ms * 1e-3, (sample.x, sample.y, sample.z),
                                (sample.vx, sample.vy, sample.vz), sample.roll, sample.pitch, sample.yaw,
                                thrust_n)
+        if self.phase is Phase.SCENARIO:
+            # judged in the scenario only: PX4 SITL SIH's height estimate is corrected by 0.15-0.6 m
+            # as its take-off climb ends, in most flights (reported, not judged)
+            self.scenario_jump_m = max(self.scenario_jump_m, check.jump_v_m)
+            self.scenario_jump_h_m = max(self.scenario_jump_h_m, check.jump_h_m)
         if finding is None:
             return True
         if finding.kind == "jump":

@@ -92,6 +92,7 @@ class EstimateCheck:
         self._last: tuple | None = None
         self.max_jump_m = 0.0  # height
         self.max_jump_h_m = 0.0  # horizontal
+        self.jump_v_m = self.jump_h_m = 0.0  # the latest window's, for a caller's per-phase figures
         self.jumps = 0
         self._in_jump = False
         self.max_dynamics_ratio = 0.0  # discrepancy over its tolerance, the worst seen (1 = at the limit)
@@ -102,6 +103,7 @@ class EstimateCheck:
         self._hist.clear()
         self._last = None
         self._in_jump = False
+        self.jump_v_m = self.jump_h_m = 0.0
 
     def update(self, t_s: float, pos_ned_m: tuple[float, float, float], vel_ned_m_s: tuple[float, float, float],
                roll_rad: float, pitch_rad: float, yaw_rad: float, thrust_n: float) -> EstimateFinding | None:
@@ -160,6 +162,7 @@ class EstimateCheck:
         d = [entry[1 + i] - first[1 + i] - (entry[7 + i] - first[7 + i]) for i in range(3)]
         jump_v = abs(d[2])
         jump_h = math.sqrt(d[0] * d[0] + d[1] * d[1])
+        self.jump_v_m, self.jump_h_m = jump_v, jump_h
         if jump_v > self.max_jump_m:
             self.max_jump_m = jump_v
         if jump_h > self.max_jump_h_m:

@@ -86,7 +86,8 @@ def result_from_core(core: FlightCore, scenario: Scenario, model: NominalModel, 
     # the hand-over to the vehicle's own LAND (judged: PX4 starts it from the measured acceleration)
     metrics["landing"] = {"climb_m": core.land_climb_m, "descent_m_s": core.land_descent_m_s}
     # the vehicle's estimate against its own velocity and our thrust (gcs.flight.estimate_check)
-    metrics["estimate"] = core.estimate_check.summary()
+    metrics["estimate"] = {**core.estimate_check.summary(), "scenario_max_jump_m": core.scenario_jump_m,
+                           "scenario_max_jump_h_m": core.scenario_jump_h_m}
     # the take-off climb before an air-start scenario (its metrics begin after it)
     peak, target = core.takeoff_peak_m, core.takeoff_target_m
     metrics["takeoff"] = {"target_m": target, "peak_m": peak,
