@@ -137,8 +137,10 @@ ARDUCOPTER_SITL = VehicleTuning(
     "arducopter-sitl",
     "ArduCopter 4.7 SITL quad, gcs/ident steps: a 0.5 rad q-yaw step rises in 0.41 s after 0.31 s (12 % "
     "overshoot); q = the measured yaw reaches only 0.6 of a yaw-rate request, so q carries the "
-    "integrated command; ATC_ACCEL_Y_MAX 4.7 rad/s^2",
+    "integrated command; ATC_ACCEL_Y_MAX 4.7 rad/s^2; raw 0.5 rad yaw step with the full yaw integral: "
+    "FxT 12.1-12.8 %, PID 13.6-16.7 % (target 15); with 0.6x the yaw ki: FxT 10.4 %, PID 8.4-9.8 % "
+    "(paper-30g yaw rms PID 0.45 -> 0.55 deg)",
     yaw_q=YawQ.INTEGRATED, yaw_rate_loop_kp_per_s=5.0, yaw_accel_limit_rad_s2=3.5,
-    yaw_time_scale=3.0, altitude_time_scale=1.0)
+    yaw_time_scale=3.0, yaw_integral_scale=0.6, altitude_time_scale=1.0)
 
 PRESETS: dict[str, VehicleTuning] = {t.name: t for t in (MAMBO, MAMBO_ARDUPILOT, PX4_SIH, ARDUCOPTER_SITL)}
