@@ -112,8 +112,9 @@ class EstimateCheck:
         reported once per jump, dynamics at every sample while it lasts)."""
         x, y, z = pos_ned_m
         vx, vy, vz = vel_ned_m_s
-        vals = (t_s, x, y, z, vx, vy, vz, roll_rad, pitch_rad, yaw_rad, thrust_n)
-        if not all(math.isfinite(v) for v in vals):
+        # one sum instead of nine isfinite calls: NaN or Inf anywhere makes it non-finite (the link
+        # range-checks telemetry, so finite values cannot overflow it)
+        if not math.isfinite(t_s + x + y + z + vx + vy + vz + roll_rad + pitch_rad + yaw_rad + thrust_n):
             return None
         lim = self.limits
         last = self._last
@@ -159,9 +160,10 @@ class EstimateCheck:
         # kinematics: displacement against the integrated velocity, vertical and horizontal apart
         # (a GPS-aided horizontal estimate is corrected in position by tens of cm: PX4 SITL SIH
         # 0.25-0.5 m within 1 s in every flight; the height is not)
-        d = [entry[1 + i] - first[1 + i] - (entry[7 + i] - first[7 + i]) for i in range(3)]
-        jump_v = abs(d[2])
-        jump_h = math.sqrt(d[0] * d[0] + d[1] * d[1])
+        dn = entry[1] - first[1] - (entry[7] - first[7])
+        de = entry[2] - first[2] - (entry[8] - first[8])
+        jump_v = abs(entry[3] - first[3] - (entry[9] - first[9]))
+        jump_h = math.sqrt(dn * dn + de * de)
         self.jump_v_m, self.jump_h_m = jump_v, jump_h
         if jump_v > self.max_jump_m:
             self.max_jump_m = jump_v
@@ -182,24 +184,25 @@ class EstimateCheck:
             self._in_jump = False
         # dynamics: velocity change against the thrust along the estimated attitude, for the best
         # effectiveness k in [k_min, k_max] (least squares: k = (dv - g T e_z) . F / |F|^2)
-        dv = [entry[4 + i] - first[4 + i] for i in range(3)]
-        fv = [entry[10 + i] - first[10 + i] for i in range(3)]
-        rest = (dv[0], dv[1], dv[2] - _G * span)
-        ff = fv[0] * fv[0] + fv[1] * fv[1] + fv[2] * fv[2]
-        k = (rest[0] * fv[0] + rest[1] * fv[1] + rest[2] * fv[2]) / ff if ff > 0.0 else lim.k_min
+        dvn, dve, dvd = entry[4] - first[4], entry[5] - first[5], entry[6] - first[6]
+        fn, fe, fd = entry[10] - first[10], entry[11] - first[11], entry[12] - first[12]
+        rd = dvd - _G * span
+        ff = fn * fn + fe * fe + fd * fd
+        k = (dvn * fn + dve * fe + rd * fd) / ff if ff > 0.0 else lim.k_min
         k = lim.k_min if k < lim.k_min else (lim.k_max if k > lim.k_max else k)
-        miss = math.sqrt(sum((rest[i] - k * fv[i]) ** 2 for i in range(3)))
+        mn, me, md = dvn - k * fn, dve - k * fe, rd - k * fd
+        miss = math.sqrt(mn * mn + me * me + md * md)
         tol = lim.accel_margin_m_s2 * span
         ratio = miss / tol
         if ratio > self.max_dynamics_ratio:
             self.max_dynamics_ratio = ratio
         if ratio > 1.0:
-            pred = (k * fv[0], k * fv[1], k * fv[2] + _G * span)
+            pred = (k * fn, k * fe, k * fd + _G * span)
             finding = EstimateFinding(
                 "dynamics", miss, tol,
                 f"the estimate does not move as the commanded thrust must move the vehicle (a failed estimator, "
                 f"or a vehicle not flying our thrust): over {span:.1f} s "
-                f"its velocity changed by ({dv[0]:+.1f}, {dv[1]:+.1f}, {dv[2]:+.1f}) m/s NED, the thrust along "
+                f"its velocity changed by ({dvn:+.1f}, {dve:+.1f}, {dvd:+.1f}) m/s NED, the thrust along "
                 f"its attitude makes ({pred[0]:+.1f}, {pred[1]:+.1f}, {pred[2]:+.1f}) m/s at best (thrust "
                 f"effectiveness {k:.2f} of nominal; {miss:.1f} m/s apart, {tol:.1f} allowed)")
         return finding
