@@ -98,6 +98,7 @@ class VehicleState:
     # ATTITUDE_TARGET: the setpoint the autopilot is following (PX4 echoes the thrust it was sent)
     attitude_target_thrust: float = math.nan
     attitude_target_count: int = 0
+    attitude_target_rx_monotonic: float = -math.inf  # our time.monotonic() when the last one arrived (s)
     # Other controllers on this link: (sysid, compid) -> (monotonic time last seen, how many in a
     # row, none more than 1 s apart) for setpoints
     # (SET_ATTITUDE_TARGET, SET_POSITION_TARGET_*, SET_ACTUATOR_CONTROL_TARGET) addressed to our vehicle

@@ -181,7 +181,6 @@ class FlightCore(FlightActions):
         self._last_boot_ms: int | None = None
         # the estimate against itself and the thrust we command (one per flight: see _set_phase)
         self.estimate_check = EstimateCheck(model.mass_kg)
-        self._est_echo_n, self._est_echo_t = 0, -math.inf  # the echo count seen, and when it last moved
         self.scenario_jump_m = self.scenario_jump_h_m = 0.0  # the estimate's jumps while the scenario flew (m)
         self.held_periods = 0  # periods that re-sent the last setpoint for want of a new sample
         self._seen_armed = False  # a HEARTBEAT said armed since control began
@@ -490,13 +489,9 @@ class FlightCore(FlightActions):
         # the thrust the autopilot says it flies (its ATTITUDE_TARGET echo, while fresh), else ours: a
         # vehicle that left our control (a mode change its 1 Hz HEARTBEAT shows later) flies its own
         vs = self.session.state
-        now = time.monotonic()
-        if vs.attitude_target_count != self._est_echo_n:
-            self._est_echo_n, self._est_echo_t = vs.attitude_target_count, now
         thrust_n = last.thrust_n
-        echo = vs.attitude_target_thrust
-        if self._est_echo_n and now - self._est_echo_t < ESTIMATE_ECHO_FRESH_S and math.isfinite(echo):
-            thrust_n = echo * self.model.max_thrust_n
+        if sample.rx_monotonic - vs.attitude_target_rx_monotonic < ESTIMATE_ECHO_FRESH_S:
+            thrust_n = vs.attitude_target_thrust * self.model.max_thrust_n
         finding = check.update(sample.time_boot_ms * 1e-3, (sample.x, sample.y, sample.z),
                                (sample.vx, sample.vy, sample.vz), sample.roll, sample.pitch, sample.yaw,
                                thrust_n)

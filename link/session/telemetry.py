@@ -253,6 +253,7 @@ class Telemetry:
             st = self._s.state
             st.attitude_target_thrust = thrust
             st.attitude_target_count += 1
+            st.attitude_target_rx_monotonic = now
 
     def _on_foreign_setpoint(self, msg, now: float) -> None:
         """A setpoint on our link from a source that is not the vehicle: ours echoed by a router are
