@@ -305,12 +305,12 @@ class FlightActions:
         if announce is not None:
             announce()
         self.cascade.reset()
+        if self.profile.spools_up_when_landed:
+            # the law (a ground start's scenario, an air start's climb) starts with the vehicle free:
+            # started at arming it wound up against ArduCopter's spool-up (the 1 m climb overshot 0.69 m)
+            await self._spool_up()
+            self.cascade.reset()  # nothing learnt against a vehicle that could not yet lift
         if scenario.start == "air":
-            if self.profile.spools_up_when_landed:
-                # the climb's law starts with the vehicle free, as a ground start's scenario does: started
-                # at arming it wound up against ArduCopter's spool-up and overshot the 1 m climb by 0.69 m
-                await self._spool_up()
-                self.cascade.reset()
             climb = takeoff_scenario(scenario)
 
             def then(t: float) -> None:
@@ -319,9 +319,6 @@ class FlightActions:
 
             self._start_segment(climb.references, climb.duration_s, Phase.TAKEOFF, then)
         else:
-            if self.profile.spools_up_when_landed:
-                await self._spool_up()
-                self.cascade.reset()  # nothing learnt against a vehicle that could not yet lift
             self._begin_scenario(scenario, 0.0)
 
     LIFTOFF_TIMEOUT_S = 8.0
