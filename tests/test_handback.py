@@ -387,7 +387,7 @@ def test_emulator_sigstop_3s_landing_recovers_then_disarms_then_restores():
     assert code == exit_codes.FAILED, err
     assert summary["vehicle_left_armed"] is False and summary["outcome"] == "failed"
     assert "VEHICLE STILL ARMED" not in err
-    assert err.index("disarmed (ON_GROUND)") < err.index("restored GUID_OPTIONS = 0, ATC_ANGLE_BOOST = 1"), err
+    _disarmed_then_restored(err)
 
 
 @pytest.mark.realtime
@@ -401,9 +401,13 @@ def test_emulator_sigstop_3s_beyond_recover_timeout_exits_3_saying_vehicle_still
     assert "GUID_OPTIONS = 8 (set it back to 0)" in err and "restored GUID_OPTIONS" not in err
 
 
+# fxt fly --sim (ArduPilot personality), real time
+_ARDUPILOT_HOVER = [*FXT, "fly", "--sim", "--personality", "ardupilot", "--scenario", "hover", "--duration", "30"]
+
+
 def _fly_sim_and_interrupt() -> _Proc:
     """``fxt fly --sim`` (ArduPilot personality), real time, interrupted once while hovering."""
-    fly = _Proc([*FXT, "fly", "--sim", "--personality", "ardupilot", "--scenario", "hover", "--duration", "30"])
+    fly = _Proc(_ARDUPILOT_HOVER)
     fly.wait_line("GUIDED: flying hover", 60)
     fly.wait_line("lift-off", 20)  # ArduPilot holds the motors 2 s after arming, then spools
     time.sleep(3.0)  # climbed and hovering
@@ -417,13 +421,17 @@ def _clean_exit(err: str) -> None:
     assert "interrupted before the flight started" not in err, err
 
 
+def _disarmed_then_restored(err: str) -> None:
+    assert err.index("disarmed (ON_GROUND)") < err.index("restored GUID_OPTIONS = 0, ATC_ANGLE_BOOST = 1"), err
+
+
 @pytest.mark.realtime
 @pytest.mark.timeout(120)
 def test_ctrl_c_in_the_spool_up_zeroes_the_thrust_lands_and_disarms():
     # before lift-off the autopilot holds a positive thrust setpoint: left there, ArduPilot flies it
     # until GUID_TIMEOUT once it lets go (the app had said "on the ground", sent no LAND, and the
     # emulated vehicle took off on it and hovered in GUIDED)
-    fly = _Proc([*FXT, "fly", "--sim", "--personality", "ardupilot", "--scenario", "hover", "--duration", "30"])
+    fly = _Proc(_ARDUPILOT_HOVER)
     try:
         fly.wait_line("GUIDED: flying hover", 60)
         time.sleep(1.0)  # in the 2 s ArduPilot holds the motors after arming
@@ -435,7 +443,7 @@ def test_ctrl_c_in_the_spool_up_zeroes_the_thrust_lands_and_disarms():
     _clean_exit(err)
     assert "lift-off" not in err, err
     assert "fxt fly: landing" in err and "disarmed (ON_GROUND)" in err, err
-    assert err.index("disarmed (ON_GROUND)") < err.index("restored GUID_OPTIONS = 0, ATC_ANGLE_BOOST = 1"), err
+    _disarmed_then_restored(err)
 
 
 @pytest.mark.realtime
@@ -469,5 +477,5 @@ def test_second_ctrl_c_while_landing_only_warns_then_lands_disarms_and_restores(
     assert code == exit_codes.INTERRUPTED, err
     _clean_exit(err)
     assert "already landing; press Ctrl-C again to stop waiting" in err
-    assert err.index("disarmed (ON_GROUND)") < err.index("restored GUID_OPTIONS = 0, ATC_ANGLE_BOOST = 1"), err
+    _disarmed_then_restored(err)
     assert "VEHICLE STILL ARMED" not in err
