@@ -483,7 +483,10 @@ class FlightCore(FlightActions):
         doing what its estimate says. Not near the ground: its reaction force is not in the model."""
         check = self.estimate_check
         last = self._last_sp
-        if last is None or -st.z_m < ESTIMATE_CHECK_MIN_H_M:
+        # not in the take-off climb either: it starts on the ground, and the height that says the
+        # vehicle has left it is the estimate under test (PX4 SITL, first flight of a boot: the
+        # estimate rose 0.1 m in 1.2 s after arming with zero thrust, and the check failed the flight)
+        if last is None or self.phase is Phase.TAKEOFF or -st.z_m < ESTIMATE_CHECK_MIN_H_M:
             check.reset()
             return True
         # the thrust the autopilot says it flies (its ATTITUDE_TARGET echo, while fresh), else ours: a
@@ -497,7 +500,7 @@ class FlightCore(FlightActions):
                                thrust_n)
         if self.phase is Phase.SCENARIO:
             # judged in the scenario only: PX4 SITL SIH's height estimate is corrected by 0.15-0.6 m
-            # as its take-off climb ends, in most flights (reported, not judged)
+            # as its take-off climb ends, in most flights (in the hover after it: reported)
             self.scenario_jump_m = max(self.scenario_jump_m, check.jump_v_m)
             self.scenario_jump_h_m = max(self.scenario_jump_h_m, check.jump_h_m)
         if finding is None:
